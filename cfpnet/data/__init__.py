@@ -1,0 +1,1 @@
+"""Datasets, disparity file formats, synthetic scenes and augmentation for training and evaluation."""
