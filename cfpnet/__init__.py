@@ -1,0 +1,28 @@
+"""CFP-Net ("Multi-scale Cross-form Pyramid Network for Stereo Matching") in PyTorch.
+
+    >>> import cfpnet
+    >>> model = cfpnet.cfpnet_paper().eval()           # 4,532,738 parameters
+    >>> disp = model(left, right)                      # B x 3 x H x W ImageNet-normalised -> B x H x W
+    >>> disp, conf = model(left, right, return_confidence=True)   # conf = softmax peak
+"""
+
+from cfpnet.builder import build, cfpnet_aspp, cfpnet_paper, cfpnet_slim, cfpnet_spp, slim_config
+from cfpnet.config import CFPNetConfig
+from cfpnet.loss import disparity_loss, valid_mask
+from cfpnet.memory import estimate_memory
+from cfpnet.model.network import CFPNet, count_parameters
+
+__all__ = [
+    "CFPNet",
+    "CFPNetConfig",
+    "build",
+    "cfpnet_aspp",
+    "cfpnet_paper",
+    "cfpnet_slim",
+    "cfpnet_spp",
+    "count_parameters",
+    "disparity_loss",
+    "estimate_memory",
+    "slim_config",
+    "valid_mask",
+]

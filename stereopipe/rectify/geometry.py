@@ -22,6 +22,8 @@ class RectifiedGeometry:
         roi1, roi2: valid rectangles (x, y, w, h) in the rectified images.
         vertical: True for a vertical rig (disparity along y).
         passthrough: True when the input was already rectified and no resampling was done.
+        ndisp: the calibration's disparity bound (e.g. Middlebury's ``ndisp``), if it has one; matchers
+            sanitise it (it may be nonsense, e.g. ETH3D's ndisp = image width).
     """
 
     R1: np.ndarray
@@ -34,6 +36,7 @@ class RectifiedGeometry:
     roi2: tuple[int, int, int, int]
     vertical: bool = False
     passthrough: bool = False
+    ndisp: int | None = None
 
     @property
     def focal(self) -> float:
@@ -77,4 +80,5 @@ class RectifiedGeometry:
             roi1=(0, 0, w, h),
             roi2=(0, 0, w, h),
             passthrough=True,
+            ndisp=calib.ndisp,
         )

@@ -1,0 +1,125 @@
+"""Load YAML / OpenCV FileStorage (YAML or XML) files into plain Python values for format detection.
+
+OpenCV's YAML dialect (``%YAML:1.0`` or ``%YAML 1.2`` header, ``!!opencv-matrix`` maps with ``rows``,
+``cols``, ``dt``, ``data``) is read with ``cv2.FileStorage`` where it works, else with PyYAML;
+``!!opencv-matrix`` nodes become float64 ``np.ndarray`` of shape (rows, cols) either way.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from calib.errors import CalibrationError
+
+
+def looks_like_filestorage(text: str) -> bool:
+    """True for text written by OpenCV's FileStorage (YAML header, matrix tag or XML root)."""
+    head = text.lstrip()[:200]
+    return (
+        head.startswith("%YAML")
+        or "!!opencv-matrix" in text
+        or "<opencv_storage>" in text
+        or ('type_id="opencv-matrix"' in text)
+    )
+
+
+def looks_like_xml(text: str) -> bool:
+    return text.lstrip().startswith("<?xml") or text.lstrip().startswith("<opencv_storage")
+
+
+class _OpenCVYamlLoader(yaml.SafeLoader):
+    """PyYAML SafeLoader that understands OpenCV's matrix tags."""
+
+
+def _construct_matrix(loader: yaml.SafeLoader, node: yaml.Node) -> Any:
+    fields = loader.construct_mapping(node, deep=True)
+    return _matrix_from_fields(fields)
+
+
+def _matrix_from_fields(fields: dict) -> Any:
+    try:
+        data = np.asarray(fields["data"], dtype=np.float64)
+        if "rows" in fields and "cols" in fields:
+            return data.reshape(int(fields["rows"]), int(fields["cols"]))
+        if "sizes" in fields:
+            return data.reshape([int(s) for s in fields["sizes"]])
+        return data
+    except (KeyError, TypeError, ValueError):
+        return fields
+
+
+for _tag in ("opencv-matrix", "opencv-nd-matrix"):
+    _OpenCVYamlLoader.add_constructor(f"tag:yaml.org,2002:{_tag}", _construct_matrix)
+    _OpenCVYamlLoader.add_constructor(f"!{_tag}", _construct_matrix)
+
+
+def parse_yaml(text: str, path: str) -> Any:
+    """Parse YAML text (OpenCV's header line dropped, its matrix tags understood)."""
+    lines = text.splitlines()
+    if lines and lines[0].startswith("%YAML"):
+        lines = lines[1:]
+    try:
+        return yaml.load("\n".join(lines), Loader=_OpenCVYamlLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise CalibrationError(f"not valid YAML{where}: {getattr(exc, 'problem', exc)}", path) from exc
+
+
+def _node_value(node) -> Any:
+    """A cv2.FileNode as Python values (maps -> dict, seqs -> list, matrices -> np.ndarray)."""
+    if node.isMap():
+        keys = list(node.keys())
+        if {"rows", "cols", "data"} <= set(keys) or {"sizes", "data"} <= set(keys):
+            return np.asarray(node.mat(), dtype=np.float64)
+        return {k: _node_value(node.getNode(k)) for k in keys}
+    if node.isSeq():
+        return [_node_value(node.at(i)) for i in range(node.size())]
+    if node.isInt():
+        return int(node.real())
+    if node.isReal():
+        return float(node.real())
+    if node.isString():
+        return node.string()
+    return None
+
+
+def read_filestorage(path: Path) -> dict[str, Any] | None:
+    """All top-level entries of an OpenCV FileStorage file, or None if OpenCV cannot read it."""
+    import cv2
+
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except cv2.error:
+        return None
+    try:
+        if not fs.isOpened():
+            return None
+        root = fs.root()
+        if not root.isMap():
+            return None
+        return {k: _node_value(root.getNode(k)) for k in root.keys()}
+    except cv2.error:
+        return None
+    finally:
+        fs.release()
+
+
+def load_structured(path: Path, text: str) -> dict[str, Any] | None:
+    """The file's top-level mapping: via ``cv2.FileStorage`` for OpenCV files, else PyYAML.
+
+    Returns None when the text is neither YAML mapping nor OpenCV XML. Malformed YAML that
+    otherwise looks like YAML raises :class:`CalibrationError`.
+    """
+    if looks_like_filestorage(text) or looks_like_xml(text):
+        data = read_filestorage(path)
+        if data is not None:
+            return data
+        if looks_like_xml(text):
+            raise CalibrationError("OpenCV could not parse this XML file", str(path))
+    data = parse_yaml(text, str(path))
+    return data if isinstance(data, dict) else None

@@ -1,0 +1,270 @@
+"""Fast inference path (eval mode): the same function with the same weights, reformulated.
+
+Every step is an exact algebraic rewrite of the plain modules (equal up to float rounding):
+
+1. **BN folding.** In eval a BatchNorm is a per-channel affine map ``a*x + b``; it is folded into the
+   preceding 3D convolution / transposed convolution (weights scaled by ``a``, bias ``b``). The folded
+   weights are recomputed from the live parameters at every call (milliseconds), so nothing is cached
+   and gradients still flow if someone differentiates an eval-mode forward.
+2. **Transposed convolutions as sub-pixel convolutions.** A stride-2 ``ConvTranspose3d`` (output
+   padding 1, output size 2n) splits into 8 output phases (one per parity of D, H, W); phase ``r`` is an
+   ordinary correlation of the input with the taps ``k`` where ``r + padding - k`` is even. The 8
+   results are interleaved. Same MACs as the transposed convolution, but run by the fast conv kernels
+   (CPU ``conv_transpose3d`` is 5-20x slower per MAC). ``deconv5_*`` is applied once to its three
+   inputs stacked along the batch.
+3. **deconv1 + deconv2 composed.** Nothing non-linear sits between deconv1+BN and deconv2+BN, so the
+   whole 1/4 -> full-resolution upsampling is one linear map: a stride-4 transposed convolution with
+   kernel 7 (``W[2*k1 + k2] = sum_c w1[k1] w2[k2]``), computed as one 2x2x2 correlation at 1/4
+   resolution with 64 output channels (the 4x4x4 phases). deconv1's BN bias enters through an extra
+   all-ones input channel whose kernel is ``b1 * u x u x u`` with ``u = (0, 1, 1)``, which reproduces the
+   constant bias on every 1/2-resolution position, boundaries included. The 32-channel 1/2-resolution
+   volume (1.5 GB at 384x1248, D=192) is never materialised.
+4. **Soft-argmin on the phase layout.** The softmax over D and the expectation are reductions over the
+   (phase, slice) axes of the 64-channel output, so the full-resolution cost volume is never shuffled;
+   only the B x H x W disparity is. The trilinear resize to (D, H, W) of the authors' code is the
+   identity at these sizes and is skipped.
+5. Activations in ``channels_last_3d`` (faster oneDNN convolutions), in-place ReLUs, intermediates freed
+   early; the regression runs in float32 under any autocast.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from cfpnet.model.regression import disparity_regression
+
+_CL3D = torch.channels_last_3d
+
+
+def _bn_affine(bn: nn.modules.batchnorm._BatchNorm) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eval-mode BN as ``(scale, shift)`` per channel."""
+    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
+    return scale, bn.bias - bn.running_mean * scale
+
+
+def _fold_conv(seq: nn.Sequential) -> tuple[torch.Tensor, torch.Tensor]:
+    """``Sequential(Conv3d, BN3d)`` -> folded (weight Cout x Cin x k x k x k, bias Cout)."""
+    conv, bn = seq[0], seq[1]
+    scale, shift = _bn_affine(bn)
+    return conv.weight * scale.view(-1, 1, 1, 1, 1), shift
+
+
+def _conv(x: torch.Tensor, wb: tuple[torch.Tensor, torch.Tensor | None], stride: int = 1,
+          relu: bool = False) -> torch.Tensor:
+    w, b = wb
+    k = w.shape[-1]
+    y = F.conv3d(x, w.to(x.dtype), None if b is None else b.to(x.dtype), stride=stride, padding=k // 2)
+    return F.relu_(y) if relu else y
+
+
+def _phase_taps(kernel: int, padding: int, r: int) -> tuple[list[int], int, int]:
+    """Taps of a stride-2 transposed conv for output parity ``r`` along one axis.
+
+    Output ``2m + r`` receives ``w[k] * x[m + e]`` with ``e = (r + padding - k) / 2``. Returns the taps
+    ordered by increasing ``e`` and the (left, right) zero padding a correlation needs."""
+    ks = [k for k in range(kernel) if (r + padding - k) % 2 == 0]
+    es = [(r + padding - k) // 2 for k in ks]
+    order = sorted(range(len(ks)), key=lambda j: es[j])
+    return [ks[j] for j in order], -min(es), max(es)
+
+
+def _phys(x: torch.Tensor) -> torch.Tensor:
+    """Logical B x C x D x H x W -> its physical channels-last view B x D x H x W x C (no copy if
+    ``x`` is channels-last contiguous)."""
+    return x.permute(0, 2, 3, 4, 1)
+
+
+def _logical(x: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`_phys`: B x D x H x W x C -> logical B x C x D x H x W (channels-last strides)."""
+    return x.permute(0, 4, 1, 2, 3)
+
+
+def cat_channels(tensors: list[torch.Tensor]) -> torch.Tensor:
+    """``torch.cat(tensors, dim=1)`` for channels-last 5D tensors, as one contiguous copy."""
+    return _logical(torch.cat([_phys(t) for t in tensors], dim=4))
+
+
+def conv_transpose3d_s2(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
+                        padding: int, groups_in_batch: int = 1) -> torch.Tensor:
+    """Exact ``conv_transpose3d(x, weight, bias, stride=2, padding, output_padding=1)`` by 8 phase
+    correlations. x: B x Cin x D x H x W, weight: Cin x Cout x k x k x k -> B x Cout x 2D x 2H x 2W
+    (channels-last). With ``groups_in_batch = G`` the batch of ``x`` holds G stacked inputs
+    (G*B' x Cin x ...) whose results are returned side by side along channels: B' x G*Cout x ...
+    """
+    kernel = weight.shape[-1]
+    wt = weight.transpose(0, 1).to(x.dtype)  # Cout x Cin x k x k x k
+    taps = [_phase_taps(kernel, padding, r) for r in (0, 1)]
+    lo = max(t[1] for t in taps)
+    hi = max(t[2] for t in taps)
+    xp = F.pad(x, (lo, hi, lo, hi, lo, hi))
+    n_d, n_h, n_w = x.shape[-3:]
+    b = None if bias is None else bias.to(x.dtype)
+    g = groups_in_batch
+    bsz = x.shape[0] // g
+    phases = []
+    for rd in (0, 1):
+        for rh in (0, 1):
+            for rw in (0, 1):
+                (kd, ld, _), (kh, lh, _), (kw, lw, _) = taps[rd], taps[rh], taps[rw]
+                w = wt[:, :, kd][:, :, :, kh][:, :, :, :, kw]
+                sd, sh, sw = lo - ld, lo - lh, lo - lw
+                xs = xp[:, :, sd: sd + n_d + len(kd) - 1, sh: sh + n_h + len(kh) - 1,
+                        sw: sw + n_w + len(kw) - 1]
+                y = F.conv3d(xs.contiguous(memory_format=_CL3D), w, b)
+                c = y.shape[1]
+                # physical G x B' x D x H x W x C -> B' x D x H x W x G x C (a view)
+                phases.append(_phys(y).view(g, bsz, n_d, n_h, n_w, c).permute(1, 2, 3, 4, 0, 5))
+    out = torch.stack(phases, dim=0).view(2, 2, 2, bsz, n_d, n_h, n_w, g, c)
+    del phases
+    # [rd, rh, rw, B, D, H, W, G, C] -> physical [B, D, rd, H, rh, W, rw, G*C], one copy
+    out = out.permute(3, 4, 0, 5, 1, 6, 2, 7, 8).reshape(bsz, 2 * n_d, 2 * n_h, 2 * n_w, g * c)
+    return _logical(out)
+
+
+def _deconv_bn(x: torch.Tensor, seq: nn.Sequential, groups_in_batch: int = 1) -> torch.Tensor:
+    """``Sequential(ConvTranspose3d stride 2, BN3d)`` applied exactly via :func:`conv_transpose3d_s2`."""
+    deconv, bn = seq[0], seq[1]
+    scale, shift = _bn_affine(bn)
+    return conv_transpose3d_s2(x, deconv.weight * scale.view(1, -1, 1, 1, 1), shift, deconv.padding[0],
+                               groups_in_batch)
+
+
+def composed_upsampling_weight(model: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+    """deconv2(BN(deconv1(.)))+BN as one 2x2x2 correlation at 1/4 resolution.
+
+    Returns (weight 64 x (C+1) x 2 x 2 x 2, bias 64): input = [fused (C channels), ones], zero-padded by
+    one at the end of D, H, W; output channel ``16*r_d + 4*r_h + r_w`` is full-resolution voxel
+    ``(4*m_d + r_d, 4*m_h + r_h, 4*m_w + r_w)`` for input voxel m.
+    """
+    t1, bn1 = model.deconv1[0], model.deconv1[1]
+    t2, bn2 = model.deconv2[0], model.deconv2[1]
+    a1, b1 = _bn_affine(bn1)
+    a2, b2 = _bn_affine(bn2)
+    w1 = t1.weight * a1.view(1, -1, 1, 1, 1)                  # C x C x 3^3
+    u = torch.tensor([0.0, 1.0, 1.0], dtype=w1.dtype, device=w1.device)
+    ones_k = b1.view(1, -1, 1, 1, 1) * (u.view(3, 1, 1) * u.view(1, 3, 1) * u.view(1, 1, 3))
+    w1 = torch.cat([w1, ones_k], dim=0)                        # (C+1) x C x 3^3
+    w2 = t2.weight[:, 0] * a2                                  # C x 3^3
+    # composite transposed kernel of stride 4: W[t] with t = 2*k1 + k2 along each axis (t in 0..6)
+    comp = w1.new_zeros(w1.shape[0], 7, 7, 7)
+    for k1 in range(3):
+        for j1 in range(3):
+            for l1 in range(3):
+                # sum over the middle channels c: w1[i, c, k1, j1, l1] * w2[c, :, :, :]
+                contrib = torch.einsum("ic,cxyz->ixyz", w1[:, :, k1, j1, l1], w2)
+                comp[:, 2 * k1: 2 * k1 + 3, 2 * j1: 2 * j1 + 3, 2 * l1: 2 * l1 + 3] += contrib
+    # output 4m + r = 4i - 3 + t: r = 0 uses (i=m, t=3); r >= 1 uses (i=m, t=r+3) and (i=m+1, t=r-1).
+    sel = w1.new_zeros(4, 2, 7)  # [r, tap e (i = m + e), t] selection matrix
+    sel[0, 0, 3] = 1.0
+    for r in range(1, 4):
+        sel[r, 0, r + 3] = 1.0
+        sel[r, 1, r - 1] = 1.0
+    weight = torch.einsum("adx,bey,cfz,ixyz->abcidef", sel, sel, sel, comp)
+    weight = weight.reshape(64, w1.shape[0], 2, 2, 2)
+    return weight, b2.expand(64)
+
+
+def _upsample_phases(model: nn.Module, fused: torch.Tensor, slices: int) -> torch.Tensor:
+    """fused B x C x D4 x H4 x W4 -> phase logits B x 64 x slices x H4 x W4 (float32)."""
+    weight, bias = composed_upsampling_weight(model)
+    ones = torch.ones_like(fused[:, :1])
+    x = torch.cat([fused, ones], dim=1)
+    x = F.pad(x, (0, 1, 0, 1, 0, 1))[:, :, : slices + 1].contiguous(memory_format=_CL3D)
+    return F.conv3d(x, weight.to(x.dtype), bias.to(x.dtype))
+
+
+def _phase_regression(logits: torch.Tensor, return_confidence: bool):
+    """B x 64 x S x H4 x W4 phase logits -> B x 4H4 x 4W4 soft-argmin over d = 4*s + r_d in 0..4S-1.
+
+    Works on the channels-last layout (physically B x S x H4 x W4 x r_d x (r_h, r_w)): the maxima are
+    taken over S then r_d, and the two sums over S (``sum_s e`` and ``sum_s s*e``) are one small GEMM.
+    """
+    with torch.autocast(device_type=logits.device.type, enabled=False):
+        b, _, s, h4, w4 = logits.shape
+        x = logits.float().permute(0, 2, 3, 4, 1).contiguous()      # B x S x H4 x W4 x 64
+        peak = x.amax(dim=1).view(b, h4, w4, 4, 16).amax(dim=3)     # B x H4 x W4 x 16
+        x = x.view(b, s, h4, w4, 4, 16)
+        x -= peak.view(b, 1, h4, w4, 1, 16)
+        e = x.exp_().view(b, s, h4 * w4 * 64)
+        weights = torch.stack([torch.ones(s, device=e.device), torch.arange(s, device=e.device,
+                                                                             dtype=torch.float32)])
+        sums = torch.matmul(weights, e).view(b, 2, h4, w4, 4, 16)   # [sum_s e, sum_s s*e]
+        del x, e
+        r = torch.arange(4, device=sums.device, dtype=torch.float32).view(1, 1, 1, 4, 1)
+        denom = sums[:, 0].sum(dim=3)                                # B x H4 x W4 x 16
+        num = (4.0 * sums[:, 1] + r * sums[:, 0]).sum(dim=3)
+        disp = num / denom
+
+        def unshuffle(t: torch.Tensor) -> torch.Tensor:
+            return t.view(b, h4, w4, 4, 4).permute(0, 1, 3, 2, 4).reshape(b, 4 * h4, 4 * w4)
+
+        if return_confidence:
+            return unshuffle(disp), unshuffle(1.0 / denom)
+        return unshuffle(disp)
+
+
+def fast_fuse(model: nn.Module, vol: torch.Tensor) -> torch.Tensor:
+    """The 3D encoder, both paths and dres5 with folded BN and sub-pixel deconvs -> B x C x D4 x H4 x W4."""
+    vol = vol.contiguous(memory_format=_CL3D)
+    cost0 = _conv(vol, _fold_conv(model.dres0[0]), relu=True)
+    del vol
+    cost1 = _conv(_conv(cost0, _fold_conv(model.dres1[0]), relu=True), _fold_conv(model.dres1[2]))
+    cost1 += cost0
+    del cost0
+    cost2 = _conv(_conv(cost1, _fold_conv(model.dres2[0]), 2, relu=True), _fold_conv(model.dres2[2]))
+    cost3 = _conv(_conv(cost2, _fold_conv(model.dres3[0]), 2, relu=True), _fold_conv(model.dres3[2]))
+    cost4 = _conv(_conv(cost3, _fold_conv(model.dres4[0]), 2, relu=True), _fold_conv(model.dres4[2]))
+    outs = []
+    for which in (1, 2):
+        conv = getattr(model, f"conv{which}_1")
+        d3, d4, d5 = (getattr(model, f"deconv{k}_{which}") for k in (3, 4, 5))
+        bsz = cost2.shape[0]
+        t34 = _deconv_bn(torch.cat([cost3, _deconv_bn(cost4, d3)], dim=0), d4)  # d4(cost3), d4(d3(cost4))
+        t34 = torch.cat([cost2, t34], dim=0).contiguous(memory_format=_CL3D)
+        up = _deconv_bn(t34, d5, groups_in_batch=3)  # [s2, s3, s4] side by side along channels
+        del t34
+        s1 = _conv(cost1, _fold_conv(conv[0]), relu=True)
+        cat = cat_channels([s1, up])
+        del s1, up
+        classif = getattr(model, f"classif{which}")
+        hidden = _conv(cat, _fold_conv(classif[0]), relu=True)
+        del cat
+        outs.append(_conv(hidden, (classif[2].weight, classif[2].bias)))
+        del hidden
+    del cost1, cost2, cost3, cost4
+    fused = cat_channels(outs)
+    del outs
+    return _conv(fused, _fold_conv(model.dres5[0]), relu=True)
+
+
+def fast_aggregate(model: nn.Module, vol: torch.Tensor, size: tuple[int, int, int]) -> torch.Tensor:
+    """Volume -> B x D x H x W float32 cost logits (the full volume; used when the cost is asked for)."""
+    fused = fast_fuse(model, vol)
+    if model.upsampling != "deconv":
+        return model.upsample(fused, size)
+    logits = _upsample_phases(model, fused, size[0] // 4)
+    b, _, s, h4, w4 = logits.shape
+    cost = logits.float().view(b, 4, 4, 4, s, h4, w4).permute(0, 4, 1, 5, 2, 6, 3)
+    cost = cost.reshape(b, 4 * s, 4 * h4, 4 * w4)
+    return cost
+
+
+def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False):
+    """Padded inputs -> B x H x W disparity (and softmax-peak confidence), eval mode."""
+    from cfpnet.model.cost_volume import concat_volume
+
+    cfg = model.config
+    fl, fr = model.features(left, right)
+    vol = concat_volume(fl, fr, cfg.volume_disparities // 4)
+    del fl, fr
+    fused = fast_fuse(model, vol)
+    del vol
+    if model.upsampling != "deconv":
+        size = (cfg.volume_disparities, int(left.shape[-2]), int(left.shape[-1]))
+        cost = model.upsample(fused, size)[:, : cfg.max_disparity]
+        return disparity_regression(cost, return_confidence)
+    logits = _upsample_phases(model, fused, cfg.max_disparity // 4)
+    del fused
+    return _phase_regression(logits, return_confidence)

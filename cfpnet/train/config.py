@@ -1,0 +1,377 @@
+"""The training configuration: a YAML file read into checked dataclasses.
+
+A config has six sections; every field has a default, so a file only states what differs::
+
+    seed: 1
+    out_dir: runs/smoke                 # relative paths: relative to the current directory
+    model: {width: 0.25, max_disparity: 32}   # any CFPNetConfig field
+    data:
+      crop: [64, 96]                    # H W of training crops (pixels)
+      batch_size: 2                     # per process (per GPU under torchrun)
+      num_workers: 0
+      sources:                          # mixed by weight (sampled with replacement)
+        - {type: synthetic, weight: 1.0, size: [96, 128]}
+        - {type: dataset, path: ../shared/data/middlebury2005_2006, family: middlebury2005_2006, weight: 0.5}
+      augment: {}                       # options of cfpnet.data.augment (empty: its defaults)
+    validation:
+      every: 50                         # steps; 0 = only at the end
+      synthetic: {count: 4, size: [64, 96], seed: 1000003}
+      datasets: []                      # paths (family detected) or {path, family}
+    optimizer: {name: adamw, lr: 1.0e-3, betas: [0.9, 0.999], weight_decay: 1.0e-4, grad_clip: null}
+    schedule: {name: cosine, warmup_steps: 20, min_lr: 1.0e-5}
+    train: {max_steps: 200, accumulate: 1, amp: auto, checkpoint_every: 100, log_every: 10}
+
+Errors name the file, the field and what was expected (:class:`TrainConfigError`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from cfpnet.errors import CFPNetError
+
+OPTIMIZERS = ("adam", "adamw")
+SCHEDULES = ("constant", "step", "cosine", "onecycle")
+AMP_MODES = ("auto", "none", "bf16", "fp16")
+SOURCE_TYPES = ("synthetic", "dataset")
+DEVICES = ("auto", "cpu", "cuda")
+
+
+class TrainConfigError(CFPNetError, ValueError):
+    """A training configuration is invalid: the message names the file, the field and what was expected."""
+
+
+@dataclass
+class SourceConfig:
+    """One data source of the training mix.
+
+    ``type: synthetic`` draws pairs from :mod:`cfpnet.data.synthetic` (``size`` H W of the rendered
+    scene, ``options`` passed to the generator); ``type: dataset`` reads a folder (``path``,
+    ``family`` or null to detect it, ``options`` passed to the dataset class).
+    """
+
+    type: str = "synthetic"
+    weight: float = 1.0
+    path: str | None = None
+    family: str | None = None
+    size: tuple[int, int] | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class DataConfig:
+    """Training data: crop size (pixels), per-process batch size, loader workers, sources and augmentation.
+
+    ``augment: null`` disables augmentation (crops only); ``{}`` uses :mod:`cfpnet.data.augment`'s defaults.
+    """
+
+    crop: tuple[int, int] = (256, 320)
+    batch_size: int = 2
+    num_workers: int = 0
+    sources: list[SourceConfig] = field(default_factory=lambda: [SourceConfig()])
+    augment: dict[str, Any] | None = field(default_factory=dict)
+
+
+@dataclass
+class SyntheticValConfig:
+    """A fixed held-out set of synthetic pairs (a seed range never used for training)."""
+
+    count: int = 4
+    size: tuple[int, int] = (256, 320)
+    seed: int = 1_000_003
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class ValidationConfig:
+    """Periodic validation: every ``every`` steps (0: only at the end) on synthetic and/or real pairs.
+
+    ``max_pairs`` caps the pairs taken from each real dataset; ``max_disparity`` is the evaluation
+    disparity range (null: the model's); pixels whose ground truth is >= it are not evaluated.
+    """
+
+    every: int = 100
+    synthetic: SyntheticValConfig | None = field(default_factory=SyntheticValConfig)
+    datasets: list[SourceConfig] = field(default_factory=list)
+    max_pairs: int | None = None
+    max_disparity: int | None = None
+
+
+@dataclass
+class OptimizerConfig:
+    """Adam / AdamW: ``lr`` is the peak learning rate; ``grad_clip`` the max gradient norm (null: none)."""
+
+    name: str = "adamw"
+    lr: float = 1e-3
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 1e-4
+    eps: float = 1e-8
+    grad_clip: float | None = None
+
+
+@dataclass
+class ScheduleConfig:
+    """Learning-rate schedule over optimizer steps.
+
+    - ``constant``: ``lr`` after ``warmup_steps`` of linear warm-up;
+    - ``step``: multiplied by ``gamma`` every ``step_size`` steps (after warm-up);
+    - ``cosine``: linear warm-up, then cosine decay to ``min_lr`` at ``max_steps``;
+      ``decay_start`` (steps) keeps ``lr`` constant until then (the TRAINING-NOTES recipe: long
+      constant phase, short decay);
+    - ``onecycle``: torch's OneCycleLR (``pct_start``, ``div_factor``, ``final_div_factor``).
+    """
+
+    name: str = "cosine"
+    warmup_steps: int = 0
+    min_lr: float = 0.0
+    decay_start: int | None = None
+    step_size: int = 1000
+    gamma: float = 0.5
+    pct_start: float = 0.3
+    div_factor: float = 25.0
+    final_div_factor: float = 1e4
+
+
+@dataclass
+class LoopConfig:
+    """The loop: optimizer steps, micro-batches per step, precision, intervals (in optimizer steps).
+
+    ``amp``: ``auto`` = fp16 + GradScaler on CUDA, bf16 on CPU; ``none`` = fp32.
+    ``sync_bn``: convert BatchNorm to SyncBatchNorm under DDP (useful at batch 1 per GPU).
+    ``threads``: torch intra-op threads (null: torch's default).
+    """
+
+    max_steps: int = 1000
+    accumulate: int = 1
+    amp: str = "auto"
+    device: str = "auto"
+    checkpoint_every: int = 500
+    keep_checkpoints: int | None = 3
+    log_every: int = 10
+    progress: bool = True
+    tensorboard: bool = True
+    sync_bn: bool = False
+    threads: int | None = None
+    deterministic: bool = False
+
+
+@dataclass
+class TrainConfig:
+    """The whole training configuration (see the module docstring for the YAML form)."""
+
+    seed: int = 1
+    out_dir: str = "runs/train"
+    model: dict[str, Any] = field(default_factory=dict)
+    data: DataConfig = field(default_factory=DataConfig)
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
+    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    train: LoopConfig = field(default_factory=LoopConfig)
+    source: str = "<dict>"  # where it was read from (not part of the YAML)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain YAML/JSON-ready dict (tuples as lists), without ``source``."""
+        d = _plain(dataclasses.asdict(self))
+        d.pop("source", None)
+        return d
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+# ------------------------------------------------------------------------------------------ parsing
+
+
+def _fail(src: str, where: str, msg: str) -> TrainConfigError:
+    return TrainConfigError(f"{src}: field '{where}': {msg}")
+
+
+def _coerce(value: Any, typ: Any, src: str, where: str) -> Any:
+    """Check/convert one scalar or pair against a dataclass field's annotation (string form)."""
+    t = str(typ)
+    optional = "None" in t
+    if value is None:
+        if optional:
+            return None
+        raise _fail(src, where, f"expected {t.replace(' | None', '')}, got null")
+    if t.startswith("tuple[int, int]"):
+        if not (isinstance(value, (list, tuple)) and len(value) == 2 and all(_is_int(v) for v in value)):
+            raise _fail(src, where, f"expected a list of two integers [H, W], got {value!r}")
+        return (int(value[0]), int(value[1]))
+    if t.startswith("tuple[float, float]"):
+        if not (isinstance(value, (list, tuple)) and len(value) == 2 and all(_is_num(v) for v in value)):
+            raise _fail(src, where, f"expected a list of two numbers, got {value!r}")
+        return (float(value[0]), float(value[1]))
+    if t.startswith("bool"):
+        if not isinstance(value, bool):
+            raise _fail(src, where, f"expected true or false, got {value!r}")
+        return value
+    if t.startswith("int"):
+        if not _is_int(value):
+            raise _fail(src, where, f"expected an integer, got {value!r}")
+        return int(value)
+    if t.startswith("float"):
+        if isinstance(value, str):  # YAML 1.1 reads 1e-3 (no dot) as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        if not _is_num(value):
+            raise _fail(src, where, f"expected a number, got {value!r}")
+        return float(value)
+    if t.startswith("str"):
+        if not isinstance(value, (str, int, float)) or isinstance(value, bool):
+            raise _fail(src, where, f"expected a string, got {value!r}")
+        return str(value)
+    if t.startswith("dict"):
+        if not isinstance(value, dict):
+            raise _fail(src, where, f"expected a mapping, got {value!r}")
+        return dict(value)
+    return value
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+_NESTED: dict[str, Any] = {}
+
+
+def _build(cls: Any, data: Any, src: str, where: str) -> Any:
+    """A dataclass ``cls`` from a mapping, rejecting unknown keys and checking types."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise _fail(src, where or "<top>", f"expected a mapping, got {data!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source"}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise _fail(src, f"{where + '.' if where else ''}{unknown[0]}",
+                    f"unknown key; expected one of {', '.join(sorted(fields))}")
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        if name not in data:
+            continue
+        key = f"{where}.{name}" if where else name
+        value = data[name]
+        nested = _NESTED.get(f"{cls.__name__}.{name}")
+        if nested is not None:
+            kind, sub = nested
+            if kind == "one":
+                kwargs[name] = None if value is None and "None" in str(f.type) else _build(sub, value, src, key)
+            else:
+                if not isinstance(value, list):
+                    raise _fail(src, key, f"expected a list, got {value!r}")
+                kwargs[name] = [_build(sub, v, src, f"{key}[{i}]") for i, v in enumerate(value)]
+        else:
+            kwargs[name] = _coerce(value, f.type, src, key)
+    return cls(**kwargs)
+
+
+_NESTED.update({
+    "TrainConfig.data": ("one", DataConfig),
+    "TrainConfig.validation": ("one", ValidationConfig),
+    "TrainConfig.optimizer": ("one", OptimizerConfig),
+    "TrainConfig.schedule": ("one", ScheduleConfig),
+    "TrainConfig.train": ("one", LoopConfig),
+    "DataConfig.sources": ("list", SourceConfig),
+    "ValidationConfig.synthetic": ("one", SyntheticValConfig),
+    "ValidationConfig.datasets": ("list", SourceConfig),
+})
+
+
+def _positive(cfg_val: float | int | None, src: str, where: str, *, allow_zero: bool = False) -> None:
+    if cfg_val is None:
+        return
+    if cfg_val < 0 or (cfg_val == 0 and not allow_zero):
+        raise _fail(src, where, f"expected a {'non-negative' if allow_zero else 'positive'} number, got {cfg_val}")
+
+
+def _choice(value: str, options: tuple[str, ...], src: str, where: str) -> None:
+    if value not in options:
+        raise _fail(src, where, f"expected one of {', '.join(options)}, got {value!r}")
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """Check value ranges and cross-field rules; return ``cfg``. Raises :class:`TrainConfigError`."""
+    s = cfg.source
+    d, v, o, sc, t = cfg.data, cfg.validation, cfg.optimizer, cfg.schedule, cfg.train
+    for i, hw in enumerate(d.crop):
+        _positive(hw, s, f"data.crop[{i}]")
+    _positive(d.batch_size, s, "data.batch_size")
+    _positive(d.num_workers, s, "data.num_workers", allow_zero=True)
+    if not d.sources:
+        raise _fail(s, "data.sources", "expected at least one source")
+    for i, src in enumerate([*d.sources, *v.datasets]):
+        where = f"data.sources[{i}]" if i < len(d.sources) else f"validation.datasets[{i - len(d.sources)}]"
+        _choice(src.type, SOURCE_TYPES, s, f"{where}.type")
+        _positive(src.weight, s, f"{where}.weight")
+        if src.type == "dataset" and not src.path:
+            raise _fail(s, f"{where}.path", "a 'dataset' source needs the folder path of the dataset")
+    _positive(v.every, s, "validation.every", allow_zero=True)
+    if v.synthetic is not None:
+        _positive(v.synthetic.count, s, "validation.synthetic.count")
+    _choice(o.name, OPTIMIZERS, s, "optimizer.name")
+    _positive(o.lr, s, "optimizer.lr")
+    _positive(o.weight_decay, s, "optimizer.weight_decay", allow_zero=True)
+    _positive(o.grad_clip, s, "optimizer.grad_clip")
+    for i, b in enumerate(o.betas):
+        if not 0.0 <= b < 1.0:
+            raise _fail(s, f"optimizer.betas[{i}]", f"expected a number in [0, 1), got {b}")
+    _choice(sc.name, SCHEDULES, s, "schedule.name")
+    _positive(sc.warmup_steps, s, "schedule.warmup_steps", allow_zero=True)
+    _positive(sc.min_lr, s, "schedule.min_lr", allow_zero=True)
+    if sc.min_lr > o.lr:
+        raise _fail(s, "schedule.min_lr", f"expected <= optimizer.lr ({o.lr}), got {sc.min_lr}")
+    _positive(sc.step_size, s, "schedule.step_size")
+    _positive(sc.gamma, s, "schedule.gamma")
+    if not 0.0 < sc.pct_start < 1.0:
+        raise _fail(s, "schedule.pct_start", f"expected a number in (0, 1), got {sc.pct_start}")
+    _positive(t.max_steps, s, "train.max_steps")
+    _positive(t.accumulate, s, "train.accumulate")
+    _choice(t.amp, AMP_MODES, s, "train.amp")
+    _choice(t.device, DEVICES, s, "train.device")
+    _positive(t.checkpoint_every, s, "train.checkpoint_every", allow_zero=True)
+    _positive(t.keep_checkpoints, s, "train.keep_checkpoints")
+    _positive(t.log_every, s, "train.log_every")
+    _positive(t.threads, s, "train.threads")
+    if sc.warmup_steps >= t.max_steps and sc.name != "onecycle":
+        raise _fail(s, "schedule.warmup_steps", f"expected fewer than train.max_steps ({t.max_steps})")
+    return cfg
+
+
+def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> TrainConfig:
+    """A checked :class:`TrainConfig` from a mapping (as read from YAML)."""
+    cfg = _build(TrainConfig, data, source, "")
+    cfg.source = source
+    return validate(cfg)
+
+
+def load_config(path: str | os.PathLike[str]) -> TrainConfig:
+    """Read and check a YAML training config. Raises :class:`TrainConfigError` naming file and field."""
+    p = Path(path)
+    if not p.is_file():
+        raise TrainConfigError(f"training config not found: {p}")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise TrainConfigError(f"{p}: not valid YAML: {exc}") from exc
+    return config_from_dict(data or {}, source=str(p))

@@ -1,0 +1,484 @@
+"""The trainer: a seeded, resumable, DDP-aware training loop for CFP-Net.
+
+One optimizer step = ``accumulate`` micro-batches of ``batch_size`` crops per process. Inputs are
+ImageNet-normalised RGB (the model's convention); the loss is :func:`cfpnet.loss.disparity_loss`
+on pixels with ground truth ``0 <= d < max_disparity``.
+
+Run directory (``out_dir``)::
+
+    config.yaml                       the resolved training config
+    train.csv, val.csv, tb/           logs (cfpnet.train.logging)
+    checkpoints/step_0000100.safetensors (+ .json sidecar, + .train.pt training state)
+    checkpoints/latest.txt            name of the newest checkpoint
+    final.safetensors (+ .json)       the weights at the end of training
+
+Resuming from ``checkpoints/step_N`` restores weights, optimizer, scheduler, GradScaler and the
+torch/numpy/python RNG states; the data stream is a function of the step (``cfpnet.train.mix``),
+so the resumed run computes the same losses step for step as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import random
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from cfpnet.checkpoint import (
+    IMAGENET_NORMALISATION,
+    checkpoint_paths,
+    load_state_into,
+    load_training_state,
+    read_checkpoint_header,
+    save_checkpoint,
+    save_training_state,
+)
+from cfpnet.errors import CheckpointError
+from cfpnet.train import distributed as dist_utils
+from cfpnet.train.config import TrainConfig, TrainConfigError
+from cfpnet.train.logging import TrainLogger
+from cfpnet.train.mix import (
+    MixedStream,
+    Source,
+    StepBatchSampler,
+    build_source,
+    collate,
+    default_augment,
+    open_dataset,
+    synthetic_generator,
+    to_training_tensors,
+)
+from cfpnet.train.schedule import build_optimizer, build_scheduler
+
+ModelFactory = Callable[[dict[str, Any]], torch.nn.Module]
+LossFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+#: Metrics reported by validation (keys of :func:`cfpnet.metrics.compute_metrics`).
+VAL_KEYS = ("epe", "bad-0.5", "bad-1", "bad-2", "bad-3", "bad-4", "d1", "density")
+
+
+# ----------------------------------------------------------------------------------------- helpers
+
+
+def seed_everything(seed: int) -> None:
+    """Seed python ``random``, numpy's global generator and torch (CPU and CUDA)."""
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> CUDA when available, else CPU."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise TrainConfigError("train.device: 'cuda' requested but no CUDA device is available")
+    return torch.device(name)
+
+
+def resolve_amp(mode: str, device: torch.device) -> torch.dtype | None:
+    """The autocast dtype for ``train.amp`` on ``device`` (None = fp32).
+
+    ``auto``: fp16 (with a GradScaler) on CUDA, bf16 on CPU (measured 1.28 vs 1.68 s/step fp32 here).
+    """
+    if mode == "none":
+        return None
+    if mode == "auto":
+        return torch.float16 if device.type == "cuda" else torch.bfloat16
+    if mode == "fp16" and device.type != "cuda":
+        raise TrainConfigError(f"train.amp: fp16 needs CUDA (device is {device.type}); use bf16 or none")
+    if mode == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise TrainConfigError("train.amp: this CUDA device does not support bf16; use fp16 or none")
+    return torch.float16 if mode == "fp16" else torch.bfloat16
+
+
+def normalise(images: torch.Tensor) -> torch.Tensor:
+    """B x 3 x H x W RGB in [0, 1] -> ImageNet-normalised (the network's input convention)."""
+    mean = torch.tensor(IMAGENET_NORMALISATION["mean"], device=images.device, dtype=images.dtype)
+    std = torch.tensor(IMAGENET_NORMALISATION["std"], device=images.device, dtype=images.dtype)
+    return (images - mean[:, None, None]) / std[:, None, None]
+
+
+def default_model_factory(model_cfg: dict[str, Any]) -> torch.nn.Module:
+    """:func:`cfpnet.builder.build` from the config's ``model`` section."""
+    from cfpnet.builder import build
+
+    return build(dict(model_cfg))
+
+
+def default_loss(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """:func:`cfpnet.loss.disparity_loss` (2.5 x SmoothL1, mean over ``mask``) in float32."""
+    from cfpnet.loss import disparity_loss
+
+    return disparity_loss(pred.float(), gt, mask)
+
+
+def model_max_disparity(model: torch.nn.Module, model_cfg: dict[str, Any]) -> int:
+    cfg = getattr(model, "config", None)
+    value = getattr(cfg, "max_disparity", None) or model_cfg.get("max_disparity") or 192
+    return int(value)
+
+
+def resolve_checkpoint(path: str | os.PathLike[str]) -> Path:
+    """A checkpoint ``.safetensors`` from a path to one (with or without suffix) or to a run directory
+    (its ``checkpoints/latest.txt``). Its ``.train.pt`` must exist next to it."""
+    p = Path(path)
+    if p.is_dir():
+        ck = p / "checkpoints" if (p / "checkpoints").is_dir() else p
+        latest = ck / "latest.txt"
+        if not latest.is_file():
+            raise CheckpointError(f"{p}: no checkpoints/latest.txt: not a run directory with checkpoints")
+        p = ck / latest.read_text().strip()
+    st, _ = checkpoint_paths(p)
+    if not st.is_file():
+        raise CheckpointError(f"resume: checkpoint not found: {st}")
+    state = training_state_path(st)
+    if not state.is_file():
+        raise CheckpointError(f"resume: {st} has no training state {state.name} next to it (weights-only "
+                              "checkpoints cannot resume a run; start a new run instead)")
+    return st
+
+
+def training_state_path(checkpoint: Path) -> Path:
+    """``NAME.train.pt`` next to ``NAME.safetensors``."""
+    st, _ = checkpoint_paths(checkpoint)
+    return st.with_name(st.name.removesuffix(".safetensors") + ".train.pt")
+
+
+def run_dir_of(checkpoint: Path) -> Path:
+    """The run directory a checkpoint belongs to (the parent of ``checkpoints/``)."""
+    parent = Path(checkpoint).resolve().parent
+    return parent.parent if parent.name == "checkpoints" else parent
+
+
+@dataclass
+class TrainResult:
+    """What a run did: per-step losses (this process's mean over its micro-batches), validations,
+    the last step reached, checkpoints written (rank 0) and the run directory."""
+
+    losses: dict[int, float] = field(default_factory=dict)
+    validations: dict[int, dict[str, float]] = field(default_factory=dict)
+    step: int = 0
+    checkpoints: list[Path] = field(default_factory=list)
+    out_dir: Path | None = None
+    seconds: float = 0.0
+
+
+# ------------------------------------------------------------------------------------- validation
+
+
+class Validator:
+    """A fixed held-out set: synthetic pairs from a seed range apart from training, plus real pairs.
+
+    Each pair is evaluated at its full size (the network pads to multiples of 32) on the pixels
+    with ground truth in ``[0, max_disparity)``; the reported metrics are the means over pairs.
+    """
+
+    def __init__(self, pairs: list[tuple[str, dict[str, torch.Tensor]]], max_disparity: int) -> None:
+        self.pairs = pairs
+        self.max_disparity = max_disparity
+
+    @classmethod
+    def from_config(cls, cfg: TrainConfig, max_disparity: int,
+                    synthetic: Callable[[tuple[int, int], dict[str, Any]], Callable[[int], dict]] | None = None
+                    ) -> Validator:
+        v = cfg.validation
+        pairs: list[tuple[str, dict[str, torch.Tensor]]] = []
+        if v.synthetic is not None:
+            gen = (synthetic or synthetic_generator)(v.synthetic.size, v.synthetic.options)
+            for i in range(v.synthetic.count):
+                # seeds of the validation set: a separate stream keyed by (seed, "val", i)
+                seed = int(np.random.default_rng([v.synthetic.seed, 0x7A1, i]).integers(2**62))
+                pairs.append((f"synthetic/{i}", to_training_tensors(gen(seed))))
+        for src in v.datasets:
+            ds = open_dataset(str(src.path), src.family, src.options)
+            n = len(ds) if v.max_pairs is None else min(len(ds), v.max_pairs)
+            for j in range(n):
+                sample = ds[j]
+                name = sample.get("meta", {}).get("name", str(j)) if isinstance(sample, dict) else str(j)
+                pairs.append((f"{src.family or src.path}/{name}", to_training_tensors(sample)))
+        return cls(pairs, int(v.max_disparity or max_disparity))
+
+    @torch.no_grad()
+    def evaluate(self, model: torch.nn.Module, device: torch.device) -> dict[str, float]:
+        """Mean metrics over the pairs (model in eval mode, fp32); restores the model's mode."""
+        from cfpnet.metrics import compute_metrics
+
+        was_training = model.training
+        model.eval()
+        per_pair: list[dict[str, float]] = []
+        try:
+            for _name, p in self.pairs:
+                pred = model(normalise(p["left"][None].to(device)), normalise(p["right"][None].to(device)))
+                gt = p["disparity"][None].to(device)
+                mask = p["valid"][None].to(device) & (gt >= 0) & (gt < self.max_disparity)
+                per_pair.append(compute_metrics(pred.float(), gt, mask))
+        finally:
+            model.train(was_training)
+        return {k: float(np.nanmean([m[k] for m in per_pair])) for k in VAL_KEYS} if per_pair else {}
+
+
+# ---------------------------------------------------------------------------------------- trainer
+
+
+class Trainer:
+    """Train a model from a :class:`TrainConfig`.
+
+    Args:
+        cfg: the checked config.
+        out_dir: run directory (default ``cfg.out_dir``).
+        resume: a checkpoint (or run directory) to continue from.
+        model_factory: ``model_cfg dict -> nn.Module`` (default :func:`cfpnet.builder.build`).
+        loss_fn: ``(pred, gt, mask) -> scalar`` (default :func:`cfpnet.loss.disparity_loss`).
+        sources: override the data sources of ``cfg.data.sources`` (tests, custom data); weights
+            still come from the config when lengths match, else equal weights.
+        validator: override the validation set.
+    """
+
+    def __init__(self, cfg: TrainConfig, out_dir: str | os.PathLike[str] | None = None, *,
+                 resume: str | os.PathLike[str] | None = None, model_factory: ModelFactory | None = None,
+                 loss_fn: LossFn | None = None, sources: list[Source] | None = None,
+                 validator: Validator | None = None) -> None:
+        self.cfg = cfg
+        t = cfg.train
+        if t.threads:
+            torch.set_num_threads(t.threads)
+        if t.deterministic:
+            torch.use_deterministic_algorithms(True)
+        base_device = resolve_device(t.device)
+        self.dist = dist_utils.init_from_env(base_device)
+        self.device = dist_utils.device_for(self.dist, base_device)
+        self.amp_dtype = resolve_amp(t.amp, self.device)
+        self.resume_from = resolve_checkpoint(resume) if resume is not None else None
+        if out_dir is None and self.resume_from is not None:
+            out_dir = run_dir_of(self.resume_from)
+        self.out_dir = Path(out_dir if out_dir is not None else cfg.out_dir)
+        self.loss_fn = loss_fn or default_loss
+
+        seed_everything(cfg.seed)
+        model = (model_factory or default_model_factory)(dict(cfg.model))
+        self.model_config = getattr(model, "config", None)
+        self.max_disparity = model_max_disparity(model, cfg.model)
+        self.raw_model = model.to(self.device)
+        self.model = dist_utils.wrap_model(self.raw_model, self.dist, self.device, t.sync_bn)
+        self.optimizer = build_optimizer(self.raw_model.parameters(), cfg.optimizer)
+        self.scheduler = build_scheduler(self.optimizer, cfg.schedule, cfg.optimizer.lr, t.max_steps)
+        use_scaler = self.amp_dtype == torch.float16
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=use_scaler)
+        self.step = 0
+
+        if sources is None:
+            sources = [build_source(s) for s in cfg.data.sources]
+            weights = [s.weight for s in cfg.data.sources]
+        else:
+            weights = ([s.weight for s in cfg.data.sources] if len(cfg.data.sources) == len(sources)
+                       else [1.0] * len(sources))
+        self.source_names = [getattr(s, "name", type(s).__name__) for s in sources]
+        self.stream = MixedStream(sources, weights, cfg.data.crop, cfg.seed, default_augment(cfg.data.augment))
+        self.validator = validator
+        if self.validator is None and self.dist.is_main and (cfg.validation.synthetic or cfg.validation.datasets):
+            self.validator = Validator.from_config(cfg, self.max_disparity)
+        self.last_val: dict[str, float] = {}
+
+        if self.resume_from is not None:
+            self._restore(self.resume_from)
+
+    # -- checkpoints -------------------------------------------------------------------------------
+    def _restore(self, st: Path) -> None:
+        from safetensors.torch import load_file
+
+        cfg_dict, meta = read_checkpoint_header(st)
+        load_state_into(self.raw_model, load_file(str(st), device="cpu"), source=f"checkpoint {st}",
+                        checkpoint_config=cfg_dict)
+        # restores the torch / numpy / python RNG states too (last step of __init__: nothing draws after)
+        payload = load_training_state(training_state_path(st), optimizer=self.optimizer, restore_rng=True,
+                                      map_location=self.device)
+        sched_state = dict(payload["scheduler"])
+        self.scheduler.load_state_dict(sched_state)
+        extra = payload.get("extra", {})
+        if extra.get("scaler"):
+            self.scaler.load_state_dict(extra["scaler"])
+        world = int(extra.get("world_size", 1))
+        if world != self.dist.world_size:
+            self._log(f"note: resuming a run of {world} processes with {self.dist.world_size}: the data order "
+                      "continues per step but differs from the uninterrupted run")
+        self.step = int(payload["step"])
+        self.last_val = dict(meta.get("metrics", {}) or {})
+
+    def _scheduler_state(self) -> dict[str, Any]:
+        state = self.scheduler.state_dict()
+        if "lr_lambdas" in state:  # the schedule is rebuilt from the config; keep only its position
+            state["lr_lambdas"] = [None] * len(state["lr_lambdas"])
+        return state
+
+    def save(self, final: bool = False) -> Path | None:
+        """Write ``checkpoints/step_N`` (weights + training state) on rank 0; return its path."""
+        if not self.dist.is_main:
+            return None
+        ck_dir = self.out_dir / "checkpoints"
+        name = f"step_{self.step:07d}"
+        meta = {
+            "training_data": self.source_names,
+            "iterations": self.step,
+            "metrics": self.last_val,
+            "training_config": self.cfg.to_dict(),
+            "world_size": self.dist.world_size,
+        }
+        st = save_checkpoint(ck_dir / name, self.raw_model, self.model_config, meta)
+        save_training_state(
+            training_state_path(st), optimizer=self.optimizer, scheduler=self._scheduler_state(), step=self.step,
+            extra={"scaler": self.scaler.state_dict() if self.scaler.is_enabled() else {},
+                   "world_size": self.dist.world_size, "seed": self.cfg.seed})
+        (ck_dir / "latest.txt").write_text(name + "\n")
+        self._prune(ck_dir, keep=name)
+        if final:
+            save_checkpoint(self.out_dir / "final", self.raw_model, self.model_config, meta)
+        return st
+
+    def _prune(self, ck_dir: Path, keep: str) -> None:
+        n = self.cfg.train.keep_checkpoints
+        if not n:
+            return
+        names = sorted(p.name.removesuffix(".safetensors") for p in ck_dir.glob("step_*.safetensors"))
+        for old in [x for x in names if x != keep][: max(0, len(names) - n)]:
+            for suffix in (".safetensors", ".json", ".train.pt"):
+                (ck_dir / (old + suffix)).unlink(missing_ok=True)
+
+    # -- loop ----------------------------------------------------------------------------------------
+    def _log(self, text: str) -> None:
+        if self.dist.is_main:
+            print(text, flush=True)
+
+    def _batches(self) -> Iterator[dict[str, torch.Tensor]]:
+        d, t = self.cfg.data, self.cfg.train
+        sampler = StepBatchSampler(d.batch_size, self.step, t.accumulate, self.dist.rank, self.dist.world_size)
+        loader = torch.utils.data.DataLoader(
+            self.stream, batch_sampler=sampler, num_workers=d.num_workers, collate_fn=collate,
+            generator=torch.Generator(),  # keep the global torch RNG untouched by the loader
+            pin_memory=self.device.type == "cuda", persistent_workers=False)
+        return iter(loader)
+
+    def _autocast(self) -> contextlib.AbstractContextManager[Any]:
+        if self.amp_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=self.amp_dtype)
+
+    def train_step(self, batches: Iterator[dict[str, torch.Tensor]]) -> float:
+        """One optimizer step over ``accumulate`` micro-batches; returns this process's mean loss."""
+        t = self.cfg.train
+        self.optimizer.zero_grad(set_to_none=True)
+        total = 0.0
+        for m in range(t.accumulate):
+            batch = next(batches)
+            left = normalise(batch["left"].to(self.device, non_blocking=True))
+            right = normalise(batch["right"].to(self.device, non_blocking=True))
+            gt = batch["disparity"].to(self.device)
+            mask = batch["valid"].to(self.device) & (gt >= 0) & (gt < self.max_disparity)
+            sync = (self.dist.enabled and m < t.accumulate - 1
+                    and isinstance(self.model, torch.nn.parallel.DistributedDataParallel))
+            with self.model.no_sync() if sync else contextlib.nullcontext():  # type: ignore[operator]
+                with self._autocast():
+                    pred = self.model(left, right)
+                loss = self.loss_fn(pred.float(), torch.nan_to_num(gt, nan=0.0), mask) / t.accumulate
+                self.scaler.scale(loss).backward()
+            total += float(loss.detach())
+        if self.cfg.optimizer.grad_clip:
+            self.scaler.unscale_(self.optimizer)
+            torch.nn.utils.clip_grad_norm_(self.raw_model.parameters(), self.cfg.optimizer.grad_clip)
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.scheduler.step()
+        self.step += 1
+        return total
+
+    def validate(self) -> dict[str, float]:
+        """Validation metrics on rank 0 (other ranks wait); also logged as ``last_val``."""
+        metrics: dict[str, float] = {}
+        if self.dist.is_main and self.validator is not None:
+            metrics = self.validator.evaluate(self.raw_model, self.device)
+            self.last_val = metrics
+        dist_utils.barrier(self.dist)
+        return metrics
+
+    def train(self, stop_at: int | None = None) -> TrainResult:
+        """Train from the current step to ``train.max_steps`` (or to ``stop_at``, keeping the schedule
+        of ``max_steps``: a run can be done in chunks). Validates every ``validation.every`` steps and at
+        the end, checkpoints every ``train.checkpoint_every`` steps and at the end."""
+        cfg, t = self.cfg, self.cfg.train
+        end = min(t.max_steps, stop_at) if stop_at is not None else t.max_steps
+        result = TrainResult(step=self.step, out_dir=self.out_dir)
+        if self.dist.is_main:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            (self.out_dir / "config.yaml").write_text(cfg.to_yaml())
+        logger = TrainLogger(self.out_dir, t.max_steps, self.step, resumed=self.resume_from is not None,
+                             tensorboard=t.tensorboard, progress=t.progress, active=self.dist.is_main)
+        per_step = cfg.data.batch_size * t.accumulate * self.dist.world_size
+        batches = self._batches()
+        self.model.train()
+        start = time.perf_counter()
+        window_t, window_n, window_loss = time.perf_counter(), 0, 0.0
+        try:
+            while self.step < end:
+                loss = self.train_step(batches)
+                result.losses[self.step] = loss
+                window_n += 1
+                window_loss += loss
+                now = time.perf_counter()
+                rate = per_step * window_n / max(now - window_t, 1e-9)
+                lr = float(self.optimizer.param_groups[0]["lr"])
+                logger.step(self.step, loss, lr, rate)
+                if self.step % t.log_every == 0 or self.step == end:
+                    mean = dist_utils.all_reduce_mean(torch.tensor(window_loss / window_n), self.dist)
+                    logger.log_train({"step": self.step, "loss": float(mean), "lr": lr, "samples_per_s": rate,
+                                      "elapsed_s": now - start})
+                    window_t, window_n, window_loss = now, 0, 0.0
+                every = cfg.validation.every
+                if (every and self.step % every == 0) or self.step == t.max_steps:
+                    metrics = self.validate()
+                    if metrics:
+                        result.validations[self.step] = metrics
+                        logger.log_val(self.step, metrics)
+                ck = t.checkpoint_every
+                if (ck and self.step % ck == 0) or self.step == end:
+                    path = self.save(final=self.step == t.max_steps)
+                    if path is not None:
+                        result.checkpoints.append(path)
+                    dist_utils.barrier(self.dist)
+        finally:
+            logger.close()
+        result.step = self.step
+        result.seconds = time.perf_counter() - start
+        if self.dist.is_main:
+            summary = {"step": self.step, "seconds": result.seconds, "last_validation": self.last_val}
+            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        return result
+
+
+def run_training(cfg: TrainConfig, out_dir: str | os.PathLike[str] | None = None, *,
+                 resume: str | os.PathLike[str] | None = None, max_steps: int | None = None,
+                 stop_at: int | None = None, **trainer_kwargs: Any) -> TrainResult:
+    """Build a :class:`Trainer` (joining the torchrun process group if there is one), train, clean up.
+
+    Args:
+        max_steps: override ``train.max_steps`` (the schedule's length).
+        stop_at: end this invocation after that step (the schedule still spans ``max_steps``).
+    """
+    if max_steps is not None:
+        if max_steps < 1:
+            raise TrainConfigError(f"--max-steps: expected a positive integer, got {max_steps}")
+        cfg.train.max_steps = int(max_steps)
+        from cfpnet.train.config import validate
+
+        validate(cfg)
+    trainer = Trainer(cfg, out_dir, resume=resume, **trainer_kwargs)
+    try:
+        return trainer.train(stop_at=stop_at)
+    finally:
+        dist_utils.cleanup(trainer.dist)

@@ -1,0 +1,5 @@
+"""``python -m stereopipe`` runs the CLI."""
+
+from stereopipe.cli import main
+
+main()

@@ -1,0 +1,168 @@
+"""``stereopipe calibrate LEFT RIGHT``: stereo calibration from chessboard image pairs."""
+
+from __future__ import annotations
+
+import glob
+from pathlib import Path
+
+import click
+
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+
+
+def parse_pattern(text: str) -> tuple[int, int]:
+    """ "9x6" -> (9, 6) inner corners (columns x rows)."""
+    parts = text.lower().replace("*", "x").split("x")
+    try:
+        cols, rows = (int(p) for p in parts)
+    except ValueError:
+        raise click.BadParameter(f"expected COLSxROWS inner corners such as 9x6, got {text!r}") from None
+    if cols < 2 or rows < 2:
+        raise click.BadParameter(f"a chessboard needs at least 2x2 inner corners, got {text!r}")
+    return cols, rows
+
+
+def expand_images(spec: str, side: str | None = None) -> list[Path]:
+    """Image files named by a directory, a glob or one file, sorted.
+
+    ``side`` ("left"/"right"): in a directory holding both sides, keep the names containing it.
+    """
+    from stereopipe.errors import InputError
+
+    p = Path(spec)
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in _IMAGE_SUFFIXES)
+        if side is not None:
+            files = [f for f in files if side in f.name.lower()]
+        if not files:
+            raise InputError(f"{p}: directory holds no {side + ' ' if side else ''}images")
+        return files
+    if any(ch in spec for ch in "*?["):
+        files = sorted(Path(f) for f in glob.glob(spec) if Path(f).is_file())
+        if not files:
+            raise InputError(f"{spec}: pattern matches no files")
+        return files
+    if not p.exists():
+        raise InputError(f"{p}: no such file or directory")
+    return [p]
+
+
+@click.command()
+@click.argument("left", metavar="LEFT_GLOB_OR_DIR")
+@click.argument("right", metavar="RIGHT_GLOB_OR_DIR")
+@click.option(
+    "--pattern", default="9x6", show_default=True, help="Inner corners of the chessboard, COLSxROWS."
+)
+@click.option(
+    "--square",
+    "square",
+    type=float,
+    default=None,
+    help="Side of one square, in --units (default: 1, translations in squares).",
+)
+@click.option(
+    "--units",
+    type=click.Choice(["m", "cm", "mm", "in", "squares"]),
+    default=None,
+    help="Unit of --square; the calibration file stores metres. Required with --square.",
+)
+@click.option(
+    "-o",
+    "--out",
+    "out_path",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=Path("calib.yaml"),
+    show_default=True,
+    help="Calibration file to write.",
+)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["stereopipe", "opencv"]),
+    default=None,
+    help="Output format (default: opencv for .xml/.yml, else stereopipe YAML).",
+)
+@click.option("--rational", is_flag=True, help="Use OpenCV's 8-coefficient rational distortion model.")
+@click.option("--fix-intrinsic", is_flag=True, help="Keep each camera's own intrinsics; estimate only R, T.")
+def calibrate(
+    left: str,
+    right: str,
+    pattern: str,
+    square: float | None,
+    units: str | None,
+    out_path: Path,
+    fmt: str | None,
+    rational: bool,
+    fix_intrinsic: bool,
+) -> None:
+    """Calibrate a stereo rig from chessboard pairs and write CALIB (-o).
+
+    LEFT and RIGHT are two directories, two globs (quote them) or one directory holding both sides
+    (names containing "left" / "right"); images pair up in sorted order. Prints the RMS reprojection
+    error and the baseline.
+    """
+    from calib.chessboard import calibrate_stereo_chessboard
+    from calib.io import save_calibration
+    from stereopipe.errors import InputError
+    from stereopipe.export.atomic import atomic_path
+
+    cols, rows = parse_pattern(pattern)
+    if square is not None and units is None:
+        raise click.BadParameter("give the unit of --square with --units (m, mm, ...)", param_hint="--units")
+    if square is None:
+        if units not in (None, "squares"):
+            raise click.BadParameter(
+                f"--units {units} needs --square (the side of one square)", param_hint="--square"
+            )
+        square, units = 1.0, "squares"
+    if not square > 0:
+        raise click.BadParameter(f"must be > 0, got {square}", param_hint="--square")
+    assert units is not None
+    same_dir = Path(left).is_dir() and Path(left).resolve() == Path(right).resolve()
+    lefts = expand_images(left, "left" if same_dir else None)
+    rights = expand_images(right, "right" if same_dir else None)
+    if len(lefts) != len(rights):
+        raise InputError(f"LEFT names {len(lefts)} image(s) but RIGHT names {len(rights)}; they must pair up")
+    if fmt is None:
+        fmt = "opencv" if out_path.suffix.lower() in (".xml", ".yml") else "stereopipe"
+
+    res = calibrate_stereo_chessboard(
+        lefts,
+        rights,
+        pattern_size=(cols, rows),
+        square_size=square,
+        units=units,
+        rational_model=rational,
+        fix_intrinsic=fix_intrinsic,
+    )
+    calib = res.calibration
+    click.echo(
+        f"pairs: {len(res.used_pairs)} of {len(lefts)} used (chessboard {cols}x{rows} inner corners, "
+        f"images {res.image_size[0]}x{res.image_size[1]})"
+    )
+    for lp, rp, why in res.skipped_pairs:
+        click.echo(f"  skipped {Path(lp).name} / {Path(rp).name}: {why}")
+    click.echo(
+        f"RMS reprojection error: {res.rms_stereo:.3f} px stereo "
+        f"(left camera {res.rms_left:.3f} px, right camera {res.rms_right:.3f} px)"
+    )
+    if res.rms_stereo > 1.0:
+        click.echo("  warning: RMS above 1 px; check the pattern size, blurred images or a moving board")
+    t = ", ".join(f"{v:.6g}" for v in calib.T)
+    if units == "squares":
+        click.echo(
+            f"baseline: {calib.baseline:.4f} squares (T = [{t}]); no metric scale: "
+            "pass --square and --units for metres"
+        )
+    else:
+        click.echo(f"baseline: {calib.baseline:.6g} m (T = [{t}] m)")
+    import numpy as np
+
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(calib.R) - 1) / 2, -1.0, 1.0))))
+    click.echo(
+        f"rotation between the cameras: {angle:.3f} deg; focal lengths {calib.K1[0, 0]:.2f} / "
+        f"{calib.K2[0, 0]:.2f} px"
+    )
+    with atomic_path(out_path) as tmp:
+        save_calibration(calib, tmp, fmt=fmt)
+    click.echo(f"wrote {out_path} ({fmt} format)")

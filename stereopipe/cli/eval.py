@@ -1,0 +1,100 @@
+"""``stereopipe eval``: score a matcher on benchmark scenes whose layout is detected from their files."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import click
+
+
+@click.command("eval")
+@click.argument(
+    "dataset_paths", metavar="DATASET_PATH...", nargs=-1, required=True, type=click.Path(path_type=Path)
+)
+@click.option(
+    "--method",
+    type=click.Choice(["sgm", "cfpnet", "auto"]),
+    default="auto",
+    show_default=True,
+    help="Matcher to evaluate (auto: CFP-Net if its weights beat SGM, else SGM).",
+)
+@click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint.")
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Output folder for metrics.csv, metrics.json and error_maps/ (default: eval_<method>).",
+)
+@click.option(
+    "--max-disparity",
+    type=click.IntRange(min=1),
+    default=None,
+    help="One search bound for every scene (default: per scene, from ndisp / KITTI 192 / GT range).",
+)
+@click.option(
+    "--invalid-as-bad/--invalid-ignored",
+    default=True,
+    show_default=True,
+    help="Whether pixels the matcher leaves without disparity count as bad.",
+)
+@click.option(
+    "--error-maps/--no-error-maps", default=True, show_default=True, help="Write per-scene error maps."
+)
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+def eval_cmd(
+    dataset_paths: tuple[Path, ...],
+    method: str,
+    weights: Path | None,
+    out_dir: Path | None,
+    max_disparity: int | None,
+    invalid_as_bad: bool,
+    error_maps: bool,
+    device: str,
+) -> None:
+    """Evaluate a matcher on DATASET_PATH... (scene folders, dataset roots or list files).
+
+    Recognised layouts: SceneFlow, KITTI 2012/2015, Middlebury 2001/2003/2005-2006/2014, ETH3D
+    two-view and list files of 'left right [disparity]' lines. Prints a table per scene and the
+    means, and writes metrics.csv, metrics.json and error maps.
+    """
+    from cfpnet.data.detect import open_datasets
+    from cfpnet.errors import CFPNetError
+    from stereopipe.errors import StereopipeError
+    from stereopipe.evaluate import evaluate, format_table, write_report
+    from stereopipe.matchers.select import select_matcher
+
+    out = out_dir if out_dir is not None else Path(f"eval_{method}")
+    t0 = time.perf_counter()
+    try:
+        datasets, problems = open_datasets(list(dataset_paths))
+        for p in problems:
+            click.echo(f"skipped: {p}", err=True)
+        n = sum(len(d) for d in datasets)
+        matcher, reason = select_matcher(method, str(weights) if weights is not None else None, device=device)
+        click.echo(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}", err=True)
+
+        def progress(row: dict) -> None:
+            click.echo(f"  {row['family']}/{row['scene']}: {row['time_s']:.2f} s", err=True)
+
+        report = evaluate(
+            matcher,
+            datasets,
+            max_disparity=max_disparity,
+            invalid_as_bad=invalid_as_bad,
+            out_dir=out,
+            error_maps=error_maps,
+            progress=progress if sys.stderr.isatty() else None,
+        )
+        csv_path, json_path = write_report(report, out)
+    except (StereopipeError, CFPNetError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    click.echo(format_table(report))
+    click.echo(
+        f"wrote {csv_path}, {json_path}"
+        + (f", {out / 'error_maps'}/" if error_maps else "")
+        + f" in {time.perf_counter() - t0:.1f} s"
+    )

@@ -1,0 +1,90 @@
+"""``stereopipe process CALIB LEFT RIGHT``: the whole job, for one pair or a sequence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command()
+@click.argument("calib_path", metavar="CALIB", type=click.Path(path_type=Path))
+@click.argument("left", metavar="LEFT")
+@click.argument("right", metavar="RIGHT")
+@click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path), default=Path("out"), show_default=True,
+              help="Output folder (one sub-folder per frame for sequences).")
+@click.option("--method", type=click.Choice(["sgm", "cfpnet", "auto", "compare"]), default="auto",
+              show_default=True, help="Disparity matcher; auto picks CFP-Net only when its weights beat SGM.")
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="YAML pipeline configuration (see stereopipe.pipeline); overrides the default stages.")
+@click.option("--mesh", is_flag=True, help="Also reconstruct a mesh (mesh.ply).")
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint (.safetensors).")
+@click.option("--max-disparity", type=click.IntRange(min=1), default=None, help="Disparity search bound in pixels.")
+@click.option("--depth-range", type=(float, float), default=None, metavar="ZMIN ZMAX",
+              help="Depth range in metres; sets the disparity search range and drops points outside it.")
+@click.option("--gt", "gt_path", type=click.Path(path_type=Path), default=None,
+              help="Ground-truth disparity (PFM, KITTI PNG, npy) for metrics in the report (compare mode).")
+@click.option("--gt-scale", type=float, default=None, help="Scale of an 8-bit Middlebury GT image (e.g. 4).")
+@click.option("--rescale-calibration", is_flag=True,
+              help="Scale the calibration's intrinsics to the images' size when they differ.")
+@click.option("--ascii", "ascii_ply", is_flag=True, help="Write PLY files as ASCII instead of binary.")
+def process(
+    calib_path: Path,
+    left: str,
+    right: str,
+    out_dir: Path,
+    method: str,
+    config_path: Path | None,
+    mesh: bool,
+    device: str,
+    weights: Path | None,
+    max_disparity: int | None,
+    depth_range: tuple[float, float] | None,
+    gt_path: Path | None,
+    gt_scale: float | None,
+    rescale_calibration: bool,
+    ascii_ply: bool,
+) -> None:
+    """Rectify LEFT/RIGHT with CALIB, compute disparity, depth, a point cloud [and a mesh], write to OUT.
+
+    LEFT and RIGHT are two image files, two directories or two globs of the same length (a sequence).
+    """
+    from stereopipe.errors import InputError
+    from stereopipe.images import pair_sequences
+    from stereopipe.run import ProcessOptions, process_pairs
+
+    if depth_range is not None and not (0 < depth_range[0] < depth_range[1]):
+        raise InputError(f"--depth-range: expected 0 < ZMIN < ZMAX, got {depth_range[0]} {depth_range[1]}")
+    pairs = pair_sequences(left, right)
+    if gt_path is not None and len(pairs) > 1:
+        raise InputError("--gt applies to a single pair, not a sequence")
+    options = ProcessOptions(
+        method=method,
+        config_path=config_path,
+        mesh=mesh,
+        device=device,
+        weights=weights,
+        max_disparity=max_disparity,
+        depth_range=depth_range,
+        gt_path=gt_path,
+        gt_scale=gt_scale,
+        rescale_calibration=rescale_calibration,
+        ascii_ply=ascii_ply,
+    )
+    summary = process_pairs(calib_path, pairs, out_dir, options)
+    failed = [f for f in summary["frames"] if f["status"] != "ok"]
+    if len(pairs) == 1:
+        frame = summary["frames"][0]
+        if frame["status"] != "ok":
+            raise click.ClickException(frame["error"])  # unreachable for single pairs: errors propagate
+        click.echo(
+            f"{frame['method']}: {frame['valid_fraction'] * 100:.1f}% valid disparity, "
+            f"median depth {frame['median_depth_m']:.3f} m, {frame['cloud_points']} points -> {out_dir}"
+        )
+        return
+    click.echo(f"{len(pairs) - len(failed)}/{len(pairs)} frames processed -> {out_dir}")
+    for f in failed:
+        click.echo(f"  skipped {f['name']}: {f['error']}", err=True)
+    if len(failed) == len(pairs):
+        raise click.ClickException("every frame failed")

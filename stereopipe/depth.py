@@ -1,0 +1,157 @@
+"""Disparity to depth and to 3-D points, and the stage that fills ``frame.depth`` / ``frame.points``.
+
+Conventions: depth ``Z = f·B / (d + doffs)`` along the optical axis of the rectified left camera;
+points ``[X Y Z W]ᵀ = Q [x y d 1]ᵀ`` divided by ``W`` (``cv2.reprojectImageTo3D``'s convention), in
+the baseline's units (metres for metric calibrations), OpenCV camera frame (x right, y down, z
+forward). Invalid disparities, and disparities with ``d + doffs <= 0`` (at or beyond infinity),
+give NaN. The tensor functions take ``B x 1 x H x W`` disparities; the numpy functions wrap them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from stereopipe.errors import ConfigError, EmptyResultError, InputError
+from stereopipe.frame import StereoFrame
+from stereopipe.rectify.geometry import RectifiedGeometry
+from stereopipe.stage import Stage
+
+
+def _check_disparity(disparity: torch.Tensor) -> None:
+    if disparity.ndim != 4 or disparity.shape[1] != 1:
+        raise ValueError(f"expected a B x 1 x H x W disparity tensor, got shape {tuple(disparity.shape)}")
+
+
+def depth_from_disparity(
+    disparity: torch.Tensor, focal: float | torch.Tensor, baseline: float | torch.Tensor,
+    doffs: float | torch.Tensor = 0.0,
+) -> torch.Tensor:
+    """Depth ``f·B / (d + doffs)`` of a ``B x 1 x H x W`` disparity (px); NaN where invalid.
+
+    ``focal`` (px), ``baseline`` and ``doffs`` (px) are scalars or ``B``-vectors; the result has the
+    baseline's units and the disparity's shape, device and (floating) dtype.
+    """
+    _check_disparity(disparity)
+    d = disparity if disparity.is_floating_point() else disparity.float()
+
+    def per_batch(v: float | torch.Tensor) -> torch.Tensor:
+        t = torch.as_tensor(v, dtype=d.dtype, device=d.device)
+        return t.reshape(-1, 1, 1, 1) if t.ndim else t
+
+    denom = d + per_batch(doffs)
+    depth = per_batch(focal) * per_batch(baseline) / denom
+    return torch.where(torch.isfinite(denom) & (denom > 0), depth, torch.full_like(depth, float("nan")))
+
+
+def points_from_disparity(disparity: torch.Tensor, Q: torch.Tensor) -> torch.Tensor:
+    """3-D points ``Q [x y d 1]ᵀ`` (homogeneous, divided by W) of a ``B x 1 x H x W`` disparity.
+
+    Args:
+        disparity: ``B x 1 x H x W`` disparity in px (NaN invalid).
+        Q: ``4 x 4`` or ``B x 4 x 4`` disparity-to-depth matrix.
+
+    Returns:
+        ``B x 3 x H x W`` points (X, Y, Z) in the baseline's units, in the disparity's floating dtype;
+        NaN where the disparity is invalid or the point lies at or behind infinity (W <= 0).
+    """
+    _check_disparity(disparity)
+    d = disparity if disparity.is_floating_point() else disparity.float()
+    b, _, h, w = d.shape
+    q = torch.as_tensor(Q, device=d.device).to(d.dtype)
+    if q.ndim == 2:
+        q = q.unsqueeze(0).expand(b, 4, 4)
+    if q.shape != (b, 4, 4):
+        raise ValueError(f"expected Q of shape 4 x 4 or {b} x 4 x 4, got {tuple(q.shape)}")
+    xs = torch.arange(w, dtype=d.dtype, device=d.device).view(1, 1, 1, w)
+    ys = torch.arange(h, dtype=d.dtype, device=d.device).view(1, 1, h, 1)
+    qq = q.reshape(b, 16, 1, 1).unsqueeze(2)  # B x 16 x 1 x 1 x 1: one scalar per entry and sample
+
+    def row(i: int) -> torch.Tensor:  # Q[i] . [x y d 1], B x 1 x H x W
+        return qq[:, 4 * i] * xs + qq[:, 4 * i + 1] * ys + qq[:, 4 * i + 2] * d + qq[:, 4 * i + 3]
+
+    wcoord = row(3)
+    inv_w = torch.where(torch.isfinite(d) & (wcoord > 0), 1.0 / wcoord, torch.full_like(wcoord, float("nan")))
+    return torch.cat([row(0) * inv_w, row(1) * inv_w, row(2) * inv_w], dim=1)
+
+
+def _to_tensor(disparity: np.ndarray) -> torch.Tensor:
+    arr = np.asarray(disparity, dtype=np.float32)
+    if arr.ndim != 2:
+        raise InputError(f"disparity must be an H x W array, got shape {arr.shape}")
+    return torch.from_numpy(np.ascontiguousarray(arr))[None, None]
+
+
+def disparity_to_depth(disparity: np.ndarray, geometry: RectifiedGeometry) -> np.ndarray:
+    """H x W float32 depth (baseline units, metres for metric rigs) of an H x W disparity; NaN invalid."""
+    depth = depth_from_disparity(_to_tensor(disparity), geometry.focal, geometry.baseline, geometry.doffs)
+    return depth[0, 0].numpy()
+
+
+def disparity_to_points(disparity: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """H x W x 3 float32 points, as ``cv2.reprojectImageTo3D(disparity, Q)`` where valid; NaN invalid."""
+    pts = points_from_disparity(_to_tensor(disparity), torch.as_tensor(np.asarray(Q, dtype=np.float64)))
+    return pts[0].permute(1, 2, 0).contiguous().numpy()
+
+
+def depth_statistics(depth: np.ndarray) -> dict[str, float]:
+    """Valid fraction and min / 5 % / median / 95 % / max of the finite depths (for the report)."""
+    z = depth[np.isfinite(depth)]
+    out = {"valid_fraction": float(z.size / depth.size) if depth.size else 0.0}
+    if z.size:
+        q = np.percentile(z, [0, 5, 50, 95, 100])
+        out.update(min=float(q[0]), p05=float(q[1]), median=float(q[2]), p95=float(q[3]), max=float(q[4]))
+    return out
+
+
+class DepthStage(Stage):
+    """Fills ``frame.depth`` (H x W, m) and ``frame.points`` (H x W x 3, m) from ``frame.disparity``.
+
+    Args:
+        z_range: optional ``(z_min, z_max)``; depths outside become NaN in both outputs
+            (either bound may be None).
+        device: torch device for the computation ("cpu", "cuda", ...).
+    """
+
+    name = "depth"
+
+    def __init__(self, z_range: tuple[float | None, float | None] | None = None, device: str = "cpu") -> None:
+        if z_range is not None:
+            lo, hi = z_range
+            if lo is not None and hi is not None and not hi > lo:
+                raise ConfigError(f"depth range must satisfy z_min < z_max, got {z_range}")
+        self.z_range = z_range
+        self.device = device
+
+    def __repr__(self) -> str:
+        return f"DepthStage(z_range={self.z_range})"
+
+    def run(self, frame: StereoFrame) -> StereoFrame:
+        if frame.disparity is None:
+            raise ConfigError("the depth stage needs a disparity: run a disparity stage first")
+        if frame.geometry is None:
+            raise ConfigError("the depth stage needs the rectified geometry (a calibration): none was given")
+        g = frame.geometry
+        disp = _to_tensor(frame.disparity).to(self.device)
+        depth = depth_from_disparity(disp, g.focal, g.baseline, g.doffs)
+        pts = points_from_disparity(disp, torch.as_tensor(np.asarray(g.Q, dtype=np.float64)))
+        keep = torch.isfinite(depth) & torch.isfinite(pts).all(dim=1, keepdim=True)
+        if self.z_range is not None:
+            lo, hi = self.z_range
+            if lo is not None:
+                keep &= depth >= lo
+            if hi is not None:
+                keep &= depth <= hi
+        nan = float("nan")
+        depth = torch.where(keep, depth, torch.full_like(depth, nan))
+        pts = torch.where(keep, pts, torch.full_like(pts, nan))
+        frame.depth = depth[0, 0].cpu().numpy()
+        frame.points = pts[0].permute(1, 2, 0).contiguous().cpu().numpy()
+        stats = depth_statistics(frame.depth)
+        frame.info["depth"] = {"z_range": list(self.z_range) if self.z_range else None, **stats}
+        if stats["valid_fraction"] == 0:
+            raise EmptyResultError(
+                "no valid depth: every disparity is invalid or outside the depth range"
+                + (f" {self.z_range}" if self.z_range else "")
+            )
+        return frame

@@ -1,0 +1,360 @@
+"""Run any :class:`~stereopipe.matchers.base.Matcher` over dataset scenes and score it against ground truth.
+
+>>> from cfpnet.data.detect import open_datasets
+>>> from stereopipe.matchers import make_matcher
+>>> datasets, _ = open_datasets(["../shared/data/middlebury2014_q"])      # doctest: +SKIP
+>>> report = evaluate(make_matcher("sgm"), datasets)                        # doctest: +SKIP
+>>> print(format_table(report))                                            # doctest: +SKIP
+
+Per scene: the matcher gets the left/right images as ``H x W x 3`` uint8 RGB and a search bound (see
+:func:`choose_max_disparity`); metrics (:func:`cfpnet.metrics.compute_metrics`) are computed on the
+``all`` region (every pixel with ground truth) and on ``noc`` (non-occluded) where the dataset has
+it. Means are over scenes, each scene weighted equally (the Middlebury convention), per family and
+overall; a scene without a region is left out of that region's mean.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cfpnet.metrics import METRIC_KEYS, compute_metrics
+from stereopipe.errors import MatcherError
+from stereopipe.export.atomic import atomic_path
+from stereopipe.matchers.base import Matcher
+from stereopipe.matchers.range import round_up
+
+REGIONS = ("noc", "all")
+#: Search bounds (number of disparities) by family where the dataset states none per scene.
+FAMILY_NDISP = {"kitti2012": 192, "kitti2015": 192}
+#: Error-map colour bins: upper bound of |error| in px and BGR colour.
+ERROR_BINS: tuple[tuple[float, tuple[int, int, int]], ...] = (
+    (0.5, (96, 48, 0)),
+    (1.0, (180, 120, 40)),
+    (2.0, (200, 200, 80)),
+    (3.0, (80, 200, 120)),
+    (4.0, (40, 200, 230)),
+    (8.0, (30, 120, 240)),
+    (math.inf, (30, 30, 200)),
+)
+INVALID_COLOUR = (255, 0, 255)  # magenta: ground truth exists but the matcher gave no disparity
+
+
+@dataclass
+class EvalReport:
+    """Result of :func:`evaluate`.
+
+    Attributes:
+        rows: one dict per scene: ``scene``, ``family``, ``width``, ``height``, ``max_disparity``,
+            ``max_disparity_source``, ``time_s``, ``noc_source`` and ``<metric>_<region>`` for every
+            metric of :data:`cfpnet.metrics.METRIC_KEYS` and region (NaN where the region is missing).
+        mean: the per-scene mean of every numeric column over all scenes.
+        family_means: the same per family.
+        method: the matcher's name; ``invalid_as_bad``: the rule used.
+    """
+
+    rows: list[dict[str, Any]]
+    mean: dict[str, float]
+    family_means: dict[str, dict[str, float]]
+    method: str
+    invalid_as_bad: bool = True
+    errors: list[str] = field(default_factory=list)
+
+
+def choose_max_disparity(sample: dict[str, Any], requested: int | None = None) -> tuple[int, str]:
+    """The search bound (number of disparities, a multiple of 16) to give the matcher, and its source.
+
+    Priority: ``requested``; the scene's stated ``ndisp`` (Middlebury calib.txt or the v2 search
+    range) when smaller than the image width (ETH3D states the width itself, which is no bound); the
+    family convention (KITTI: 192); else the ground-truth range, ``1.1 * max(gt) + 1``. Rounded up to 16.
+    """
+    width = int(sample["left"].shape[-1])
+    meta = sample.get("meta", {})
+    if requested is not None:
+        return round_up(requested), "requested"
+    ndisp = meta.get("ndisp")
+    if ndisp is not None and 0 < int(ndisp) < width:
+        return round_up(int(ndisp)), "ndisp"
+    if meta.get("family") in FAMILY_NDISP:
+        return FAMILY_NDISP[meta["family"]], "family default"
+    gt = np.asarray(sample["disparity"])
+    if np.isfinite(gt).any():
+        return round_up(1.1 * float(np.nanmax(gt)) + 1), "ground-truth range"
+    return min(256, round_up(width / 4)), "width / 4"
+
+
+def iter_samples(scenes: Iterable[Any]) -> Iterator[dict[str, Any]]:
+    """Samples from a dataset, a list of datasets, or a list of sample dicts."""
+    if hasattr(scenes, "__getitem__") and hasattr(scenes, "scenes"):
+        scenes = [scenes]
+    for item in scenes:
+        if isinstance(item, dict):
+            yield item
+        else:
+            for i in range(len(item)):
+                yield item[i]
+
+
+def _as_rgb(t: Any) -> np.ndarray:
+    """``3 x H x W`` uint8 tensor/array -> ``H x W x 3`` uint8 numpy."""
+    arr = t.numpy() if hasattr(t, "numpy") else np.asarray(t)
+    if arr.dtype != np.uint8:
+        arr = np.clip(np.rint(arr * 255.0), 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(arr.transpose(1, 2, 0))
+
+
+def score_scene(pred: np.ndarray, sample: dict[str, Any], invalid_as_bad: bool = True) -> dict[str, float]:
+    """``<metric>_<region>`` columns of one prediction (``H x W`` float, NaN invalid) on a sample."""
+    gt = np.asarray(sample["disparity"], dtype=np.float32)
+    out: dict[str, float] = {}
+    for region in REGIONS:
+        mask = sample["masks"].get(region)
+        if mask is None:
+            m = dict.fromkeys((*METRIC_KEYS, "n_pixels"), math.nan)
+        else:
+            m = compute_metrics(pred, gt, np.asarray(mask), invalid_as_bad)
+        for k, v in m.items():
+            out[f"{k}_{region}"] = v
+    return out
+
+
+def _means(rows: list[dict[str, Any]]) -> dict[str, float]:
+    keys = [k for k in rows[0] if isinstance(rows[0][k], (int, float)) and not isinstance(rows[0][k], bool)]
+    out: dict[str, float] = {}
+    for k in keys:
+        vals = [
+            float(r[k]) for r in rows if isinstance(r.get(k), (int, float)) and math.isfinite(float(r[k]))
+        ]
+        out[k] = float(np.mean(vals)) if vals else math.nan
+    out["scenes"] = float(len(rows))
+    return out
+
+
+def evaluate(
+    matcher: Matcher,
+    scenes: Iterable[Any],
+    *,
+    max_disparity: int | None = None,
+    invalid_as_bad: bool = True,
+    out_dir: str | os.PathLike | None = None,
+    error_maps: bool = True,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+) -> EvalReport:
+    """Run ``matcher`` on every scene and score it.
+
+    Args:
+        matcher: anything with ``match(left, right, geometry, max_disparity) -> MatchResult``.
+        scenes: a dataset, a list of datasets, or sample dicts (see :mod:`cfpnet.data.datasets.base`).
+        max_disparity: force one search bound for every scene (default: :func:`choose_max_disparity`).
+        invalid_as_bad: count pixels without a prediction as bad (default) or leave them out.
+        out_dir: if given, per-scene error maps go to ``out_dir/error_maps/<family>/<scene>.png``.
+        progress: called with each finished row.
+
+    Raises:
+        MatcherError: the matcher returned a disparity map of the wrong shape.
+    """
+    rows: list[dict[str, Any]] = []
+    method = getattr(matcher, "name", type(matcher).__name__)
+    for sample in iter_samples(scenes):
+        meta = sample["meta"]
+        left, right = _as_rgb(sample["left"]), _as_rgb(sample["right"])
+        h, w = left.shape[:2]
+        ndisp, source = choose_max_disparity(sample, max_disparity)
+        t0 = time.perf_counter()
+        result = matcher.match(left, right, None, ndisp)
+        elapsed = time.perf_counter() - t0
+        pred = np.asarray(result.disparity, dtype=np.float32)
+        if pred.shape != (h, w):
+            raise MatcherError(
+                f"{method}: returned a {pred.shape} disparity for the {w}x{h} scene {meta['name']}"
+            )
+        row: dict[str, Any] = {
+            "scene": meta["name"],
+            "family": meta["family"],
+            "width": w,
+            "height": h,
+            "max_disparity": ndisp,
+            "max_disparity_source": source,
+            "time_s": elapsed,
+            **score_scene(pred, sample, invalid_as_bad),
+            "noc_source": meta.get("noc_source"),
+        }
+        rows.append(row)
+        if out_dir is not None and error_maps:
+            safe = str(meta["name"]).replace("/", "__")
+            write_error_map(
+                Path(out_dir) / "error_maps" / meta["family"] / f"{safe}.png",
+                left,
+                pred,
+                np.asarray(sample["disparity"]),
+                ndisp,
+            )
+        if progress is not None:
+            progress(row)
+    if not rows:
+        return EvalReport([], {}, {}, method, invalid_as_bad)
+    families = sorted({r["family"] for r in rows})
+    return EvalReport(
+        rows=rows,
+        mean=_means(rows),
+        family_means={f: _means([r for r in rows if r["family"] == f]) for f in families},
+        method=method,
+        invalid_as_bad=invalid_as_bad,
+    )
+
+
+# ---------------------------------------------------------------------------------------- output
+
+
+def colour_disparity(disp: np.ndarray, max_disparity: float) -> np.ndarray:
+    """``H x W`` disparity -> ``H x W x 3`` uint8 BGR (turbo colour map over 0..max), black where invalid."""
+    import cv2
+
+    d = np.nan_to_num(np.asarray(disp, dtype=np.float32), nan=0.0)
+    u8 = np.clip(d * (255.0 / max(1.0, float(max_disparity))), 0, 255).astype(np.uint8)
+    out = cv2.applyColorMap(u8, cv2.COLORMAP_TURBO)
+    out[~np.isfinite(disp)] = 0
+    return out
+
+
+def colour_error(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """``H x W x 3`` uint8 BGR error image: :data:`ERROR_BINS` colours where there is ground truth,
+    :data:`INVALID_COLOUR` where the prediction is missing, black where there is no ground truth."""
+    out = np.zeros((*gt.shape, 3), np.uint8)
+    has_gt = np.isfinite(gt)
+    ok = has_gt & np.isfinite(pred)
+    err = np.where(ok, np.abs(np.nan_to_num(pred) - np.nan_to_num(gt)), np.inf)
+    lower = 0.0
+    for upper, colour in ERROR_BINS:
+        out[ok & (err >= lower) & (err < upper)] = colour
+        lower = upper
+    out[has_gt & ~np.isfinite(pred)] = INVALID_COLOUR
+    return out
+
+
+def write_error_map(
+    path: Path, left_rgb: np.ndarray, pred: np.ndarray, gt: np.ndarray, max_disparity: float
+) -> None:
+    """Write a 2x2 panel PNG: left image, ground truth / prediction, error (see :func:`colour_error`)."""
+    import cv2
+
+    top = np.hstack([left_rgb[:, :, ::-1], colour_disparity(gt, max_disparity)])
+    bottom = np.hstack([colour_disparity(pred, max_disparity), colour_error(pred, gt)])
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(os.fspath(tmp), np.vstack([top, bottom])):
+            raise OSError(f"{path}: could not write PNG")
+
+
+def _fmt(v: Any, pct: bool) -> str:
+    if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        return "-"
+    return f"{100 * v:.1f}" if pct else f"{v:.2f}"
+
+
+TABLE_METRICS = ("epe", "bad-0.5", "bad-1", "bad-2", "bad-3", "bad-4", "d1", "density")
+
+
+def format_table(report: EvalReport) -> str:
+    """A plain-text table: one line per scene and region, then per-family and overall means.
+
+    EPE in pixels (over valid predictions); bad-t, D1 and density in percent.
+    """
+    head = [
+        "scene",
+        "family",
+        "size",
+        "ndisp",
+        "time s",
+        "region",
+        "EPE",
+        ">0.5%",
+        ">1%",
+        ">2%",
+        ">3%",
+        ">4%",
+        "D1%",
+        "dens%",
+    ]
+    lines: list[list[str]] = []
+
+    def add(name: str, family: str, size: str, nd: str, t: str, row: dict[str, Any]) -> None:
+        for region in REGIONS:
+            if not math.isfinite(float(row.get(f"epe_{region}", math.nan))) and not math.isfinite(
+                float(row.get(f"density_{region}", math.nan))
+            ):
+                continue
+            vals = [_fmt(row.get(f"{k}_{region}"), k != "epe") for k in TABLE_METRICS]
+            lines.append([name, family, size, nd, t, region, *vals])
+            name = family = size = nd = t = ""
+
+    for r in report.rows:
+        add(
+            str(r["scene"]),
+            r["family"],
+            f"{r['width']}x{r['height']}",
+            str(r["max_disparity"]),
+            f"{r['time_s']:.2f}",
+            r,
+        )
+    sep_at = [len(lines)]
+    for fam, m in report.family_means.items():
+        add(f"mean ({int(m['scenes'])})", fam, "", "", f"{m['time_s']:.2f}", m)
+    if report.mean:
+        add(
+            f"MEAN ({int(report.mean['scenes'])})", "all", "", "", f"{report.mean['time_s']:.2f}", report.mean
+        )
+    widths = [max(len(h), *(len(row[i]) for row in lines)) if lines else len(h) for i, h in enumerate(head)]
+
+    def fmt(cells: list[str]) -> str:
+        return "  ".join(
+            c.ljust(wd) if i < 6 else c.rjust(wd) for i, (c, wd) in enumerate(zip(cells, widths, strict=True))
+        )
+
+    out = [fmt(head), "  ".join("-" * wd for wd in widths)]
+    for i, row in enumerate(lines):
+        if i in sep_at:
+            out.append("  ".join("-" * wd for wd in widths))
+        out.append(fmt(row))
+    rule = "invalid predictions count as bad" if report.invalid_as_bad else "invalid predictions left out"
+    out.append(f"method {report.method}; {rule}; EPE over valid predictions; means weight scenes equally")
+    return "\n".join(out)
+
+
+def write_report(report: EvalReport, out_dir: str | os.PathLike) -> tuple[Path, Path]:
+    """Write ``metrics.csv`` (one row per scene, then the means) and ``metrics.json``; returns both paths."""
+    out = Path(out_dir)
+    csv_path, json_path = out / "metrics.csv", out / "metrics.json"
+    fields = list(report.rows[0]) if report.rows else ["scene"]
+    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+        writer.writeheader()
+        for r in report.rows:
+            writer.writerow(r)
+        for fam, m in report.family_means.items():
+            writer.writerow({**m, "scene": "mean", "family": fam})
+        if report.mean:
+            writer.writerow({**report.mean, "scene": "mean", "family": "all"})
+
+    def clean(v: Any) -> Any:
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+
+    doc = {
+        "method": report.method,
+        "invalid_as_bad": report.invalid_as_bad,
+        "units": "epe in pixels (over valid predictions); bad-t, d1, density as fractions; time_s seconds",
+        "scenes": [{k: clean(v) for k, v in r.items()} for r in report.rows],
+        "family_means": {f: {k: clean(v) for k, v in m.items()} for f, m in report.family_means.items()},
+        "mean": {k: clean(v) for k, v in report.mean.items()},
+    }
+    with atomic_path(json_path) as tmp:
+        tmp.write_text(json.dumps(doc, indent=2))
+    return csv_path, json_path

@@ -1,0 +1,419 @@
+"""`CFPNetMatcher`: the CFP-Net network as a :class:`~stereopipe.matchers.base.Matcher`.
+
+Input: a rectified pair, H x W x 3 uint8 RGB (H x W or H x W x 1 grayscale is replicated to 3
+channels), normalised as the weights' metadata says (ImageNet mean/std on RGB in [0, 1] by default).
+The network pads to what it needs and crops back, so any size works.
+
+Output (:class:`MatchResult`):
+
+- ``disparity``: H x W float32 pixels, NaN where invalid: not finite, outside ``[0, max_disparity)``,
+  or ``x - d < 0`` (the match would fall left of the right image), or outside the rectified valid
+  rectangle ``geometry.roi1`` when the images were resampled.
+- ``confidence``: H x W float32 in [0, 1], 0 where the disparity is invalid. It is the **softmax peak
+  mass**: the probability the network's disparity distribution (softmax over the full-resolution
+  cost volume) puts within +-``confidence_radius`` px (default 2) of its most likely disparity. A
+  sharp unimodal peak gives ~1; a flat or multi-modal distribution gives ~0.
+- ``info``: method, weights, device, dtype, ranges, memory estimate, scale, ``time_s`` and a
+  ``timings`` breakdown, ``warnings``.
+
+Memory policy: before running, the network's memory estimate (:mod:`cfpnet.memory`) at the input
+size is compared with the limit (``memory_limit_bytes``, else ``memory_fraction`` of the available
+RAM, or of the free GPU memory on CUDA). If it does not fit, ``on_memory="downscale"`` (default)
+shrinks both images by the smallest factor that fits (at most ``max_downscale``), with a warning,
+and scales the disparity back up (resized to H x W and multiplied by the factor);
+``on_memory="refuse"`` raises :class:`MatcherError` instead, as does a factor beyond
+``max_downscale``.
+
+Vertical rigs (``geometry.vertical``): the images are transposed so that the baseline runs along x,
+matched, and the result transposed back (disparity along y, the first image as reference).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from stereopipe.errors import InputError, MatcherError
+from stereopipe.matchers.base import MatchResult
+from stereopipe.rectify.geometry import RectifiedGeometry
+
+_DTYPES = {"float32": torch.float32, "fp32": torch.float32, "bfloat16": torch.bfloat16,
+           "bf16": torch.bfloat16, "float16": torch.float16, "fp16": torch.float16}
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+CONFIDENCE_DEFINITION = "softmax peak mass within +-{r} px of the most likely disparity"
+
+
+def as_rgb(image: np.ndarray, what: str) -> np.ndarray:
+    """``image`` as H x W x 3 uint8 (grayscale replicated); :class:`InputError` otherwise."""
+    if not isinstance(image, np.ndarray):
+        raise InputError(f"{what} image: expected a numpy array, got {type(image).__name__}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise InputError(f"{what} image: expected H x W x 3 RGB or H x W grayscale, got shape {image.shape}")
+    if image.dtype != np.uint8:
+        raise InputError(f"{what} image: expected uint8, got {image.dtype}")
+    if min(image.shape[:2]) < 8:
+        raise InputError(f"{what} image: {image.shape[1]}x{image.shape[0]} is too small to match (< 8 px)")
+    return image
+
+
+def peak_confidence(prob: torch.Tensor, radius: int = 2) -> torch.Tensor:
+    """Probability mass within +-``radius`` bins of the argmax.
+
+    Args:
+        prob: B x D x H x W softmax over disparities (sums to 1 along D).
+        radius: half-width of the window in disparity bins (pixels at full resolution).
+
+    Returns:
+        B x H x W in [0, 1].
+    """
+    d = prob.shape[1]
+    peak = prob.argmax(dim=1, keepdim=True)
+    mass = torch.zeros_like(prob[:, 0])
+    for offset in range(-radius, radius + 1):  # 2r+1 gathers of B x 1 x H x W, no D-sized temporaries
+        idx = peak + offset
+        inside = (idx >= 0) & (idx < d)
+        mass += (prob.gather(1, idx.clamp(0, d - 1)) * inside)[:, 0]
+    return mass.clamp(0.0, 1.0)
+
+
+def regress_with_confidence(cost: torch.Tensor, radius: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
+    """Soft-argmin disparity and peak-mass confidence from cost logits, in float32.
+
+    Args:
+        cost: B x D x H x W logits (higher = more likely), disparities 0..D-1.
+
+    Returns:
+        (B x H x W disparity in pixels, B x H x W confidence in [0, 1]).
+    """
+    with torch.autocast(device_type=cost.device.type, enabled=False):
+        prob = torch.softmax(cost.float(), dim=1)
+        values = torch.arange(cost.shape[1], device=cost.device, dtype=torch.float32).view(1, -1, 1, 1)
+        disp = (prob * values).sum(dim=1)
+        return disp, peak_confidence(prob, radius)
+
+
+def available_memory(device: torch.device) -> int:
+    """Bytes free for the network: free GPU memory on CUDA, available RAM otherwise."""
+    if device.type == "cuda":
+        free, _total = torch.cuda.mem_get_info(device)
+        return int(free)
+    import psutil
+
+    return int(psutil.virtual_memory().available)
+
+
+def _estimate_bytes(config: Any, h: int, w: int, dtype: torch.dtype) -> int | None:
+    """The model package's inference memory estimate in bytes (None if it has none)."""
+    try:
+        from cfpnet.memory import estimate_memory
+    except ImportError:
+        return None
+    try:
+        est = estimate_memory(config, h, w, dtype=dtype)
+    except NotImplementedError:
+        return None
+    for attr in ("peak_bytes", "total_bytes", "bytes", "total"):
+        if hasattr(est, attr):
+            return int(getattr(est, attr))
+        if isinstance(est, dict) and attr in est:
+            return int(est[attr])
+    return int(est)
+
+
+class CFPNetMatcher:
+    """Disparity from the CFP-Net network (see the module docstring for outputs and policies).
+
+    Args:
+        weights: a checkpoint path, a shipped weights name, or None for the shipped ``"default"``.
+        model: an already-built network to use instead of loading ``weights`` (``model.config``
+            must be set; ``model.metadata`` is used when present).
+        device: ``"cpu"``, ``"cuda"``, ``"cuda:N"``.
+        dtype: ``"float32"`` or ``"bfloat16"``/``"float16"`` (autocast).
+        memory_limit_bytes: memory the network may use; default ``memory_fraction`` of what is free.
+        on_memory: ``"downscale"`` or ``"refuse"`` when the estimate exceeds the limit.
+        max_downscale: largest down-scaling factor accepted before refusing.
+        confidence_radius: window half-width of the peak-mass confidence, pixels.
+
+    Raises:
+        MatcherError: no trained weights (says how to get them), unusable checkpoint, bad device.
+    """
+
+    name = "cfpnet"
+
+    def __init__(
+        self,
+        weights: str | os.PathLike[str] | None = None,
+        *,
+        model: torch.nn.Module | None = None,
+        device: str | torch.device = "cpu",
+        dtype: str = "float32",
+        memory_limit_bytes: int | None = None,
+        memory_fraction: float = 0.8,
+        on_memory: str = "downscale",
+        max_downscale: float = 4.0,
+        confidence_radius: int = 2,
+    ) -> None:
+        if dtype not in _DTYPES:
+            raise MatcherError(f"cfpnet: dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
+        if on_memory not in ("downscale", "refuse"):
+            raise MatcherError(f"cfpnet: on_memory must be 'downscale' or 'refuse', got {on_memory!r}")
+        self.device = self._check_device(device)
+        self.dtype = _DTYPES[dtype]
+        self.memory_limit_bytes = memory_limit_bytes
+        self.memory_fraction = memory_fraction
+        self.on_memory = on_memory
+        self.max_downscale = max(1.0, float(max_downscale))
+        self.confidence_radius = int(confidence_radius)
+        if model is None:
+            model, self.weights = self._load(weights)
+        else:
+            self.weights = str(weights) if weights is not None else "<model given>"
+        self.model = model.to(self.device).eval()
+        self.config = getattr(model, "config", None)
+        self.metadata: dict[str, Any] = dict(getattr(model, "metadata", None) or {})
+        if self.config is None or not hasattr(self.config, "max_disparity"):
+            raise MatcherError("cfpnet: the model has no config with a max_disparity")
+        norm = self.metadata.get("normalisation") or {}
+        self.mean = tuple(norm.get("mean", IMAGENET_MEAN))
+        self.std = tuple(norm.get("std", IMAGENET_STD))
+
+    @staticmethod
+    def _check_device(device: str | torch.device) -> torch.device:
+        try:
+            dev = torch.device(device)
+        except (RuntimeError, TypeError) as exc:
+            raise MatcherError(f"cfpnet: unknown device {device!r} (use 'cpu' or 'cuda')") from exc
+        if dev.type == "cuda" and not torch.cuda.is_available():
+            raise MatcherError(f"cfpnet: device {device!r} requested but CUDA is not available here")
+        if dev.type not in ("cpu", "cuda"):
+            raise MatcherError(f"cfpnet: device {device!r} is not supported (use 'cpu' or 'cuda')")
+        return dev
+
+    @staticmethod
+    def _load(weights: str | os.PathLike[str] | None) -> tuple[torch.nn.Module, str]:
+        from cfpnet.errors import CFPNetError
+        from cfpnet.hub import load, resolve_weights
+
+        try:
+            path = resolve_weights(weights)
+            return load(path), str(path)
+        except CFPNetError as exc:
+            raise MatcherError(f"cfpnet: {exc}") from exc
+
+    def __repr__(self) -> str:
+        return f"CFPNetMatcher(weights={self.weights!r}, device='{self.device}', dtype={self.dtype})"
+
+    # ------------------------------------------------------------------------------------- memory
+
+    def memory_limit(self) -> int:
+        """Bytes the network may use on its device."""
+        if self.memory_limit_bytes is not None:
+            return int(self.memory_limit_bytes)
+        return int(available_memory(self.device) * self.memory_fraction)
+
+    def plan_scale(self, h: int, w: int) -> tuple[float, int | None, int, list[str]]:
+        """``(factor, estimate_bytes, limit_bytes, warnings)`` for an h x w input (factor 1 = full size).
+
+        Raises:
+            MatcherError: too large and ``on_memory="refuse"``, or no factor <= ``max_downscale`` fits.
+        """
+        limit = self.memory_limit()
+        est = _estimate_bytes(self.config, h, w, self.dtype)
+        if est is None or est <= limit:
+            return 1.0, est, limit, []
+        gib = 2**30
+        msg = (f"cfpnet: the memory estimate for {w}x{h} is {est / gib:.2f} GiB, over the limit of "
+               f"{limit / gib:.2f} GiB on {self.device}")
+        if self.on_memory == "refuse":
+            raise MatcherError(msg + " (on_memory='refuse'; use a smaller image, another device or "
+                                     "--method sgm)")
+        factor = max(1.0, math.sqrt(est / limit))
+        while factor <= self.max_downscale:
+            hs, ws = max(1, round(h / factor)), max(1, round(w / factor))
+            small = _estimate_bytes(self.config, hs, ws, self.dtype)
+            if small is not None and small <= limit:
+                return factor, small, limit, [
+                    f"{msg}: input down-scaled by {factor:.2f} (to {round(w / factor)}x{round(h / factor)}, "
+                    f"estimate {small / gib:.2f} GiB) and disparity scaled back up; detail is lost"]
+            factor *= 1.1
+        raise MatcherError(msg + f"; even a down-scale by {self.max_downscale:g} does not fit "
+                                 "(use a smaller image, another device or --method sgm)")
+
+    # -------------------------------------------------------------------------------------- match
+
+    def _to_tensor(self, img: np.ndarray, factor: float) -> torch.Tensor:
+        t = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
+        if factor > 1.0:
+            size = (max(1, round(img.shape[0] / factor)), max(1, round(img.shape[1] / factor)))
+            t = F.interpolate(t, size=size, mode="bilinear", align_corners=False, antialias=True)
+        mean = torch.tensor(self.mean).view(1, 3, 1, 1)
+        std = torch.tensor(self.std).view(1, 3, 1, 1)
+        return ((t - mean) / std).to(self.device)
+
+    def _forward(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """B x 3 x H x W normalised pair -> (B x H x W disparity, B x H x W confidence or None).
+
+        For a :class:`cfpnet.CFPNet` the cost logits come from ``model.cost`` on the padded pair and the
+        soft-argmin is taken here, so that the peak-mass confidence sees the whole distribution (the
+        disparity is the same function as ``model(left, right)``; a test holds them equal). Other
+        modules are called as ``model(left, right[, return_confidence=True])``.
+        """
+        autocast = self.dtype != torch.float32
+        with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.dtype, enabled=autocast):
+            if _is_cfpnet(self.model):
+                from cfpnet.model.network import pad_to_multiple
+
+                h, w = int(left.shape[-2]), int(left.shape[-1])
+                lp, top = pad_to_multiple(left)
+                rp, _ = pad_to_multiple(right)
+                cost = self.model.cost(lp, rp)[:, :, top: top + h, :w]
+                return regress_with_confidence(cost, self.confidence_radius)
+            if _takes_keyword(self.model, "return_confidence"):
+                disp, conf = self.model(left, right, return_confidence=True)
+                return disp.float(), conf.float()
+            out = self.model(left, right)
+        if isinstance(out, (tuple, list)):
+            return out[0].float(), out[1].float()
+        return out.float(), None
+
+    def match(
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        geometry: RectifiedGeometry | None = None,
+        max_disparity: int | None = None,
+    ) -> MatchResult:
+        """Disparity of ``left`` against ``right`` (see the module docstring)."""
+        t0 = time.perf_counter()
+        left, right = as_rgb(left, "left"), as_rgb(right, "right")
+        if left.shape != right.shape:
+            raise InputError(f"left and right images differ in size: {left.shape} vs {right.shape}")
+        vertical = bool(geometry is not None and geometry.vertical)
+        if vertical:
+            left, right = left.transpose(1, 0, 2), right.transpose(1, 0, 2)
+        h, w = left.shape[:2]
+        net_max = int(self.config.max_disparity)
+        factor, est, limit, warnings = self.plan_scale(h, w)
+        reach = net_max * factor  # full-resolution pixels the network's range covers
+        max_d = int(math.floor(reach)) if max_disparity is None else int(max_disparity)
+        if max_d > reach:
+            warnings.append(f"cfpnet: requested max disparity {max_d} px exceeds the network's range "
+                            f"{reach:g} px; larger disparities cannot be found")
+        lt, rt = self._to_tensor(left, factor), self._to_tensor(right, factor)
+        t1 = time.perf_counter()
+        try:
+            disp_t, conf_t = self._forward(lt, rt)
+            if self.device.type == "cuda":
+                torch.cuda.synchronize(self.device)
+        except torch.cuda.OutOfMemoryError as exc:
+            raise MatcherError(f"cfpnet: out of memory on {self.device} for {w}x{h}: {exc}") from exc
+        except RuntimeError as exc:
+            raise MatcherError(f"cfpnet: the network failed on {self.device} for {w}x{h}: {exc}") from exc
+        t2 = time.perf_counter()
+        if disp_t.shape[-2:] != lt.shape[-2:]:
+            raise MatcherError(f"cfpnet: network output {tuple(disp_t.shape)} does not match its input "
+                               f"{tuple(lt.shape)}")
+        if factor > 1.0:
+            scale_x = w / lt.shape[-1]
+            disp_t = _resize(disp_t, (h, w)) * scale_x
+            if conf_t is not None:
+                conf_t = _resize(conf_t, (h, w))
+        disp = disp_t[0].cpu().numpy().astype(np.float32)
+        conf = np.ones_like(disp) if conf_t is None else conf_t[0].cpu().numpy().astype(np.float32)
+        if conf_t is None:
+            warnings.append("cfpnet: the network gave no probability volume; confidence is 1 on valid pixels")
+        valid = valid_disparity_mask(disp, max_d)
+        if geometry is not None and not geometry.passthrough:
+            valid &= roi_mask(geometry.roi1, disp.shape, transposed=vertical)
+        disp[~valid] = np.nan
+        conf = np.where(valid, np.clip(conf, 0.0, 1.0), 0.0).astype(np.float32)
+        if vertical:
+            disp, conf = np.ascontiguousarray(disp.T), np.ascontiguousarray(conf.T)
+        t3 = time.perf_counter()
+        info: dict[str, Any] = {
+            "method": self.name,
+            "weights": self.weights,
+            "device": str(self.device),
+            "dtype": str(self.dtype).replace("torch.", ""),
+            "max_disparity": max_d,
+            "network_max_disparity": net_max,
+            "scale_factor": factor,
+            "memory_estimate_bytes": est,
+            "memory_limit_bytes": limit,
+            "confidence": CONFIDENCE_DEFINITION.format(r=self.confidence_radius) if conf_t is not None
+            else "none (1 on valid pixels)",
+            "valid_fraction": float(valid.mean()),
+            "time_s": t3 - t0,
+            "timings": {"preprocess_s": t1 - t0, "network_s": t2 - t1, "postprocess_s": t3 - t2},
+            "warnings": warnings,
+        }
+        if self.metadata.get("validation"):
+            v = self.metadata["validation"]
+            keys = ("metric", "cfpnet_mean", "sgm_mean", "scenes")
+            info["weights_validation"] = {k: v.get(k) for k in keys}
+        return MatchResult(disparity=disp, confidence=conf, info=info)
+
+
+def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """B x H x W -> B x size bilinear."""
+    return F.interpolate(x[:, None], size=size, mode="bilinear", align_corners=False)[:, 0]
+
+
+def _takes_keyword(model: torch.nn.Module, name: str) -> bool:
+    import inspect
+
+    try:
+        return name in inspect.signature(model.forward).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def _is_cfpnet(model: torch.nn.Module) -> bool:
+    try:
+        from cfpnet.model.network import CFPNet
+    except ImportError:
+        return False
+    return isinstance(model, CFPNet) and hasattr(model, "cost")
+
+
+def valid_disparity_mask(disp: np.ndarray, max_disparity: int) -> np.ndarray:
+    """H x W bool: finite, in ``[0, max_disparity)`` and ``x - d >= 0`` (match inside the right image)."""
+    x = np.arange(disp.shape[1], dtype=np.float32)[None, :]
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(disp) & (disp >= 0) & (disp < max_disparity) & (x - disp >= 0)
+
+
+def roi_mask(roi: tuple[int, int, int, int], shape: tuple[int, int], transposed: bool = False) -> np.ndarray:
+    """H x W bool, True inside the (x, y, w, h) rectangle; ``transposed`` for a transposed image."""
+    x, y, rw, rh = (int(v) for v in roi)
+    if transposed:
+        x, y, rw, rh = y, x, rh, rw
+    mask = np.zeros(shape, dtype=bool)
+    if rw > 0 and rh > 0:
+        mask[max(0, y):y + rh, max(0, x):x + rw] = True
+    else:
+        mask[:] = True
+    return mask
+
+
+def default_weights_available() -> Path | None:
+    """The shipped default weights' file, or None."""
+    from cfpnet.errors import CFPNetError
+    from cfpnet.hub import resolve_weights
+
+    try:
+        return resolve_weights(None)
+    except CFPNetError:
+        return None

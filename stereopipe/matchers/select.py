@@ -1,0 +1,433 @@
+"""Choosing a matcher by evidence, falling back to SGM, fusing and comparing the two.
+
+- :func:`select_matcher` turns ``--method sgm | cfpnet | auto | compare`` into a matcher and the
+  reason for the report. ``auto`` takes CFP-Net only when (1) trained weights are present, (2) their
+  own validation record (``metadata["validation"]``, see :func:`cfpnet.checkpoint.validation_record`)
+  says they beat SGM on its metric, and (3) the memory estimate at ``image_size`` fits; otherwise SGM.
+  The CFP-Net it picks is wrapped in a :class:`FallbackMatcher`, so a failure at run time still
+  gives an SGM result.
+- :class:`FallbackMatcher` runs a primary matcher and, on ANY exception (no weights, memory over
+  the limit, an error inside the network, a device error), runs the fallback instead, recording
+  the warning and the error in ``MatchResult.info``.
+- :func:`fuse_results` / :class:`FusionMatcher`: per pixel, where the network's confidence is low
+  and SGM's is high (SGM run with its left-right check), take SGM's value. Off by default.
+- :func:`compare_matchers` / :class:`CompareMatcher`: run both, keep both disparities, the map of
+  pixels where they differ by more than 2 px, and their timings.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from stereopipe.errors import ConfigError, MatcherError
+from stereopipe.matchers.base import Matcher, MatchResult
+from stereopipe.rectify.geometry import RectifiedGeometry
+
+log = logging.getLogger(__name__)
+METHODS = ("sgm", "cfpnet", "auto", "compare")
+MatcherSource = Matcher | Callable[[], Matcher]
+
+
+# ------------------------------------------------------------------------------------ evidence
+
+
+def beats_sgm(metadata: Mapping[str, Any]) -> tuple[bool | None, str]:
+    """Whether a checkpoint's validation record says it beats SGM: ``(verdict, explanation)``.
+
+    ``verdict`` is None when there is no usable record. The record compares the mean of its
+    ``metric`` over the same ``scenes`` for the weights (``cfpnet_mean``) and SGM (``sgm_mean``).
+    """
+    v = metadata.get("validation") if isinstance(metadata, Mapping) else None
+    if not isinstance(v, Mapping):
+        return None, "the weights carry no validation record against SGM"
+    try:
+        ours, theirs = float(v["cfpnet_mean"]), float(v["sgm_mean"])
+    except (KeyError, TypeError, ValueError):
+        return None, "the weights' validation record has no numeric cfpnet_mean/sgm_mean"
+    if not (np.isfinite(ours) and np.isfinite(theirs)):
+        return None, "the weights' validation record holds non-finite means"
+    metric = v.get("metric", "metric")
+    lower = bool(v.get("lower_is_better", True))
+    n = len(v.get("scenes", []) or [])
+    better = ours < theirs if lower else ours > theirs
+    text = (f"validation {metric} over {n} scenes: CFP-Net {ours:.4g} vs SGM {theirs:.4g} "
+            f"({'lower' if lower else 'higher'} is better)")
+    return better, text
+
+
+# ------------------------------------------------------------------------------------ fallback
+
+
+def _build(source: MatcherSource) -> Matcher:
+    return source() if callable(source) and not hasattr(source, "match") else source  # type: ignore[return-value]
+
+
+class FallbackMatcher:
+    """Runs ``primary``; on any exception runs ``fallback`` and says so in ``info``.
+
+    Args:
+        primary: a matcher or a zero-argument factory (built on first use; a construction error,
+            e.g. no weights, is remembered and every call falls back).
+        fallback: a matcher or factory; its own errors propagate (e.g. a bad input image).
+        name: the method name the report shows as requested ("auto").
+        reason: why this combination was selected (copied into ``info["selection"]``).
+
+    ``info`` of a fallen-back result: ``method`` (the fallback's name), ``requested``,
+    ``fallback = {"from", "error_type", "error"}`` and the warning appended to ``warnings``.
+    """
+
+    def __init__(self, primary: MatcherSource, fallback: MatcherSource, name: str = "auto",
+                 reason: str = "") -> None:
+        self._primary_source = primary
+        self._fallback_source = fallback
+        self._primary: Matcher | None = None
+        self._primary_error: BaseException | None = None
+        self._fallback: Matcher | None = None
+        self.name = name
+        self.reason = reason
+
+    @property
+    def primary(self) -> Matcher | None:
+        """The primary matcher (built on first access), or None if it cannot be built."""
+        if self._primary is None and self._primary_error is None:
+            try:
+                self._primary = _build(self._primary_source)
+            except Exception as exc:  # construction failure: remembered, every match falls back
+                self._primary_error = exc
+        return self._primary
+
+    @property
+    def fallback(self) -> Matcher:
+        if self._fallback is None:
+            self._fallback = _build(self._fallback_source)
+        return self._fallback
+
+    def __repr__(self) -> str:
+        return f"FallbackMatcher({self._primary or self._primary_source!r} -> {self._fallback_source!r})"
+
+    def match(
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        geometry: RectifiedGeometry | None = None,
+        max_disparity: int | None = None,
+    ) -> MatchResult:
+        """The primary's result, or the fallback's with the failure recorded (never the primary's crash)."""
+        primary = self.primary
+        error = self._primary_error
+        primary_name = getattr(primary, "name", getattr(self._primary_source, "name", "cfpnet"))
+        if primary is not None:
+            try:
+                result = primary.match(left, right, geometry, max_disparity)
+                result.info.setdefault("method", primary.name)
+                result.info["requested"] = self.name
+                if self.reason:
+                    result.info["selection"] = self.reason
+                return result
+            except Exception as exc:
+                error = exc
+        t0 = time.perf_counter()
+        result = self.fallback.match(left, right, geometry, max_disparity)
+        message = (f"{primary_name} failed ({type(error).__name__}: {error}); "
+                   f"used {self.fallback.name} instead")
+        log.warning(message)
+        info = result.info
+        info["method"] = self.fallback.name
+        info["requested"] = self.name
+        info["fallback"] = {"from": primary_name, "error_type": type(error).__name__, "error": str(error)}
+        info.setdefault("time_s", time.perf_counter() - t0)
+        info["warnings"] = [*info.get("warnings", []), message]
+        if self.reason:
+            info["selection"] = self.reason
+        return result
+
+
+class LazyMatcher:
+    """A matcher built by ``factory`` on its first ``match`` (so that a construction error, e.g. no
+    weights, surfaces where the caller handles match errors)."""
+
+    def __init__(self, factory: Callable[[], Matcher], name: str) -> None:
+        self.factory, self.name = factory, name
+        self._matcher: Matcher | None = None
+
+    def match(self, left: np.ndarray, right: np.ndarray, geometry: RectifiedGeometry | None = None,
+              max_disparity: int | None = None) -> MatchResult:
+        if self._matcher is None:
+            self._matcher = self.factory()
+        return self._matcher.match(left, right, geometry, max_disparity)
+
+
+# --------------------------------------------------------------------------------------- fusion
+
+
+def fuse_results(
+    net: MatchResult,
+    sgm: MatchResult,
+    net_threshold: float = 0.5,
+    sgm_threshold: float = 0.5,
+    lr_consistent: np.ndarray | None = None,
+) -> tuple[MatchResult, np.ndarray]:
+    """Per pixel: SGM's value where the network is unsure and SGM is confident and consistent.
+
+    A pixel takes SGM's disparity when the network's confidence is below ``net_threshold`` (or its
+    disparity is invalid) AND SGM's disparity is valid with confidence >= ``sgm_threshold`` AND it is
+    left-right consistent: ``lr_consistent`` (H x W bool) when given; otherwise SGM must have run
+    with its left-right check (``info["lr_check"]``), whose agreement is part of SGM's confidence.
+
+    Returns:
+        ``(result, source)``: the fused :class:`MatchResult` (each pixel keeps its source's
+        confidence) and an H x W uint8 map, 0 = network, 1 = SGM, 2 = neither valid.
+    """
+    if net.disparity.shape != sgm.disparity.shape:
+        raise MatcherError(f"fusion: disparity shapes differ: {net.disparity.shape} vs {sgm.disparity.shape}")
+    warnings: list[str] = []
+    if lr_consistent is None:
+        if not (sgm.info.get("lr_check") or sgm.info.get("wls")):
+            raise MatcherError("fusion: SGM must run with lr_check=True (or give an lr_consistent mask)")
+        lr_consistent = np.ones(sgm.disparity.shape, dtype=bool)
+    net_ok = np.isfinite(net.disparity)
+    sgm_ok = np.isfinite(sgm.disparity)
+    with np.errstate(invalid="ignore"):
+        take = (~net_ok | (np.nan_to_num(net.confidence) < net_threshold)) & sgm_ok \
+            & (np.nan_to_num(sgm.confidence) >= sgm_threshold) & lr_consistent
+    disp = np.where(take, sgm.disparity, net.disparity).astype(np.float32)
+    conf = np.where(take, sgm.confidence, net.confidence).astype(np.float32)
+    source = np.where(take, 1, np.where(net_ok, 0, 2)).astype(np.uint8)
+    info = {
+        **net.info,
+        "method": "fusion",
+        "fusion": {"net_threshold": net_threshold, "sgm_threshold": sgm_threshold,
+                   "sgm_fraction": float(take.mean()), "network_fraction": float((source == 0).mean())},
+        "sgm_info": {k: v for k, v in sgm.info.items() if k != "warnings"},
+        "warnings": [*net.info.get("warnings", []), *sgm.info.get("warnings", []), *warnings],
+    }
+    return MatchResult(disparity=disp, confidence=conf, info=info), source
+
+
+class FusionMatcher:
+    """Runs the network and SGM and fuses them with :func:`fuse_results`; ``last_source`` keeps the map."""
+
+    name = "fusion"
+
+    def __init__(self, net: Matcher, sgm: Matcher, net_threshold: float = 0.5,
+                 sgm_threshold: float = 0.5) -> None:
+        self.net, self.sgm = net, sgm
+        self.net_threshold, self.sgm_threshold = net_threshold, sgm_threshold
+        self.last_source: np.ndarray | None = None
+
+    def match(self, left: np.ndarray, right: np.ndarray, geometry: RectifiedGeometry | None = None,
+              max_disparity: int | None = None) -> MatchResult:
+        t0 = time.perf_counter()
+        a = self.net.match(left, right, geometry, max_disparity)
+        b = self.sgm.match(left, right, geometry, max_disparity)
+        result, self.last_source = fuse_results(a, b, self.net_threshold, self.sgm_threshold)
+        result.info["time_s"] = time.perf_counter() - t0
+        result.info["timings"] = {"cfpnet_s": a.info.get("time_s"), "sgm_s": b.info.get("time_s")}
+        return result
+
+
+# ------------------------------------------------------------------------------------ comparison
+
+
+@dataclass
+class Comparison:
+    """Two matchers on one pair.
+
+    Attributes:
+        results: matcher name -> :class:`MatchResult` (absent if it failed).
+        errors: matcher name -> error message for those that failed.
+        differs: H x W bool, True where both are valid and ``|d_a - d_b| > threshold`` px.
+        both_valid: H x W bool.
+        timings: matcher name -> seconds.
+        threshold: the disagreement threshold in pixels.
+    """
+
+    results: dict[str, MatchResult]
+    errors: dict[str, str]
+    differs: np.ndarray | None
+    both_valid: np.ndarray | None
+    timings: dict[str, float]
+    threshold: float = 2.0
+    names: tuple[str, str] = ("a", "b")
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-serialisable facts for the report."""
+        out: dict[str, Any] = {"matchers": list(self.names), "timings_s": dict(self.timings),
+                               "threshold_px": self.threshold, "errors": dict(self.errors)}
+        for name, r in self.results.items():
+            out[f"{name}_valid_fraction"] = float(np.isfinite(r.disparity).mean())
+        if self.differs is not None and self.both_valid is not None:
+            nb = int(self.both_valid.sum())
+            out["both_valid_fraction"] = float(self.both_valid.mean())
+            out["differ_fraction_of_both_valid"] = float(self.differs.sum() / nb) if nb else float("nan")
+            a, b = (self.results[n].disparity for n in self.names)
+            diff = np.abs(a - b)[self.both_valid]
+            out["median_abs_difference_px"] = float(np.median(diff)) if nb else float("nan")
+        return out
+
+
+def disagreement(d_a: np.ndarray, d_b: np.ndarray, threshold: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """``(differs, both_valid)``: H x W bool maps; differs = both valid and |d_a - d_b| > threshold."""
+    both = np.isfinite(d_a) & np.isfinite(d_b)
+    with np.errstate(invalid="ignore"):
+        return both & (np.abs(d_a - d_b) > threshold), both
+
+
+def compare_matchers(
+    a: Matcher,
+    b: Matcher,
+    left: np.ndarray,
+    right: np.ndarray,
+    geometry: RectifiedGeometry | None = None,
+    max_disparity: int | None = None,
+    threshold: float = 2.0,
+) -> Comparison:
+    """Run both matchers (a failure of either is recorded, not raised unless both fail)."""
+    results: dict[str, MatchResult] = {}
+    errors: dict[str, str] = {}
+    timings: dict[str, float] = {}
+    last_exc: Exception | None = None
+    for m in (a, b):
+        t0 = time.perf_counter()
+        try:
+            results[m.name] = m.match(left, right, geometry, max_disparity)
+        except Exception as exc:
+            errors[m.name] = f"{type(exc).__name__}: {exc}"
+            last_exc = exc
+        timings[m.name] = time.perf_counter() - t0
+    if not results:
+        raise MatcherError(f"compare: both matchers failed: {errors}") from last_exc
+    differs = both = None
+    if len(results) == 2:
+        differs, both = disagreement(results[a.name].disparity, results[b.name].disparity, threshold)
+    return Comparison(results, errors, differs, both, timings, threshold, (a.name, b.name))
+
+
+class CompareMatcher:
+    """A :class:`Matcher` for ``--method compare``: returns the first matcher's result (the second's if the
+    first failed) with ``info["comparison"]`` = :meth:`Comparison.summary`; ``last`` keeps the full
+    :class:`Comparison` (both disparities, the disagreement map) for the exporters."""
+
+    name = "compare"
+
+    def __init__(self, a: Matcher, b: Matcher, threshold: float = 2.0) -> None:
+        self.a, self.b, self.threshold = a, b, threshold
+        self.last: Comparison | None = None
+
+    def match(self, left: np.ndarray, right: np.ndarray, geometry: RectifiedGeometry | None = None,
+              max_disparity: int | None = None) -> MatchResult:
+        self.last = compare_matchers(self.a, self.b, left, right, geometry, max_disparity, self.threshold)
+        name = self.a.name if self.a.name in self.last.results else self.b.name
+        main = self.last.results[name]
+        info = {**main.info, "method": name, "requested": "compare", "comparison": self.last.summary()}
+        info["warnings"] = [*main.info.get("warnings", []),
+                            *(f"compare: {n} failed: {e}" for n, e in self.last.errors.items())]
+        return MatchResult(disparity=main.disparity, confidence=main.confidence, info=info)
+
+
+# ------------------------------------------------------------------------------------- selection
+
+
+def _sgm(options: Mapping[str, Any] | None) -> Matcher:
+    from stereopipe.matchers.sgm import SGMMatcher
+
+    return SGMMatcher(**dict(options or {}))
+
+
+def select_matcher(
+    method: str = "auto",
+    weights: str | None = None,
+    *,
+    device: str = "cpu",
+    dtype: str = "float32",
+    image_size: tuple[int, int] | None = None,
+    memory_limit_bytes: int | None = None,
+    sgm_options: Mapping[str, Any] | None = None,
+    cfpnet_options: Mapping[str, Any] | None = None,
+    fusion: bool = False,
+    fallback: bool | None = None,
+) -> tuple[Matcher, str]:
+    """``(matcher, reason)`` for a method name; ``reason`` is one sentence for the report.
+
+    Args:
+        method: "sgm", "cfpnet", "auto" or "compare".
+        weights: CFP-Net checkpoint path or shipped name (None = the shipped default).
+        device, dtype: where and in what precision the network runs.
+        image_size: (width, height) of the rectified images, for ``auto``'s memory check (skipped when
+            None; the :class:`FallbackMatcher` still catches a refusal at run time).
+        memory_limit_bytes: memory budget for the network (default: a fraction of what is free).
+        sgm_options, cfpnet_options: constructor options of :class:`SGMMatcher` / :class:`CFPNetMatcher`.
+        fusion: per-pixel fusion of the network with SGM (``auto``/``cfpnet``; off by default).
+        fallback: wrap CFP-Net in a :class:`FallbackMatcher`; default True for ``auto``, False for an
+            explicit ``cfpnet`` (which then raises :class:`MatcherError` when it cannot run).
+
+    Raises:
+        ConfigError: unknown method. MatcherError: ``cfpnet`` without fallback cannot run.
+    """
+    from stereopipe.matchers.cfpnet import CFPNetMatcher
+
+    method = (method or "auto").lower()
+    if method not in METHODS:
+        raise ConfigError(f"disparity method must be one of {', '.join(METHODS)}, got {method!r}")
+    copts: dict[str, Any] = {"device": device, "dtype": dtype, "memory_limit_bytes": memory_limit_bytes,
+                             **dict(cfpnet_options or {})}
+    sopts = dict(sgm_options or {})
+    if fusion:
+        sopts.setdefault("lr_check", True)
+
+    def cfp(**over: Any) -> CFPNetMatcher:
+        return CFPNetMatcher(weights, **{**copts, **over})
+
+    def with_fusion(net: Matcher) -> Matcher:
+        return FusionMatcher(net, _sgm(sopts)) if fusion else net
+
+    if method == "sgm":
+        return _sgm(sopts), "sgm: requested"
+    if method == "compare":
+        return CompareMatcher(LazyMatcher(cfp, "cfpnet"), _sgm(sopts)), "compare: runs CFP-Net and SGM"
+    if method == "cfpnet":
+        if fallback:
+            return FallbackMatcher(lambda: with_fusion(cfp()), lambda: _sgm(sopts), name="cfpnet",
+                                   reason="cfpnet: requested"), "cfpnet: requested (SGM if it fails)"
+        return with_fusion(cfp()), "cfpnet: requested"
+
+    # auto
+    from cfpnet.errors import CFPNetError
+    from cfpnet.hub import resolve_weights, weights_metadata
+
+    if fallback is False:
+        raise ConfigError("method 'auto' always falls back to SGM; fallback=False is not allowed with it")
+    try:
+        path = resolve_weights(weights)
+    except CFPNetError:
+        return _sgm(sopts), ("sgm: no trained CFP-Net weights are available (train them with `stereopipe "
+                             "train` and pass --weights FILE)")
+    try:
+        verdict, evidence = beats_sgm(weights_metadata(path))
+    except CFPNetError as exc:
+        return _sgm(sopts), f"sgm: the CFP-Net weights {path} cannot be read ({exc})"
+    if not verdict:
+        why = "do not beat SGM" if verdict is False else "cannot be compared with SGM"
+        return _sgm(sopts), f"sgm: the CFP-Net weights {path.name} {why}: {evidence}"
+    try:
+        net = cfp(on_memory="refuse")
+    except MatcherError as exc:
+        return _sgm(sopts), f"sgm: CFP-Net cannot run ({exc})"
+    memory = "memory checked at run time"
+    if image_size is not None:
+        w, h = image_size
+        try:
+            _, est, limit, _ = net.plan_scale(int(h), int(w))
+        except MatcherError as exc:
+            return _sgm(sopts), f"sgm: {exc}"
+        if est is not None:
+            memory = f"memory estimate {est / 2**30:.2f} GiB fits the {limit / 2**30:.2f} GiB limit"
+    reason = f"cfpnet: weights {path.name} beat SGM ({evidence}); {memory}"
+    return FallbackMatcher(with_fusion(net), lambda: _sgm(sopts), name="auto", reason=reason), reason

@@ -1,0 +1,354 @@
+"""Semi-global matching: OpenCV's ``StereoSGBM`` behind the project's :class:`Matcher` interface.
+
+What :meth:`SGMMatcher.match` does, in order:
+
+1. Chooses the search window from the call's ``max_disparity``, the matcher's ``depth_range``, the
+   calibration's ``ndisp`` or the image width (:func:`stereopipe.matchers.range.disparity_range`).
+2. Runs ``cv2.StereoSGBM`` (mode SGBM, HH, SGBM_3WAY or HH4) with ``P1 = p1·C·b²``,
+   ``P2 = p2·C·b²`` (``C`` channels, ``b`` block size), uniqueness, speckle and ``disp12MaxDiff``
+   filtering, and converts OpenCV's x16 fixed point to float pixels with NaN for "no match".
+3. Optionally (``lr_check``) matches the right image against the left with
+   ``cv2.ximgproc.createRightMatcher`` and invalidates left pixels whose right-view disparity differs by
+   more than ``lr_tolerance`` px (occlusions, mismatches).
+4. Optionally (``wls``) smooths and densifies with ``cv2.ximgproc`` 's weighted-least-squares filter
+   guided by the left image.
+5. Optionally (``fill_holes``, default on) fills the remaining invalid pixels from the background
+   side: each takes the smaller of the nearest valid disparities to its left and right on its row
+   (holes are mostly occlusions, which belong to the farther surface), then a 3x3 median smooths the
+   filled pixels only.
+
+Confidence (``MatchResult.confidence``, H x W float32 in [0, 1]), exactly:
+
+- 0 at pixels with no SGBM match (including those filled in step 5) and at pixels step 3 rejected.
+- Otherwise the *local agreement*: the fraction of the 24 neighbours in the 5x5 window that have
+  a match within 1 px of the pixel's own disparity (isolated or noisy matches score low, matches
+  inside a smooth surface score 1),
+- multiplied, when the right disparity was computed (``lr_check`` or ``wls``), by the left-right
+  agreement ``exp(-(Δ / lr_tolerance)²)`` with ``Δ = |d_L(x) − d_R(x − d_L(x))|``.
+- With ``wls``, pixels that only the filter filled get ``0.5 ×`` the filter's own confidence map
+  (``getConfidenceMap() / 255``).
+
+It is not a probability; thresholds on it trade density for accuracy (``PointCloudStage.min_confidence``).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from stereopipe.errors import ConfigError, InputError, MatcherError
+from stereopipe.matchers.base import MatchResult
+from stereopipe.matchers.range import DisparityRange, disparity_range
+from stereopipe.rectify.geometry import RectifiedGeometry
+
+#: SGBM modes by name.
+MODES: dict[str, int] = {
+    "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
+    "hh": cv2.STEREO_SGBM_MODE_HH,
+    "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    "hh4": cv2.STEREO_SGBM_MODE_HH4,
+}
+
+
+@dataclass
+class SGMParams:
+    """SGBM parameters (see ``cv2.StereoSGBM_create``); P1/P2 are factors of ``channels · block_size²``."""
+
+    mode: str = "sgbm_3way"
+    block_size: int = 5
+    p1: float = 8.0
+    p2: float = 32.0
+    uniqueness_ratio: int = 10
+    speckle_window_size: int = 100
+    speckle_range: int = 2
+    disp12_max_diff: int = 1
+    pre_filter_cap: int = 63
+
+
+def _as_image(name: str, img: np.ndarray) -> np.ndarray:
+    arr = np.asarray(img)
+    if arr.ndim not in (2, 3) or (arr.ndim == 3 and arr.shape[2] not in (1, 3)):
+        raise InputError(f"{name} image: expected H x W or H x W x 3, got shape {arr.shape}")
+    if arr.dtype != np.uint8:
+        raise InputError(f"{name} image: expected uint8, got {arr.dtype}")
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[..., 0]
+    return np.ascontiguousarray(arr)
+
+
+def fill_background(disparity: np.ndarray) -> np.ndarray:
+    """Fill NaN pixels with the smaller of the nearest valid disparities left and right on their row.
+
+    Args:
+        disparity: H x W float32, NaN invalid.
+
+    Returns:
+        H x W float32; rows with no valid pixel stay NaN.
+    """
+    d = disparity
+    h, w = d.shape
+    valid = np.isfinite(d)
+    cols = np.arange(w)[None, :]
+    left_idx = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
+    right_idx = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
+    rows = np.arange(h)[:, None]
+    left_val = np.where(left_idx >= 0, d[rows, np.clip(left_idx, 0, w - 1)], np.inf)
+    right_val = np.where(right_idx < w, d[rows, np.clip(right_idx, 0, w - 1)], np.inf)
+    fill = np.minimum(left_val, right_val)
+    fill[~np.isfinite(fill)] = np.nan
+    return np.where(valid, d, fill).astype(np.float32)
+
+
+def local_agreement(disparity: np.ndarray, radius: int = 2, tolerance: float = 1.0) -> np.ndarray:
+    """Fraction of the ``(2r+1)² − 1`` neighbours with a disparity within ``tolerance`` px (H x W float32).
+
+    NaN pixels (and NaN neighbours) count as disagreeing; the result is 0 at NaN pixels.
+    """
+    d = disparity
+    h, w = d.shape
+    pad = np.pad(d, radius, mode="constant", constant_values=np.nan)
+    count = np.zeros((h, w), dtype=np.float32)
+    with np.errstate(invalid="ignore"):
+        for dy in range(2 * radius + 1):
+            for dx in range(2 * radius + 1):
+                if dy == radius and dx == radius:
+                    continue
+                count += np.abs(pad[dy : dy + h, dx : dx + w] - d) <= tolerance
+    n = (2 * radius + 1) ** 2 - 1
+    return np.where(np.isfinite(d), count / n, 0.0).astype(np.float32)
+
+
+class SGMMatcher:
+    """OpenCV semi-global matching with derived range, optional LR check, WLS and hole filling.
+
+    Args:
+        mode: "sgbm", "hh", "sgbm_3way" (default) or "hh4".
+        block_size: odd matching block size (default 5).
+        p1, p2: smoothness penalties as factors of ``channels · block_size²`` (defaults 8 and 32).
+        uniqueness_ratio, speckle_window_size, speckle_range, disp12_max_diff, pre_filter_cap: as in
+            ``cv2.StereoSGBM_create`` (defaults 10, 100, 2, 1, 63).
+        lr_check: compute the right-view disparity and invalidate inconsistent pixels.
+        lr_tolerance: largest left-right difference (px) kept by ``lr_check``.
+        wls: apply ``cv2.ximgproc`` 's WLS disparity filter (uses the right-view disparity).
+        wls_lambda, wls_sigma: the filter's smoothness and colour sensitivity.
+        fill_holes: fill invalid pixels from the background side (default True).
+        depth_range: optional ``(z_min, z_max)`` in the geometry's baseline units (metres) that sets
+            the search window when the caller gives no ``max_disparity``.
+        ndisp: optional disparity count from the calibration (used after ``depth_range``).
+    """
+
+    name = "sgm"
+
+    def __init__(
+        self,
+        mode: str = "sgbm_3way",
+        block_size: int = 5,
+        p1: float = 8.0,
+        p2: float = 32.0,
+        uniqueness_ratio: int = 10,
+        speckle_window_size: int = 100,
+        speckle_range: int = 2,
+        disp12_max_diff: int = 1,
+        pre_filter_cap: int = 63,
+        lr_check: bool = False,
+        lr_tolerance: float = 1.0,
+        wls: bool = False,
+        wls_lambda: float = 8000.0,
+        wls_sigma: float = 1.5,
+        fill_holes: bool = True,
+        depth_range: tuple[float, float | None] | None = None,
+        ndisp: int | None = None,
+    ) -> None:
+        if mode.lower() not in MODES:
+            raise ConfigError(f"SGM mode must be one of {sorted(MODES)}, got {mode!r}")
+        if block_size < 1 or block_size % 2 == 0:
+            raise ConfigError(f"SGM block_size must be a positive odd number, got {block_size}")
+        if not 0 < p1 < p2:
+            raise ConfigError(f"SGM penalties must satisfy 0 < p1 < p2, got p1={p1}, p2={p2}")
+        if wls and not hasattr(cv2, "ximgproc"):
+            raise MatcherError("the WLS filter needs opencv-contrib (cv2.ximgproc), which is not installed")
+        self.params = SGMParams(
+            mode.lower(), block_size, p1, p2, uniqueness_ratio, speckle_window_size, speckle_range,
+            disp12_max_diff, pre_filter_cap,
+        )
+        self.lr_check = lr_check
+        self.lr_tolerance = float(lr_tolerance)
+        self.wls = wls
+        self.wls_lambda = float(wls_lambda)
+        self.wls_sigma = float(wls_sigma)
+        self.fill_holes = fill_holes
+        self.depth_range = depth_range
+        self.ndisp = ndisp
+
+    def __repr__(self) -> str:
+        p = self.params
+        return (
+            f"SGMMatcher(mode={p.mode!r}, block_size={p.block_size}, lr_check={self.lr_check}, "
+            f"wls={self.wls}, fill_holes={self.fill_holes})"
+        )
+
+    def search_range(
+        self, width: int, geometry: RectifiedGeometry | None = None, max_disparity: int | None = None
+    ) -> DisparityRange:
+        """The disparity window this matcher searches for an image ``width`` px wide along the baseline."""
+        ndisp = self.ndisp if self.ndisp is not None else getattr(geometry, "ndisp", None)
+        return disparity_range(width, geometry, max_disparity, self.depth_range, ndisp)
+
+    def create(self, rng: DisparityRange, channels: int) -> cv2.StereoSGBM:
+        """The configured ``cv2.StereoSGBM`` for a search window and channel count."""
+        p = self.params
+        area = channels * p.block_size * p.block_size
+        return cv2.StereoSGBM_create(
+            minDisparity=rng.min_disparity,
+            numDisparities=rng.num_disparities,
+            blockSize=p.block_size,
+            P1=int(round(p.p1 * area)),
+            P2=int(round(p.p2 * area)),
+            disp12MaxDiff=p.disp12_max_diff,
+            preFilterCap=p.pre_filter_cap,
+            uniquenessRatio=p.uniqueness_ratio,
+            speckleWindowSize=p.speckle_window_size,
+            speckleRange=p.speckle_range,
+            mode=MODES[p.mode],
+        )
+
+    def match(
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        geometry: RectifiedGeometry | None = None,
+        max_disparity: int | None = None,
+    ) -> MatchResult:
+        """Disparity of rectified ``left`` against ``right`` (H x W x 3 uint8 RGB or H x W grey).
+
+        Returns:
+            :class:`MatchResult` with H x W float32 disparity (px, NaN invalid), the confidence
+            described in the module docstring, and ``info`` with the parameters, the search window,
+            densities before and after each step (``density_raw``, ``density_lr``, ``density``),
+            ``filled_fraction``, warnings and timings.
+        """
+        left = _as_image("left", left)
+        right = _as_image("right", right)
+        if left.shape != right.shape:
+            raise InputError(f"left and right images differ in size: {left.shape} vs {right.shape}")
+        vertical = bool(geometry is not None and geometry.vertical)
+        if vertical:  # disparity along y: transpose so that SGBM's rows run along the baseline
+            left = np.ascontiguousarray(np.swapaxes(left, 0, 1))
+            right = np.ascontiguousarray(np.swapaxes(right, 0, 1))
+        channels = 1 if left.ndim == 2 else left.shape[2]
+        rng = self.search_range(left.shape[1], geometry, max_disparity)
+        for w in rng.warnings:
+            warnings.warn(w, stacklevel=2)
+        disp, conf, info = self._match(left, right, rng, channels)
+        if vertical:
+            disp, conf = np.ascontiguousarray(disp.T), np.ascontiguousarray(conf.T)
+        info.update(
+            min_disparity=rng.min_disparity,
+            num_disparities=rng.num_disparities,
+            range_source=rng.source,
+            warnings=list(rng.warnings),
+            vertical=vertical,
+        )
+        return MatchResult(disparity=disp, confidence=conf, info=info)
+
+    def _match(
+        self, left: np.ndarray, right: np.ndarray, rng: DisparityRange, channels: int
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        sgbm = self.create(rng, channels)
+        try:
+            raw = sgbm.compute(left, right)
+        except cv2.error as exc:
+            raise MatcherError(f"StereoSGBM failed on {left.shape} images: {exc}") from exc
+        disp = raw.astype(np.float32) / 16.0
+        lo, hi = rng.min_disparity, rng.max_disparity
+        disp[(disp < lo) | (disp > hi)] = np.nan
+        timings["sgbm"] = time.perf_counter() - t0
+        density_raw = float(np.isfinite(disp).mean())
+
+        lr_term = None
+        raw_right = None
+        density_lr = density_raw
+        if self.lr_check or self.wls:
+            t0 = time.perf_counter()
+            right_matcher = cv2.ximgproc.createRightMatcher(sgbm)
+            raw_right = right_matcher.compute(right, left)
+            disp_r = -raw_right.astype(np.float32) / 16.0
+            disp_r[(disp_r < lo) | (disp_r > hi)] = np.nan
+            delta = _lr_difference(disp, disp_r)
+            lr_term = np.exp(-np.square(np.nan_to_num(delta, nan=np.inf) / self.lr_tolerance))
+            lr_term = lr_term.astype(np.float32)
+            if self.lr_check:
+                disp[~(delta <= self.lr_tolerance)] = np.nan
+                density_lr = float(np.isfinite(disp).mean())
+            timings["lr"] = time.perf_counter() - t0
+
+        matched = np.isfinite(disp)
+        conf = local_agreement(disp)
+        if lr_term is not None:
+            conf *= lr_term
+
+        if self.wls:
+            t0 = time.perf_counter()
+            wls = cv2.ximgproc.createDisparityWLSFilter(sgbm)
+            wls.setLambda(self.wls_lambda)
+            wls.setSigmaColor(self.wls_sigma)
+            raw_left = np.where(matched, np.round(np.nan_to_num(disp) * 16), (lo - 1) * 16).astype(np.int16)
+            guide = left if left.ndim == 2 else np.ascontiguousarray(left[..., ::-1])
+            filtered = wls.filter(raw_left, guide, None, raw_right).astype(np.float32) / 16.0
+            wls_conf = np.clip(wls.getConfidenceMap() / 255.0, 0.0, 1.0).astype(np.float32)
+            filtered[(filtered < lo) | (filtered > hi) | ~np.isfinite(filtered)] = np.nan
+            conf = np.where(matched, conf, 0.5 * wls_conf)
+            disp = filtered
+            timings["wls"] = time.perf_counter() - t0
+
+        before_fill = np.isfinite(disp)
+        if self.fill_holes:
+            t0 = time.perf_counter()
+            filled = fill_background(disp)
+            new = np.isfinite(filled) & ~before_fill
+            if new.any():
+                smooth = cv2.medianBlur(np.nan_to_num(filled, nan=0.0).astype(np.float32), 3)
+                filled[new] = smooth[new]
+            disp = filled
+            timings["fill"] = time.perf_counter() - t0
+        valid = np.isfinite(disp)
+        conf = np.where(matched & valid, conf, 0.0).astype(np.float32)
+        p = self.params
+        info: dict[str, Any] = {
+            "mode": p.mode,
+            "block_size": p.block_size,
+            "P1": int(round(p.p1 * channels * p.block_size**2)),
+            "P2": int(round(p.p2 * channels * p.block_size**2)),
+            "uniqueness_ratio": p.uniqueness_ratio,
+            "speckle": [p.speckle_window_size, p.speckle_range],
+            "disp12_max_diff": p.disp12_max_diff,
+            "lr_check": self.lr_check,
+            "wls": self.wls,
+            "fill_holes": self.fill_holes,
+            "density_raw": density_raw,
+            "density_lr": density_lr,
+            "density": float(valid.mean()),
+            "filled_fraction": float((valid & ~before_fill).mean()) if self.fill_holes else 0.0,
+            "timings": timings,
+        }
+        return disp.astype(np.float32), conf, info
+
+
+def _lr_difference(disp_left: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
+    """``|d_L(x) − d_R(x − d_L(x))|`` per left pixel (H x W float32, NaN where either is undefined)."""
+    h, w = disp_left.shape
+    xs = np.arange(w, dtype=np.float32)[None, :] - disp_left
+    ok = np.isfinite(xs)
+    xr = np.clip(np.round(np.nan_to_num(xs, nan=-1.0)), -1, w).astype(np.int64)
+    inside = ok & (xr >= 0) & (xr < w)
+    rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
+    d_r = np.full((h, w), np.nan, dtype=np.float32)
+    d_r[inside] = disp_right[rows[inside], xr[inside]]
+    return np.abs(disp_left - d_r)

@@ -1,0 +1,193 @@
+"""CFPNetMatcher: shapes, NaN handling, confidence, memory policy, weights and the no-weights error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import cfpnet
+import cfpnet.hub
+from cfpnet.checkpoint import CheckpointError, save_checkpoint
+from cfpnet.config import CFPNetConfig
+from stereopipe.errors import InputError, MatcherError
+from stereopipe.frame import StereoFrame
+from stereopipe.matchers.base import DisparityStage
+from stereopipe.matchers.cfpnet import CFPNetMatcher, peak_confidence, valid_disparity_mask
+from stereopipe.rectify.geometry import RectifiedGeometry
+
+TINY = CFPNetConfig(max_disparity=32, width=0.25, blocks=(1, 2, 1))
+
+
+@pytest.fixture(scope="module")
+def model() -> torch.nn.Module:
+    torch.manual_seed(0)
+    m = cfpnet.build(TINY).eval()
+    with torch.no_grad():  # spread the (untrained) output so that it is not a constant map
+        m.classif1[2].bias.normal_(0, 0.5)
+    return m
+
+
+def texture_pair(h: int = 37, w: int = 61, shift: int = 4, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    wide = rng.integers(0, 256, size=(h, w + shift, 3), dtype=np.uint8)
+    return np.ascontiguousarray(wide[:, :w]), np.ascontiguousarray(wide[:, shift:])  # x_r = x_l - shift
+
+
+def geometry(w: int, h: int, roi=None, vertical: bool = False) -> RectifiedGeometry:
+    P1 = np.array([[100.0, 0, w / 2, 0], [0, 100.0, h / 2, 0], [0, 0, 1, 0]])
+    P2 = P1.copy()
+    P2[1 if vertical else 0, 3] = -100.0 * 0.1
+    return RectifiedGeometry(np.eye(3), np.eye(3), P1, P2, np.eye(4), (w, h), roi or (0, 0, w, h),
+                             (0, 0, w, h), vertical=vertical, passthrough=roi is None)
+
+
+def normalised(img: np.ndarray) -> torch.Tensor:
+    t = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 255.0
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+    return (t - mean) / std
+
+
+def test_odd_size_shapes_nan_and_confidence(model):
+    left, right = texture_pair()
+    res = CFPNetMatcher(model=model).match(left, right)
+    d, c = res.disparity, res.confidence
+    assert d.shape == (37, 61) and d.dtype == np.float32
+    assert c.shape == (37, 61) and c.dtype == np.float32
+    assert np.all((c >= 0) & (c <= 1))
+    invalid = ~np.isfinite(d)
+    cols = np.arange(61)[None, :].repeat(37, 0)
+    with np.errstate(invalid="ignore"):
+        assert np.all(invalid | (cols - d >= 0))  # no valid pixel matches left of the right image
+    assert np.all(c[invalid] == 0)
+    assert invalid[:, 0].all()  # column 0 could only be valid where d == 0 exactly (soft-argmin: never)
+    assert 0 < np.isfinite(d).mean() < 1
+    assert res.info["method"] == "cfpnet" and res.info["time_s"] > 0
+    assert set(res.info["timings"]) == {"preprocess_s", "network_s", "postprocess_s"}
+    assert "peak mass" in res.info["confidence"]
+
+
+def test_disparity_is_the_network_output_and_normalisation_is_imagenet(model):
+    left, right = texture_pair()
+    res = CFPNetMatcher(model=model).match(left, right)
+    with torch.no_grad():
+        expected = model(normalised(left), normalised(right))[0].numpy()
+    valid = np.isfinite(res.disparity)
+    np.testing.assert_allclose(res.disparity[valid], expected[valid], atol=1e-4)
+    # invalid pixels are exactly those outside [0, D) or matching outside the right image
+    np.testing.assert_array_equal(valid, valid_disparity_mask(expected, 32))
+
+
+def test_grayscale_is_replicated_and_bad_input_raises(model):
+    left, right = texture_pair()
+    gl, gr = left[..., 0], right[..., 0]
+    m = CFPNetMatcher(model=model)
+    a = m.match(gl, gr).disparity
+    b = m.match(np.repeat(gl[..., None], 3, 2), np.repeat(gr[..., None], 3, 2)).disparity
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(InputError, match="uint8"):
+        m.match(left.astype(np.float32), right)
+    with pytest.raises(InputError, match="differ in size"):
+        m.match(left, right[:, :-1])
+
+
+def test_max_disparity_bound_and_range_warning(model):
+    left, right = texture_pair()
+    m = CFPNetMatcher(model=model)
+    full = m.match(left, right).disparity
+    cut = m.match(left, right, max_disparity=12).disparity
+    with np.errstate(invalid="ignore"):
+        assert np.all(~np.isfinite(cut) | (cut < 12))
+        np.testing.assert_array_equal(np.isfinite(cut), np.isfinite(full) & (full < 12))
+    res = m.match(left, right, max_disparity=64)
+    assert any("exceeds the network's range" in w for w in res.info["warnings"])
+
+
+def test_roi_and_vertical_geometry(model):
+    left, right = texture_pair()
+    m = CFPNetMatcher(model=model)
+    res = m.match(left, right, geometry(61, 37, roi=(10, 5, 40, 20)))
+    outside = np.ones((37, 61), bool)
+    outside[5:25, 10:50] = False
+    assert np.all(np.isnan(res.disparity[outside]))
+    # vertical rig: same as matching the transposed images, transposed back
+    lt, rt = np.ascontiguousarray(left.transpose(1, 0, 2)), np.ascontiguousarray(right.transpose(1, 0, 2))
+    vert = m.match(lt, rt, geometry(37, 61, vertical=True)).disparity
+    np.testing.assert_array_equal(vert, m.match(left, right).disparity.T)
+
+
+def test_peak_confidence_on_known_distributions():
+    d = 16
+    one_hot = torch.zeros(1, d, 1, 3)
+    one_hot[0, 5, 0, 0] = 1.0  # sharp peak inside
+    one_hot[0, :, 0, 1] = 1.0 / d  # flat
+    one_hot[0, 0, 0, 2], one_hot[0, 10, 0, 2] = 0.6, 0.4  # bimodal, peak at the border
+    c = peak_confidence(one_hot, radius=2)[0, 0]
+    assert c[0].item() == pytest.approx(1.0)
+    assert c[1].item() == pytest.approx(3 / d)  # flat: argmax is bin 0, window 0..2 holds 3 bins
+    assert c[2].item() == pytest.approx(0.6)
+
+
+def test_bfloat16_agrees_with_float32(model):
+    left, right = texture_pair()
+    a = CFPNetMatcher(model=model).match(left, right).disparity
+    b = CFPNetMatcher(model=model, dtype="bfloat16").match(left, right).disparity
+    both = np.isfinite(a) & np.isfinite(b)
+    assert both.mean() > 0.5
+    assert np.median(np.abs(a[both] - b[both])) < 0.5
+
+
+def test_memory_refuse_and_downscale(model):
+    left, right = texture_pair(h=64, w=96)
+    est = cfpnet.estimate_memory(TINY, 64, 96)
+    with pytest.raises(MatcherError, match="memory estimate"):
+        CFPNetMatcher(model=model, memory_limit_bytes=est // 2, on_memory="refuse").match(left, right)
+    m = CFPNetMatcher(model=model, memory_limit_bytes=int(est * 0.3), on_memory="downscale")
+    res = m.match(left, right)
+    assert res.disparity.shape == (64, 96)
+    assert res.info["scale_factor"] > 1.5
+    assert res.info["memory_estimate_bytes"] <= est * 0.3
+    assert any("down-scaled" in w for w in res.info["warnings"])
+    with pytest.raises(MatcherError, match="even a down-scale"):
+        CFPNetMatcher(model=model, memory_limit_bytes=1000, max_downscale=2).match(left, right)
+
+
+def test_no_weights_says_how_to_get_them(tmp_path, monkeypatch):
+    monkeypatch.setenv("CFPNET_WEIGHTS_DIR", str(tmp_path))
+    with pytest.raises(MatcherError) as err:
+        CFPNetMatcher()
+    msg = str(err.value)
+    assert "no trained CFP-Net weights" in msg and "stereopipe train" in msg and "--weights FILE" in msg
+    with pytest.raises(MatcherError, match="weights file not found"):
+        CFPNetMatcher(weights=str(tmp_path / "missing.safetensors"))
+    with pytest.raises(CheckpointError, match="stereopipe train"):
+        cfpnet.hub.load("default")
+
+
+def test_weights_file_and_shipped_name_load(tmp_path, monkeypatch, model):
+    path = save_checkpoint(tmp_path / "mine", model, metadata={"iterations": 5})
+    left, right = texture_pair()
+    expected = CFPNetMatcher(model=model).match(left, right).disparity
+    m = CFPNetMatcher(weights=str(path))
+    assert m.metadata["iterations"] == 5 and m.weights == str(path)
+    np.testing.assert_array_equal(m.match(left, right).disparity, expected)
+    monkeypatch.setenv("CFPNET_WEIGHTS_DIR", str(tmp_path))
+    assert CFPNetMatcher(weights="mine").metadata["iterations"] == 5
+    assert cfpnet.hub.available_weights() == {"mine": path}
+    assert cfpnet.hub.load("mine").metadata["iterations"] == 5
+
+
+def test_unavailable_device_is_a_matcher_error(model):
+    if torch.cuda.is_available():
+        pytest.skip("CUDA is available here")
+    with pytest.raises(MatcherError, match="CUDA is not available"):
+        CFPNetMatcher(model=model, device="cuda")
+    with pytest.raises(MatcherError, match="dtype"):
+        CFPNetMatcher(model=model, dtype="int8")
+
+
+def test_in_a_disparity_stage(model):
+    left, right = texture_pair()
+    frame = DisparityStage(CFPNetMatcher(model=model))(StereoFrame(left=left, right=right))
+    assert frame.disparity.shape == (37, 61) and frame.info["disparity"]["method"] == "cfpnet"

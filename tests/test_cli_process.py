@@ -1,0 +1,167 @@
+"""`stereopipe process` end to end: outputs, report, sequences and bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from cfpnet.data.disparity_io import read_kitti_png, read_pfm
+from tests.conftest import EXAMPLE, data_path
+
+OUTPUTS = [
+    "rectified_left.png",
+    "rectified_right.png",
+    "disparity.pfm",
+    "disparity.png",
+    "disparity_color.png",
+    "depth.npy",
+    "depth.png",
+    "cloud.ply",
+    "report.json",
+]
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "stereopipe", *map(str, args)], capture_output=True, text=True, timeout=300
+    )
+
+
+def middlebury_calib_values(calib_txt: Path) -> dict[str, float]:
+    vals = {}
+    for line in calib_txt.read_text().splitlines():
+        if "=" in line and "[" not in line:
+            k, v = line.split("=")
+            vals[k.strip()] = float(v)
+        elif line.strip().startswith("cam0"):
+            vals["f"] = float(line.split("[")[1].split()[0])
+    return vals
+
+
+@pytest.fixture(scope="module")
+def piano_run(tmp_path_factory):
+    scene = data_path("middlebury2014_q", "Piano")
+    out = tmp_path_factory.mktemp("piano")
+    res = run_cli("process", scene / "calib.txt", scene / "im0.png", scene / "im1.png", "-o", out, "--mesh")
+    assert res.returncode == 0, res.stderr
+    return scene, out, res
+
+
+def test_process_writes_every_output(piano_run):
+    scene, out, res = piano_run
+    for name in [*OUTPUTS, "mesh.ply"]:
+        assert (out / name).is_file(), f"missing {name}"
+    assert not [p for p in out.iterdir() if p.name.startswith(".")], "staging leftovers"
+    report = json.loads((out / "report.json").read_text())
+    assert report["method"] == "sgm"  # no shipped weights that beat SGM yet
+    assert report["method_reason"]
+    assert set(report["timings_s"]) >= {"rectify", "disparity", "depth", "pointcloud", "mesh"}
+    assert 0.5 < report["valid_fraction"] <= 1.0
+    assert report["calibration"]["baseline_m"] == pytest.approx(0.17814, rel=1e-4)
+    assert report["versions"]["torch"]
+
+    disp_pfm = read_pfm(out / "disparity.pfm")
+    disp_png = read_kitti_png(out / "disparity.png")
+    both = np.isfinite(disp_pfm) & np.isfinite(disp_png)
+    assert np.abs(disp_pfm[both] - disp_png[both]).max() <= 1 / 512 + 1e-6
+    depth = np.load(out / "depth.npy")
+    assert depth.dtype == np.float32 and depth.shape == disp_pfm.shape
+    depth_mm = cv2.imread(str(out / "depth.png"), cv2.IMREAD_UNCHANGED)
+    assert depth_mm.dtype == np.uint16
+    ok = np.isfinite(depth) & (depth_mm > 0)
+    assert np.abs(depth_mm[ok] / 1000.0 - depth[ok]).max() <= 0.0006
+
+
+def test_process_cloud_median_depth_matches_ground_truth(piano_run):
+    import open3d as o3d
+
+    scene, out, _ = piano_run
+    c = middlebury_calib_values(scene / "calib.txt")
+    gt = read_pfm(scene / "disp0GT.pfm")
+    gt_depth_m = c["baseline"] * c["f"] / (gt + c["doffs"]) / 1000.0
+    cloud = o3d.io.read_point_cloud(str(out / "cloud.ply"))
+    z = np.asarray(cloud.points)[:, 2]
+    assert z.size > 10000
+    gt_median = float(np.nanmedian(gt_depth_m))
+    assert np.median(z) == pytest.approx(gt_median, rel=0.03)
+
+
+def test_process_bundled_example_and_config(tmp_path):
+    cfg = tmp_path / "pipe.yaml"
+    cfg.write_text("stages:\n  - rectify\n  - disparity: {method: sgm}\n  - depth\n  - pointcloud: {}\n")
+    res = run_cli("process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png",
+                  "-o", tmp_path / "out", "--config", cfg)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "out" / "cloud.ply").is_file()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("stages:\n  - rectify\n  - warp: {}\n")
+    res = run_cli("process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png",
+                  "-o", tmp_path / "out2", "--config", bad)
+    assert res.returncode == 1 and "unknown stage type 'warp'" in res.stderr
+    assert not (tmp_path / "out2").exists()
+
+
+def _assert_clean_failure(res: subprocess.CompletedProcess, out: Path, *needles: str) -> None:
+    assert res.returncode == 1, (res.returncode, res.stdout, res.stderr)
+    lines = [line for line in res.stderr.strip().splitlines() if line.strip()]
+    assert len(lines) == 1, res.stderr
+    assert "Traceback" not in res.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    assert not out.exists() or not any(out.iterdir()), list(out.iterdir())
+
+
+def test_bad_inputs_give_one_line_and_no_output(tmp_path):
+    calib, left, right = EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png"
+    out = tmp_path / "out"
+    _assert_clean_failure(run_cli("process", calib, tmp_path / "nope.png", right, "-o", out), out, "nope.png")
+    corrupt = tmp_path / "corrupt.png"
+    corrupt.write_bytes(b"\x89PNG garbage")
+    _assert_clean_failure(run_cli("process", calib, left, corrupt, "-o", out), out, "corrupt.png")
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), cv2.imread(str(right))[:200, :300])
+    _assert_clean_failure(run_cli("process", calib, left, small, "-o", out), out, "same size")
+    small_l = tmp_path / "small_l.png"
+    cv2.imwrite(str(small_l), cv2.imread(str(left))[:200, :300])
+    _assert_clean_failure(run_cli("process", calib, small_l, small, "-o", out), out, "--rescale-calibration")
+    text = calib.read_text()
+    zero = tmp_path / "zero" / "calib.txt"
+    zero.parent.mkdir()
+    zero.write_text("\n".join("baseline=0" if "baseline" in ln else ln for ln in text.splitlines()))
+    _assert_clean_failure(run_cli("process", zero, left, right, "-o", out), out, "baseline")
+    nan = tmp_path / "nan" / "calib.txt"
+    nan.parent.mkdir()
+    nan.write_text(text.replace("1500", "nan", 1))
+    _assert_clean_failure(run_cli("process", nan, left, right, "-o", out), out)
+    unknown = tmp_path / "calib.json"
+    unknown.write_text('{"hello": 1}')
+    _assert_clean_failure(run_cli("process", unknown, left, right, "-o", out), out, "calib.json")
+    # a depth range that excludes every point: empty cloud
+    _assert_clean_failure(
+        run_cli("process", calib, left, right, "-o", out, "--method", "sgm", "--depth-range", "100", "200"),
+        out,
+    )
+
+
+def test_sequence_skips_a_failing_frame(tmp_path):
+    for side, name in (("L", "im0.png"), ("R", "im1.png")):
+        (tmp_path / side).mkdir()
+        for i in range(2):
+            shutil.copy(EXAMPLE / name, tmp_path / side / f"f{i}.png")
+        (tmp_path / side / "f2.png").write_bytes(b"broken")
+    out = tmp_path / "out"
+    res = run_cli("process", EXAMPLE / "calib.txt", tmp_path / "L", tmp_path / "R", "-o", out, "--method", "sgm")
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((out / "report.json").read_text())
+    assert [f["status"] for f in summary["frames"]] == ["ok", "ok", "failed"]
+    assert "f2.png" in summary["frames"][2]["error"]
+    assert (out / "f0" / "cloud.ply").is_file() and (out / "f1" / "disparity.pfm").is_file()
+    assert not (out / "f2").exists()
+    assert "skipped f2" in res.stderr

@@ -1,0 +1,229 @@
+"""The training loop: config checks, schedules, the data mix, bit-exact resume, a short run that learns.
+
+All runs use the real CFP-Net at a tiny width on 64x96 crops. The data source here is a small
+plane-warp generator with exact ground truth (left = right texture warped by a planar disparity),
+unless the project's synthetic generator is available.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from cfpnet.train.config import TrainConfigError, config_from_dict, load_config
+from cfpnet.train.loop import Trainer, Validator, run_training
+from cfpnet.train.mix import MixedStream, StepBatchSampler, to_training_tensors
+from cfpnet.train.schedule import build_optimizer, build_scheduler
+
+TINY_MODEL = {"width": 0.125, "max_disparity": 32, "blocks": [1, 1, 1], "upsampling": "deconv"}
+
+
+class PlaneSource:
+    """Textured pairs with an exact planar disparity ``d = a + b x + c y`` (pixels, left view).
+
+    The right view is a smoothed-noise texture; the left view samples it at ``x - d`` (bilinear),
+    so the left disparity is exact and there are no occlusions.
+    """
+
+    def __init__(self, size: tuple[int, int] = (64, 96), max_disp: float = 20.0, name: str = "planes") -> None:
+        self.size, self.max_disp, self.name = size, max_disp, name
+
+    def generate(self, seed: int) -> dict:
+        rng = np.random.default_rng(seed)
+        h, w = self.size
+        g = torch.Generator().manual_seed(int(rng.integers(2**62)))
+        noise = torch.rand(1, 3, h // 4 + 2, w // 4 + 2, generator=g)
+        tex = F.interpolate(noise, size=(h, w), mode="bicubic", align_corners=False)
+        tex = (tex + 0.15 * torch.rand(1, 3, h, w, generator=g)).clamp(0, 1)
+        ys, xs = torch.meshgrid(torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32),
+                                indexing="ij")
+        a = float(rng.uniform(2, self.max_disp * 0.6))
+        b, c = float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.05, 0.05))
+        disp = (a + b * xs + c * ys).clamp(0, self.max_disp)
+        grid = torch.stack([2 * (xs - disp) / (w - 1) - 1, 2 * ys / (h - 1) - 1], dim=-1)[None]
+        left = F.grid_sample(tex, grid, mode="bilinear", padding_mode="border", align_corners=True)[0]
+        disp = torch.where(xs - disp >= 0, disp, torch.full_like(disp, float("nan")))
+        return {"left": left, "right": tex[0], "disparity": disp, "valid": torch.isfinite(disp)}
+
+    def draw(self, rng: np.random.Generator) -> dict:
+        return self.generate(int(rng.integers(2**62)))
+
+
+def small_config(tmp_path: Path, **train: object) -> dict:
+    return {
+        "seed": 3,
+        "out_dir": str(tmp_path / "run"),
+        "model": dict(TINY_MODEL),
+        "data": {"crop": [64, 96], "batch_size": 1, "augment": None,
+                 "sources": [{"type": "synthetic", "weight": 1.0}]},
+        "validation": {"every": 0, "synthetic": None},
+        "optimizer": {"name": "adamw", "lr": 2e-3},
+        "schedule": {"name": "cosine", "warmup_steps": 1, "min_lr": 1e-4},
+        "train": {"max_steps": 6, "amp": "bf16", "device": "cpu", "checkpoint_every": 3, "log_every": 1,
+                  "progress": False, "tensorboard": False, **train},
+    }
+
+
+def plane_validator(count: int = 3, max_disparity: int = 32) -> Validator:
+    src = PlaneSource()
+    return Validator([(f"plane/{i}", to_training_tensors(src.generate(10_000 + i))) for i in range(count)],
+                     max_disparity)
+
+
+# --------------------------------------------------------------------------------------- config
+
+
+def test_config_file_errors_name_file_and_field(tmp_path: Path) -> None:
+    p = tmp_path / "bad.yaml"
+    p.write_text("optimizer: {name: sgd}\n")
+    with pytest.raises(TrainConfigError, match=r"bad\.yaml.*optimizer\.name.*adam, adamw.*'sgd'"):
+        load_config(p)
+    p.write_text("data: {crop: [64]}\n")
+    with pytest.raises(TrainConfigError, match=r"data\.crop.*two integers"):
+        load_config(p)
+    p.write_text("train: {max_step: 5}\n")
+    with pytest.raises(TrainConfigError, match=r"train\.max_step.*unknown key"):
+        load_config(p)
+    p.write_text("data: {sources: [{type: dataset, weight: 1}]}\n")
+    with pytest.raises(TrainConfigError, match=r"data\.sources\[0\]\.path"):
+        load_config(p)
+    with pytest.raises(TrainConfigError, match="not found"):
+        load_config(tmp_path / "missing.yaml")
+    p.write_text("optimizer: {lr: 1e-3}\nschedule: {name: step, step_size: 10}\n")  # YAML 1.1 '1e-3' string
+    cfg = load_config(p)
+    assert cfg.optimizer.lr == 1e-3 and cfg.schedule.name == "step"
+    assert config_from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
+
+
+def test_schedules_follow_their_formulas() -> None:
+    def lrs(sched: dict, steps: int = 10) -> list[float]:
+        cfg = config_from_dict({"optimizer": {"lr": 1.0}, "schedule": sched, "train": {"max_steps": steps}})
+        opt = build_optimizer([torch.nn.Parameter(torch.zeros(1))], cfg.optimizer)
+        sch = build_scheduler(opt, cfg.schedule, 1.0, steps)
+        out = []
+        for _ in range(steps):
+            out.append(opt.param_groups[0]["lr"])
+            opt.step()
+            sch.step()
+        return out
+
+    assert lrs({"name": "constant"}) == [1.0] * 10
+    assert lrs({"name": "step", "step_size": 4, "gamma": 0.1}) == pytest.approx([1] * 4 + [0.1] * 4 + [0.01] * 2)
+    cos = lrs({"name": "cosine", "warmup_steps": 2, "min_lr": 0.1})
+    assert cos[:2] == pytest.approx([1 / 3, 2 / 3])
+    assert cos[2] == pytest.approx(1.0)
+    assert cos[6] == pytest.approx(0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * 4 / 8)))
+    assert all(a >= b for a, b in zip(cos[2:], cos[3:], strict=False))
+    one = lrs({"name": "onecycle", "pct_start": 0.3})
+    assert one[0] == pytest.approx(1 / 25) and max(one) == pytest.approx(1.0, rel=1e-6) and one[-1] < 1e-3
+
+
+# ------------------------------------------------------------------------------------------ data
+
+
+def test_stream_is_deterministic_weighted_and_rank_disjoint() -> None:
+    a, b = PlaneSource(name="a"), PlaneSource(name="b")
+    stream = MixedStream([a, b], [3.0, 1.0], crop=(32, 64), seed=5)
+    s1, s2 = stream[17], stream[17]
+    assert torch.equal(s1["left"], s2["left"]) and torch.equal(s1["disparity"], s2["disparity"], )
+    assert s1["left"].shape == (3, 32, 64) and s1["disparity"].shape == (32, 64)
+    assert not torch.equal(stream[18]["left"], s1["left"])
+    share = np.mean([stream.source_of(i) == 0 for i in range(4000)])
+    assert abs(share - 0.75) < 0.03
+    r0 = StepBatchSampler(2, start_step=0, accumulate=2, rank=0, world_size=2, end_step=3)
+    r1 = StepBatchSampler(2, start_step=0, accumulate=2, rank=1, world_size=2, end_step=3)
+    i0 = {i for batch in r0 for i in batch}
+    i1 = {i for batch in r1 for i in batch}
+    assert not i0 & i1 and len(i0) == len(i1) == 12 and i0 | i1 == set(range(24))
+    resumed = list(StepBatchSampler(2, start_step=1, accumulate=2, rank=1, world_size=2, end_step=3))
+    assert resumed == list(r1)[2:]
+
+
+# ----------------------------------------------------------------------------------------- resume
+
+
+def _weights(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def test_resume_is_bit_exact(tmp_path: Path) -> None:
+    """2N steps straight == N steps, a new process-like Trainer resumed from the checkpoint, N more."""
+    src = [PlaneSource()]
+    straight = Trainer(config_from_dict(small_config(tmp_path / "a", accumulate=2)), sources=src)
+    full = straight.train()
+    assert sorted(full.losses) == [1, 2, 3, 4, 5, 6]
+
+    first = Trainer(config_from_dict(small_config(tmp_path / "b", accumulate=2)), sources=src)
+    part = first.train(stop_at=3)
+    assert part.step == 3 and part.checkpoints[-1].name == "step_0000003.safetensors"
+    torch.manual_seed(12345)  # disturb the global RNGs: the resume must restore them
+    np.random.seed(999)
+    second = Trainer(config_from_dict(small_config(tmp_path / "b", accumulate=2)), sources=src,
+                     resume=part.checkpoints[-1])
+    assert second.step == 3
+    rest = second.train()
+    assert {**part.losses, **rest.losses} == full.losses  # exactly equal floats, step for step
+    w_full, w_resumed = _weights(straight.raw_model), _weights(second.raw_model)
+    assert all(torch.equal(w_full[k], w_resumed[k]) for k in w_full)
+    a = straight.optimizer.state_dict()["state"]
+    b = second.optimizer.state_dict()["state"]
+    assert all(torch.equal(a[i]["exp_avg_sq"], b[i]["exp_avg_sq"]) for i in a)
+    # the CSV log of the resumed run reads as one curve: steps 1..6 once each
+    from cfpnet.train.logging import read_csv
+
+    rows = read_csv(tmp_path / "b" / "run" / "train.csv")
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4, 5, 6]
+    assert [r["loss"] for r in rows] == pytest.approx([full.losses[s] for s in range(1, 7)], rel=1e-5)
+    ck = tmp_path / "b" / "run" / "checkpoints"
+    assert (ck / "latest.txt").read_text().strip() == "step_0000006"
+    assert (tmp_path / "b" / "run" / "final.safetensors").is_file()
+
+
+def test_resume_from_run_directory_and_bad_checkpoint(tmp_path: Path) -> None:
+    from cfpnet.errors import CheckpointError
+
+    cfg = small_config(tmp_path, max_steps=2, checkpoint_every=1)
+    run_training(config_from_dict(cfg), sources=[PlaneSource()], stop_at=1)
+    t = Trainer(config_from_dict(cfg), resume=tmp_path / "run", sources=[PlaneSource()])
+    assert t.step == 1
+    with pytest.raises(CheckpointError, match="not found"):
+        Trainer(config_from_dict(cfg), resume=tmp_path / "nothing.safetensors", sources=[PlaneSource()])
+    other = dict(cfg, model={**TINY_MODEL, "width": 0.25})
+    with pytest.raises(CheckpointError, match="does not fit"):
+        Trainer(config_from_dict(other), resume=tmp_path / "run", sources=[PlaneSource()])
+
+
+# ---------------------------------------------------------------------------------------- learning
+
+
+def test_short_training_lowers_validation_epe(tmp_path: Path) -> None:
+    """About 10 s: 80 steps of the tiny network on plane pairs; validation EPE on 3 held-out pairs
+    falls well below the untrained network's, and the logs/checkpoints are written."""
+    cfg = small_config(tmp_path, max_steps=80, checkpoint_every=40, log_every=10)
+    cfg["data"]["batch_size"] = 2
+    cfg["validation"]["every"] = 40
+    cfg["optimizer"]["lr"] = 3e-3
+    cfg["schedule"] = {"name": "cosine", "warmup_steps": 5, "min_lr": 1e-4}
+    trainer = Trainer(config_from_dict(cfg), sources=[PlaneSource()], validator=plane_validator())
+    before = trainer.validate()
+    result = trainer.train()
+    after = result.validations[80]
+    assert sorted(result.validations) == [40, 80]
+    assert after["epe"] < 0.6 * before["epe"], (before, after)
+    assert after["bad-3"] < before["bad-3"]
+    run = tmp_path / "run"
+    from cfpnet.train.logging import read_csv
+
+    val = read_csv(run / "val.csv")
+    assert [int(r["step"]) for r in val] == [40, 80] and val[-1]["epe"] == pytest.approx(after["epe"], rel=1e-4)
+    assert len(read_csv(run / "train.csv")) == 8
+    from cfpnet.checkpoint import load_checkpoint
+
+    model, _, meta = load_checkpoint(run / "final.safetensors")
+    assert meta["iterations"] == 80 and meta["metrics"]["epe"] == pytest.approx(after["epe"])
+    assert meta["training_data"] == ["planes"]
