@@ -83,9 +83,7 @@ def make_pair(calib: StereoCalibration) -> tuple[np.ndarray, np.ndarray, int]:
     return raws[0], raws[1], int(np.ceil(ndisp_q * W / 741 * 1.1))
 
 
-def interleaved_medians(
-    a: Callable[[], object], b: Callable[[], object], repeat: int
-) -> tuple[float, float]:
+def interleaved_medians(a: Callable[[], object], b: Callable[[], object], repeat: int) -> tuple[float, float]:
     """Median seconds of ``a`` and of ``b``, called alternately ``repeat`` times after a warm-up of each.
 
     Alternating keeps both sides under the same machine load (this machine is shared).
@@ -156,9 +154,7 @@ def main() -> None:
         ("depth", DepthStage()),
         ("pointcloud", PointCloudStage()),
     ]
-    inputs = {"rectify": raw_frame}
-    for (_, stage), (next_name, _) in zip(stages[1:], stages[2:] + [("end", None)], strict=True):
-        inputs[stages[stages.index((_, stage)) if False else 0][0]] = raw_frame
+    inputs: dict[str, StereoFrame] = {}
     frame = raw_frame
     for name, stage in stages:
         inputs[name] = frame
@@ -214,7 +210,10 @@ def main() -> None:
         f"torch threads {torch.get_num_threads()}, OpenCV threads {cv2.getNumThreads()}"
     )
     print(f"rectifier: {rectify_kind}")
-    print(f"one-off maps: stereopipe {ours_once * 1000:.0f} ms (incl. first remap), OpenCV {cv_once * 1000:.0f} ms")
+    print(
+        f"one-off maps: stereopipe {ours_once * 1000:.0f} ms (incl. first remap), "
+        f"OpenCV {cv_once * 1000:.0f} ms"
+    )
     print(f"{'stage':12s} {'stereopipe ms':>14s} {'bare ms':>10s} {'ratio':>7s}")
     for name in ours:
         print(f"{name:12s} {ours[name] * 1000:14.1f} {cv[name] * 1000:10.1f} {ours[name] / cv[name]:7.2f}")
@@ -224,7 +223,8 @@ def main() -> None:
     print(f"{'w/o cloud':12s} {o3 * 1000:14.1f} {c3 * 1000:10.1f} {o3 / c3:7.2f}")
     info = frame.info["disparity"]
     print(
-        f"SGM density: raw {100 * info['density_raw']:.1f} %, after hole filling {100 * info['density']:.1f} %; "
+        f"SGM density: raw {100 * info['density_raw']:.1f} %, "
+        f"after hole filling {100 * info['density']:.1f} %; "
         f"cloud points: stereopipe {len(frame.cloud.points)}, bare {len(state['cloud'].points)}; "
         f"median depth {frame.info['depth']['median']:.2f} m"
     )

@@ -357,14 +357,20 @@ def _rng_state() -> dict[str, Any]:
 
 
 def _set_rng_state(state: Mapping[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
+    # generator states must be CPU byte tensors whatever map_location the file was loaded with
+    torch.set_rng_state(state["torch"].cpu())
     n = state["numpy"]
-    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+    np.random.set_state((n["name"], n["keys"].cpu().numpy().astype(np.uint32), n["pos"], n["has_gauss"],
                          n["cached_gaussian"]))
     py = state["python"]
     random.setstate((py[0], tuple(py[1]), py[2]))
     if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+        cuda_states = [t.cpu() for t in state["cuda"]]
+        if len(cuda_states) == torch.cuda.device_count():
+            torch.cuda.set_rng_state_all(cuda_states)
+        else:  # a different GPU count: restore what matches
+            for i, t in enumerate(cuda_states[: torch.cuda.device_count()]):
+                torch.cuda.set_rng_state(t, i)
 
 
 def _state_dict_of(obj: Any) -> Any:
@@ -447,15 +453,6 @@ def load_training_state(
 AUTHORS_UNUSED_PREFIXES = ("deconv6_1.", "deconv6_2.")
 
 
-def _authors_key_map() -> Callable[[str], str]:
-    """The model's own authors-key → our-key translation (identity when it defines none)."""
-    try:
-        from cfpnet.model import authors_keys
-    except ImportError:
-        return lambda k: k
-    return getattr(authors_keys, "authors_to_ours", lambda k: k)
-
-
 def convert_authors_state_dict(
     state: Mapping[str, torch.Tensor],
     model: torch.nn.Module,
@@ -466,11 +463,12 @@ def convert_authors_state_dict(
 
     Strips the DataParallel ``module.`` prefix, drops the unused ``deconv6_1``/``deconv6_2`` (kept when
     ``model`` has them: ``CFPNetConfig(keep_unused=True)``), renames
-    with ``key_map`` (default: the model package's documented mapping), and fills BatchNorm
+    with ``key_map`` (default: identity, since :class:`cfpnet.CFPNet` keeps the authors' module names,
+    see ``cfpnet/model/network.py``), and fills BatchNorm
     ``num_batches_tracked`` buffers that old checkpoints lack (with 0; they only matter for
     momentum=None BatchNorm). Raises :class:`CheckpointError` if the result does not fit ``model``.
     """
-    rename = key_map or _authors_key_map()
+    rename = key_map or (lambda k: k)
     ours = model.state_dict()
     keep_unused = any(k.startswith(AUTHORS_UNUSED_PREFIXES) for k in ours)
     out: dict[str, torch.Tensor] = {}

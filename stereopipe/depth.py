@@ -65,14 +65,16 @@ def points_from_disparity(disparity: torch.Tensor, Q: torch.Tensor) -> torch.Ten
         raise ValueError(f"expected Q of shape 4 x 4 or {b} x 4 x 4, got {tuple(q.shape)}")
     xs = torch.arange(w, dtype=d.dtype, device=d.device).view(1, 1, 1, w)
     ys = torch.arange(h, dtype=d.dtype, device=d.device).view(1, 1, h, 1)
-    qq = q.reshape(b, 16, 1, 1).unsqueeze(2)  # B x 16 x 1 x 1 x 1: one scalar per entry and sample
+    qq = q.reshape(b, 16, 1, 1, 1)  # one scalar per entry and sample, broadcastable to B x 1 x H x W
 
-    def row(i: int) -> torch.Tensor:  # Q[i] . [x y d 1], B x 1 x H x W
-        return qq[:, 4 * i] * xs + qq[:, 4 * i + 1] * ys + qq[:, 4 * i + 2] * d + qq[:, 4 * i + 3]
+    def row(i: int) -> torch.Tensor:  # Q[i] . [x y d 1], B x 1 x H x W; the x, y terms on small vectors
+        base = (qq[:, 4 * i] * xs + qq[:, 4 * i + 3]) + qq[:, 4 * i + 1] * ys
+        return torch.addcmul(base, qq[:, 4 * i + 2], d)
 
-    wcoord = row(3)
-    inv_w = torch.where(torch.isfinite(d) & (wcoord > 0), 1.0 / wcoord, torch.full_like(wcoord, float("nan")))
-    return torch.cat([row(0) * inv_w, row(1) * inv_w, row(2) * inv_w], dim=1)
+    inv_w = row(3).reciprocal_()
+    invalid = ~(inv_w > 0) | torch.isinf(inv_w)  # W <= 0 or NaN (no disparity), W = 0
+    inv_w.masked_fill_(invalid, float("nan"))
+    return torch.cat([row(0).mul_(inv_w), row(1).mul_(inv_w), row(2).mul_(inv_w)], dim=1)
 
 
 def _to_tensor(disparity: np.ndarray) -> torch.Tensor:
@@ -133,18 +135,17 @@ class DepthStage(Stage):
             raise ConfigError("the depth stage needs the rectified geometry (a calibration): none was given")
         g = frame.geometry
         disp = _to_tensor(frame.disparity).to(self.device)
-        depth = depth_from_disparity(disp, g.focal, g.baseline, g.doffs)
         pts = points_from_disparity(disp, torch.as_tensor(np.asarray(g.Q, dtype=np.float64)))
-        keep = torch.isfinite(depth) & torch.isfinite(pts).all(dim=1, keepdim=True)
+        depth = pts[:, 2:3]  # = f·B / (d + doffs) for the geometry's own Q (tested against calib.txt)
         if self.z_range is not None:
             lo, hi = self.z_range
+            drop = torch.zeros_like(depth, dtype=torch.bool)
             if lo is not None:
-                keep &= depth >= lo
+                drop |= depth < lo
             if hi is not None:
-                keep &= depth <= hi
-        nan = float("nan")
-        depth = torch.where(keep, depth, torch.full_like(depth, nan))
-        pts = torch.where(keep, pts, torch.full_like(pts, nan))
+                drop |= depth > hi
+            pts = pts.masked_fill(drop, float("nan"))  # broadcast over X, Y, Z
+            depth = pts[:, 2:3]
         frame.depth = depth[0, 0].cpu().numpy()
         frame.points = pts[0].permute(1, 2, 0).contiguous().cpu().numpy()
         stats = depth_statistics(frame.depth)

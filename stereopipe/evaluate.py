@@ -92,16 +92,26 @@ def choose_max_disparity(sample: dict[str, Any], requested: int | None = None) -
     return min(256, round_up(width / 4)), "width / 4"
 
 
-def iter_samples(scenes: Iterable[Any]) -> Iterator[dict[str, Any]]:
-    """Samples from a dataset, a list of datasets, or a list of sample dicts."""
+def iter_loaders(scenes: Iterable[Any]) -> Iterator[tuple[str, Callable[[], dict[str, Any]]]]:
+    """``(label, load)`` for each scene of a dataset, a list of datasets, or a list of sample dicts."""
     if hasattr(scenes, "__getitem__") and hasattr(scenes, "scenes"):
         scenes = [scenes]
     for item in scenes:
         if isinstance(item, dict):
-            yield item
+            yield str(item.get("meta", {}).get("name", "?")), (lambda s=item: s)
         else:
+            names = [
+                getattr(sc, "name", str(i)) for i, sc in enumerate(getattr(item, "scenes", range(len(item))))
+            ]
+            family = getattr(item, "family", "?")
             for i in range(len(item)):
-                yield item[i]
+                yield f"{family}/{names[i]}", (lambda d=item, j=i: d[j])
+
+
+def iter_samples(scenes: Iterable[Any]) -> Iterator[dict[str, Any]]:
+    """Samples from a dataset, a list of datasets, or a list of sample dicts."""
+    for _, load in iter_loaders(scenes):
+        yield load()
 
 
 def _as_rgb(t: Any) -> np.ndarray:
@@ -113,12 +123,18 @@ def _as_rgb(t: Any) -> np.ndarray:
 
 
 def score_scene(pred: np.ndarray, sample: dict[str, Any], invalid_as_bad: bool = True) -> dict[str, float]:
-    """``<metric>_<region>`` columns of one prediction (``H x W`` float, NaN invalid) on a sample."""
+    """``<metric>_<region>`` columns of one prediction (``H x W`` float, NaN invalid) on a sample.
+
+    A region the sample lacks gives NaN columns; so does ``all`` when the ground truth covers only
+    non-occluded pixels (``meta["gt_region"] == "noc"``, KITTI 2012 without ``disp_occ``), where it
+    would only repeat ``noc`` under a misleading name.
+    """
     gt = np.asarray(sample["disparity"], dtype=np.float32)
     out: dict[str, float] = {}
+    noc_only = sample.get("meta", {}).get("gt_region") == "noc"  # e.g. KITTI 2012 without disp_occ
     for region in REGIONS:
         mask = sample["masks"].get(region)
-        if mask is None:
+        if mask is None or (region == "all" and noc_only):
             m = dict.fromkeys((*METRIC_KEYS, "n_pixels"), math.nan)
         else:
             m = compute_metrics(pred, gt, np.asarray(mask), invalid_as_bad)
@@ -148,6 +164,7 @@ def evaluate(
     out_dir: str | os.PathLike | None = None,
     error_maps: bool = True,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    on_error: str = "raise",
 ) -> EvalReport:
     """Run ``matcher`` on every scene and score it.
 
@@ -158,50 +175,33 @@ def evaluate(
         invalid_as_bad: count pixels without a prediction as bad (default) or leave them out.
         out_dir: if given, per-scene error maps go to ``out_dir/error_maps/<family>/<scene>.png``.
         progress: called with each finished row.
+        on_error: ``"raise"`` (default), or ``"skip"``: a scene that cannot be read or matched (a
+            project error: bad file, matcher failure) is left out and its message kept in ``errors``.
 
     Raises:
         MatcherError: the matcher returned a disparity map of the wrong shape.
     """
+    from cfpnet.errors import CFPNetError
+    from stereopipe.errors import StereopipeError
+
+    if on_error not in ("raise", "skip"):
+        raise ValueError(f"on_error must be 'raise' or 'skip', got {on_error!r}")
     rows: list[dict[str, Any]] = []
+    errors: list[str] = []
     method = getattr(matcher, "name", type(matcher).__name__)
-    for sample in iter_samples(scenes):
-        meta = sample["meta"]
-        left, right = _as_rgb(sample["left"]), _as_rgb(sample["right"])
-        h, w = left.shape[:2]
-        ndisp, source = choose_max_disparity(sample, max_disparity)
-        t0 = time.perf_counter()
-        result = matcher.match(left, right, None, ndisp)
-        elapsed = time.perf_counter() - t0
-        pred = np.asarray(result.disparity, dtype=np.float32)
-        if pred.shape != (h, w):
-            raise MatcherError(
-                f"{method}: returned a {pred.shape} disparity for the {w}x{h} scene {meta['name']}"
-            )
-        row: dict[str, Any] = {
-            "scene": meta["name"],
-            "family": meta["family"],
-            "width": w,
-            "height": h,
-            "max_disparity": ndisp,
-            "max_disparity_source": source,
-            "time_s": elapsed,
-            **score_scene(pred, sample, invalid_as_bad),
-            "noc_source": meta.get("noc_source"),
-        }
+    for label, load in iter_loaders(scenes):
+        try:
+            row = _evaluate_one(matcher, method, load(), max_disparity, invalid_as_bad, out_dir, error_maps)
+        except (StereopipeError, CFPNetError) as exc:
+            if on_error == "raise":
+                raise
+            errors.append(f"{label}: {exc}")
+            continue
         rows.append(row)
-        if out_dir is not None and error_maps:
-            safe = str(meta["name"]).replace("/", "__")
-            write_error_map(
-                Path(out_dir) / "error_maps" / meta["family"] / f"{safe}.png",
-                left,
-                pred,
-                np.asarray(sample["disparity"]),
-                ndisp,
-            )
         if progress is not None:
             progress(row)
     if not rows:
-        return EvalReport([], {}, {}, method, invalid_as_bad)
+        return EvalReport([], {}, {}, method, invalid_as_bad, errors)
     families = sorted({r["family"] for r in rows})
     return EvalReport(
         rows=rows,
@@ -209,7 +209,53 @@ def evaluate(
         family_means={f: _means([r for r in rows if r["family"] == f]) for f in families},
         method=method,
         invalid_as_bad=invalid_as_bad,
+        errors=errors,
     )
+
+
+def _evaluate_one(
+    matcher: Matcher,
+    method: str,
+    sample: dict[str, Any],
+    max_disparity: int | None,
+    invalid_as_bad: bool,
+    out_dir: str | os.PathLike | None,
+    error_maps: bool,
+) -> dict[str, Any]:
+    """Match and score one sample (and write its error map); returns its row."""
+    meta = sample["meta"]
+    left, right = _as_rgb(sample["left"]), _as_rgb(sample["right"])
+    h, w = left.shape[:2]
+    ndisp, source = choose_max_disparity(sample, max_disparity)
+    t0 = time.perf_counter()
+    result = matcher.match(left, right, None, ndisp)
+    elapsed = time.perf_counter() - t0
+    pred = np.asarray(result.disparity, dtype=np.float32)
+    if pred.shape != (h, w):
+        raise MatcherError(
+            f"{method}: returned a {pred.shape} disparity for the {w}x{h} scene {meta['name']}"
+        )
+    row: dict[str, Any] = {
+        "scene": meta["name"],
+        "family": meta["family"],
+        "width": w,
+        "height": h,
+        "max_disparity": ndisp,
+        "max_disparity_source": source,
+        "time_s": elapsed,
+        **score_scene(pred, sample, invalid_as_bad),
+        "noc_source": meta.get("noc_source"),
+    }
+    if out_dir is not None and error_maps:
+        safe = str(meta["name"]).replace("/", "__")
+        write_error_map(
+            Path(out_dir) / "error_maps" / meta["family"] / f"{safe}.png",
+            left,
+            pred,
+            np.asarray(sample["disparity"]),
+            ndisp,
+        )
+    return row
 
 
 # ---------------------------------------------------------------------------------------- output

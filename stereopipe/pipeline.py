@@ -146,7 +146,7 @@ class Pipeline:
                     "weights": weights,
                 },
             ),
-            build_stage("depth", {"depth_range": depth_range} if depth_range else {}),
+            build_stage("depth", {"z_range": depth_range} if depth_range else {}),
             build_stage("pointcloud"),
         ]
         if mesh:

@@ -143,11 +143,13 @@ def test_memory_refuse_and_downscale(model):
     est = cfpnet.estimate_memory(TINY, 64, 96)
     with pytest.raises(MatcherError, match="memory estimate"):
         CFPNetMatcher(model=model, memory_limit_bytes=est // 2, on_memory="refuse").match(left, right)
-    m = CFPNetMatcher(model=model, memory_limit_bytes=int(est * 0.3), on_memory="downscale")
+    half = cfpnet.estimate_memory(TINY, 32, 48)  # what a down-scale by 2 needs
+    m = CFPNetMatcher(model=model, memory_limit_bytes=int(half * 1.01), on_memory="downscale")
     res = m.match(left, right)
-    assert res.disparity.shape == (64, 96)
-    assert res.info["scale_factor"] > 1.5
-    assert res.info["memory_estimate_bytes"] <= est * 0.3
+    assert res.disparity.shape == (64, 96) and res.confidence.shape == (64, 96)
+    assert 1.5 < res.info["scale_factor"] < 2.5
+    assert res.info["memory_estimate_bytes"] <= half * 1.01
+    assert np.isfinite(res.disparity).mean() > 0.3
     assert any("down-scaled" in w for w in res.info["warnings"])
     with pytest.raises(MatcherError, match="even a down-scale"):
         CFPNetMatcher(model=model, memory_limit_bytes=1000, max_downscale=2).match(left, right)
@@ -191,3 +193,28 @@ def test_in_a_disparity_stage(model):
     left, right = texture_pair()
     frame = DisparityStage(CFPNetMatcher(model=model))(StereoFrame(left=left, right=right))
     assert frame.disparity.shape == (37, 61) and frame.info["disparity"]["method"] == "cfpnet"
+
+
+class ConstantNet(torch.nn.Module):
+    """Predicts disparity 5 px everywhere at whatever resolution it is given (to check the rescaling)."""
+
+    def __init__(self, config: CFPNetConfig) -> None:
+        super().__init__()
+        self.config = config
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        return torch.full(left.shape[:1] + left.shape[2:], 5.0)
+
+
+def test_downscaled_disparity_is_scaled_back_to_full_resolution_pixels():
+    left, right = texture_pair(h=64, w=96)
+    net = ConstantNet(TINY)
+    half = cfpnet.estimate_memory(TINY, 32, 48)
+    res = CFPNetMatcher(model=net, memory_limit_bytes=int(half * 1.01)).match(left, right)
+    f = res.info["scale_factor"]
+    small_w = round(96 / f)
+    valid = np.isfinite(res.disparity)
+    assert valid[:, 20:].all()
+    np.testing.assert_allclose(res.disparity[valid], 5.0 * 96 / small_w, rtol=1e-5)
+    assert any("no probability volume" in w for w in res.info["warnings"])
+    assert np.all(res.confidence[valid] == 1.0)

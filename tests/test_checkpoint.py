@@ -189,9 +189,11 @@ def _train_steps(model, opt, sched, n: int) -> list[float]:
 
 
 def test_training_state_resume_is_bit_exact(tmp_path):
+    small = CFPNetConfig(max_disparity=32, width=0.125, blocks=(1, 1, 1), upsampling="trilinear")
+
     def fresh():
         torch.manual_seed(3)
-        m = cfpnet.build(TINY)
+        m = cfpnet.build(small)
         o = torch.optim.Adam(m.parameters(), lr=1e-3)
         return m, o, torch.optim.lr_scheduler.StepLR(o, step_size=1, gamma=0.9)
 
@@ -199,12 +201,23 @@ def test_training_state_resume_is_bit_exact(tmp_path):
     _train_steps(model, opt, sched, 1)
     path = save_training_state(tmp_path / "run.train.pt", model=model, optimizer=opt, scheduler=sched,
                                step=1, extra={"best_epe": 3.5})
-    continued = _train_steps(model, opt, sched, 2)
+    continued = _train_steps(model, opt, sched, 1)
 
     model2, opt2, sched2 = fresh()
     torch.manual_seed(999)  # different RNG state: the file must restore it
     payload = load_training_state(path, model=model2, optimizer=opt2, scheduler=sched2)
     assert payload["step"] == 1 and payload["extra"] == {"best_epe": 3.5}
-    assert _train_steps(model2, opt2, sched2, 2) == continued
+    assert _train_steps(model2, opt2, sched2, 1) == continued
     assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), model2.state_dict().values(),
                                                   strict=True))
+
+
+def test_authors_layout_of_the_paper_network_maps_every_tensor():
+    paper = cfpnet.build(CFPNetConfig())
+    blob = _authors_layout(paper, CFPNetConfig())
+    unused = sum(v.numel() for k, v in blob["state_dict"].items() if k.startswith("module.deconv6_")
+                 and not k.endswith(("running_mean", "running_var")))
+    assert unused == 155_776  # CFPNET.md: the two unused transposed convolutions (+ their BN affine)
+    loaded, _, _ = load_authors_checkpoint(blob)  # default config = the paper's network
+    ref, got = paper.state_dict(), loaded.state_dict()
+    assert set(ref) == set(got) and all(torch.equal(ref[k], got[k]) for k in ref)

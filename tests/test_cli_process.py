@@ -29,9 +29,24 @@ OUTPUTS = [
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
+    """The real console entry point in a fresh interpreter."""
     return subprocess.run(
         [sys.executable, "-m", "stereopipe", *map(str, args)], capture_output=True, text=True, timeout=300
     )
+
+
+def run_main(capsys, *args: str) -> subprocess.CompletedProcess:
+    """``stereopipe.cli.main`` in this process (same code path as the console script, no start-up cost)."""
+    from stereopipe.cli import main
+
+    capsys.readouterr()
+    code = 0
+    try:
+        main([str(a) for a in args])
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    captured = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, captured.out, captured.err)
 
 
 def middlebury_calib_values(calib_txt: Path) -> dict[str, float]:
@@ -46,25 +61,28 @@ def middlebury_calib_values(calib_txt: Path) -> dict[str, float]:
 
 
 @pytest.fixture(scope="module")
-def piano_run(tmp_path_factory):
+def scene_run(tmp_path_factory):
     scene = data_path("middlebury2014_q", "Piano")
     out = tmp_path_factory.mktemp("piano")
-    res = run_cli("process", scene / "calib.txt", scene / "im0.png", scene / "im1.png", "-o", out, "--mesh")
+    res = run_cli("process", scene / "calib.txt", scene / "im0.png", scene / "im1.png", "-o", out)
     assert res.returncode == 0, res.stderr
     return scene, out, res
 
 
-def test_process_writes_every_output(piano_run):
-    scene, out, res = piano_run
-    for name in [*OUTPUTS, "mesh.ply"]:
+def test_process_writes_every_output(scene_run):
+    scene, out, res = scene_run
+    for name in OUTPUTS:
         assert (out / name).is_file(), f"missing {name}"
-    assert not [p for p in out.iterdir() if p.name.startswith(".")], "staging leftovers"
+    assert not (out / "mesh.ply").exists()  # only with --mesh
+    leftovers = [p for p in (*out.iterdir(), *out.parent.iterdir()) if ".staging-" in p.name]
+    assert not leftovers, f"staging leftovers: {leftovers}"
     report = json.loads((out / "report.json").read_text())
     assert report["method"] == "sgm"  # no shipped weights that beat SGM yet
     assert report["method_reason"]
-    assert set(report["timings_s"]) >= {"rectify", "disparity", "depth", "pointcloud", "mesh"}
+    assert set(report["timings_s"]) >= {"rectify", "disparity", "depth", "pointcloud"}
     assert 0.5 < report["valid_fraction"] <= 1.0
-    assert report["calibration"]["baseline_m"] == pytest.approx(0.17814, rel=1e-4)
+    baseline_mm = middlebury_calib_values(scene / "calib.txt")["baseline"]
+    assert report["calibration"]["baseline_m"] == pytest.approx(baseline_mm / 1000.0, rel=1e-9)
     assert report["versions"]["torch"]
 
     disp_pfm = read_pfm(out / "disparity.pfm")
@@ -79,10 +97,10 @@ def test_process_writes_every_output(piano_run):
     assert np.abs(depth_mm[ok] / 1000.0 - depth[ok]).max() <= 0.0006
 
 
-def test_process_cloud_median_depth_matches_ground_truth(piano_run):
+def test_process_cloud_median_depth_matches_ground_truth(scene_run):
     import open3d as o3d
 
-    scene, out, _ = piano_run
+    scene, out, _ = scene_run
     c = middlebury_calib_values(scene / "calib.txt")
     gt = read_pfm(scene / "disp0GT.pfm")
     gt_depth_m = c["baseline"] * c["f"] / (gt + c["doffs"]) / 1000.0
@@ -91,19 +109,32 @@ def test_process_cloud_median_depth_matches_ground_truth(piano_run):
     assert z.size > 10000
     gt_median = float(np.nanmedian(gt_depth_m))
     assert np.median(z) == pytest.approx(gt_median, rel=0.03)
+    # per pixel: the written depth map against the ground-truth depth where both exist
+    depth = np.load(out / "depth.npy")
+    both = np.isfinite(depth) & np.isfinite(gt_depth_m)
+    ratio = depth[both] / gt_depth_m[both]
+    assert abs(np.median(ratio) - 1) < 0.01
 
 
-def test_process_bundled_example_and_config(tmp_path):
+def test_process_bundled_example_and_config(tmp_path, capsys):
     cfg = tmp_path / "pipe.yaml"
-    cfg.write_text("stages:\n  - rectify\n  - disparity: {method: sgm}\n  - depth\n  - pointcloud: {}\n")
-    res = run_cli("process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png",
-                  "-o", tmp_path / "out", "--config", cfg)
+    cfg.write_text(
+        "stages:\n  - rectify\n  - disparity: {method: sgm}\n  - depth\n  - pointcloud: {voxel_size: 0.004}\n"
+        "  - mesh: {}\n"
+    )
+    res = run_main(capsys, "process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png",
+                   "-o", tmp_path / "out", "--config", cfg, "--mesh")
     assert res.returncode == 0, res.stderr
-    assert (tmp_path / "out" / "cloud.ply").is_file()
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(tmp_path / "out" / "mesh.ply"))
+    assert len(mesh.triangles) > 1000
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert "mesh" in report["timings_s"] and report["method"] == "sgm"
     bad = tmp_path / "bad.yaml"
     bad.write_text("stages:\n  - rectify\n  - warp: {}\n")
-    res = run_cli("process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png",
-                  "-o", tmp_path / "out2", "--config", bad)
+    res = run_main(capsys, "process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png",
+                   "-o", tmp_path / "out2", "--config", bad)
     assert res.returncode == 1 and "unknown stage type 'warp'" in res.stderr
     assert not (tmp_path / "out2").exists()
 
@@ -118,7 +149,10 @@ def _assert_clean_failure(res: subprocess.CompletedProcess, out: Path, *needles:
     assert not out.exists() or not any(out.iterdir()), list(out.iterdir())
 
 
-def test_bad_inputs_give_one_line_and_no_output(tmp_path):
+def test_bad_inputs_give_one_line_and_no_output(tmp_path, capsys):
+    def run_cli(*args):
+        return run_main(capsys, *args)
+
     calib, left, right = EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png"
     out = tmp_path / "out"
     _assert_clean_failure(run_cli("process", calib, tmp_path / "nope.png", right, "-o", out), out, "nope.png")
@@ -143,21 +177,24 @@ def test_bad_inputs_give_one_line_and_no_output(tmp_path):
     unknown = tmp_path / "calib.json"
     unknown.write_text('{"hello": 1}')
     _assert_clean_failure(run_cli("process", unknown, left, right, "-o", out), out, "calib.json")
-    # a depth range that excludes every point: empty cloud
     _assert_clean_failure(
-        run_cli("process", calib, left, right, "-o", out, "--method", "sgm", "--depth-range", "100", "200"),
-        out,
+        run_cli("process", calib, left, right, "-o", out, "--depth-range", "5", "1"), out, "--depth-range"
     )
+    # a point-cloud range that excludes every point: an empty cloud
+    cfg = tmp_path / "empty.yaml"
+    cfg.write_text("stages: [rectify, {disparity: {method: sgm}}, depth, {pointcloud: {z_range: [50, 60]}}]\n")
+    _assert_clean_failure(run_cli("process", calib, left, right, "-o", out, "--config", cfg), out, "empty")
 
 
-def test_sequence_skips_a_failing_frame(tmp_path):
+def test_sequence_skips_a_failing_frame(tmp_path, capsys):
     for side, name in (("L", "im0.png"), ("R", "im1.png")):
         (tmp_path / side).mkdir()
         for i in range(2):
             shutil.copy(EXAMPLE / name, tmp_path / side / f"f{i}.png")
         (tmp_path / side / "f2.png").write_bytes(b"broken")
     out = tmp_path / "out"
-    res = run_cli("process", EXAMPLE / "calib.txt", tmp_path / "L", tmp_path / "R", "-o", out, "--method", "sgm")
+    res = run_main(capsys, "process", EXAMPLE / "calib.txt", tmp_path / "L", tmp_path / "R", "-o", out,
+                   "--method", "sgm")
     assert res.returncode == 0, res.stderr
     summary = json.loads((out / "report.json").read_text())
     assert [f["status"] for f in summary["frames"]] == ["ok", "ok", "failed"]

@@ -59,7 +59,8 @@ def all_samples() -> dict[tuple[str, str], dict]:
 def test_detection_finds_every_manifest_scene(all_samples: dict) -> None:
     rows = manifest_rows()
     assert len(rows) >= 50
-    assert set(rows) == set(all_samples)
+    assert set(rows) <= set(all_samples)  # every scene of the table is found, under its family
+    assert {family for family, _ in all_samples} == set(FAMILY.values())  # and nothing spurious
 
 
 def test_sizes_valid_share_and_ranges_match_manifest(all_samples: dict) -> None:
@@ -157,3 +158,20 @@ def test_collate_batches_common_masks() -> None:
     batch = stereo_collate(same)
     assert batch["left"].shape == (2, 3, 370, 413) and batch["masks"]["noc"].shape == (2, 370, 413)
     assert [m["name"] for m in batch["meta"]] == ["Baby1", "Baby2"]
+
+
+def test_eth3d_official_layout_with_separate_gt_tree(tmp_path: Path) -> None:
+    """ETH3D download layout: two_view_training/<scene>/ with the GT in two_view_training_gt/<scene>/."""
+    src = data_path("eth3d", "playground_1l")
+    scene = tmp_path / "two_view_training" / "playground_1l"
+    gt = tmp_path / "two_view_training_gt" / "playground_1l"
+    scene.mkdir(parents=True)
+    gt.mkdir(parents=True)
+    for f in ("im0.png", "im1.png", "calib.txt"):
+        (scene / f).write_bytes((src / f).read_bytes())
+    (gt / "disp0GT.pfm").write_bytes((src / "disp0.pfm").read_bytes())
+    assert detect_layout(scene) == "eth3d"
+    s = ETH3DStereo(tmp_path / "two_view_training")[0]
+    ref = ETH3DStereo(src)[0]
+    assert s["meta"]["disparity_path"].endswith("two_view_training_gt/playground_1l/disp0GT.pfm")
+    assert torch.equal(s["valid"], ref["valid"])

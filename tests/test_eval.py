@@ -104,3 +104,22 @@ def test_cli_eval_errors(tmp_path: Path) -> None:
     res = CliRunner().invoke(cli, ["eval", "--method", "sgm", str(tmp_path / "empty")])
     assert res.exit_code != 0 and "no stereo dataset recognised" in res.output and "kitti2012" in res.output
     assert "Traceback" not in res.output
+
+
+def test_broken_scene_is_skipped_and_reported(tmp_path: Path) -> None:
+    src = data_path("middlebury2014_q", "Teddy")
+    broken = tmp_path / "Teddy"
+    broken.mkdir()
+    for f in ("im0.png", "disp0GT.pfm", "calib.txt", "mask0nocc.png"):
+        (broken / f).write_bytes((src / f).read_bytes())
+    (broken / "im1.png").write_bytes(b"not a png")
+    scene = data_path("middlebury2001", "tsukuba")
+    res = CliRunner().invoke(
+        cli, ["eval", "--method", "sgm", "-o", str(tmp_path / "out"), str(scene), str(broken)]
+    )
+    assert res.exit_code == 0, res.output
+    assert "failed: middlebury2014/Teddy" in res.output and "cannot read as an image" in res.output
+    assert "MEAN (1)" in res.output and "1 scene(s) failed" in res.output
+    res = CliRunner().invoke(cli, ["eval", "--method", "sgm", "-o", str(tmp_path / "out2"), str(broken)])
+    assert res.exit_code != 0 and "no scene could be evaluated" in res.output
+    assert not (tmp_path / "out2" / "metrics.csv").exists()

@@ -20,6 +20,15 @@ from cfpnet.train.loop import Trainer, Validator, run_training
 from cfpnet.train.mix import MixedStream, StepBatchSampler, to_training_tensors
 from cfpnet.train.schedule import build_optimizer, build_scheduler
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread: far steadier than two on the shared, oversubscribed CPU (restored after)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 TINY_MODEL = {"width": 0.125, "max_disparity": 32, "blocks": [1, 1, 1], "upsampling": "deconv"}
 
 
@@ -210,17 +219,16 @@ def test_short_training_lowers_validation_epe(tmp_path: Path) -> None:
     cfg["optimizer"]["lr"] = 3e-3
     cfg["schedule"] = {"name": "cosine", "warmup_steps": 5, "min_lr": 1e-4}
     trainer = Trainer(config_from_dict(cfg), sources=[PlaneSource()], validator=plane_validator())
-    before = trainer.validate()
     result = trainer.train()
-    after = result.validations[80]
-    assert sorted(result.validations) == [40, 80]
+    before, after = result.validations[0], result.validations[80]  # step 0: the untrained network
+    assert sorted(result.validations) == [0, 40, 80]
     assert after["epe"] < 0.6 * before["epe"], (before, after)
     assert after["bad-3"] < before["bad-3"]
     run = tmp_path / "run"
     from cfpnet.train.logging import read_csv
 
     val = read_csv(run / "val.csv")
-    assert [int(r["step"]) for r in val] == [40, 80] and val[-1]["epe"] == pytest.approx(after["epe"], rel=1e-4)
+    assert [int(r["step"]) for r in val] == [0, 40, 80] and val[-1]["epe"] == pytest.approx(after["epe"], rel=1e-4)
     assert len(read_csv(run / "train.csv")) == 8
     from cfpnet.checkpoint import load_checkpoint
 

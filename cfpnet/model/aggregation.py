@@ -69,7 +69,7 @@ class MatchingAggregation(nn.Module):
 
     @staticmethod
     def _classif(cfg: CFPNetConfig) -> nn.Sequential:
-        c32, c64, c128 = cfg.channels(32), cfg.channels(64), cfg.channels(128)
+        c32, c64 = cfg.channels(32), cfg.channels(64)
         return nn.Sequential(convbn_3d(4 * c32, c64), _relu(), nn.Conv3d(c64, c32, 3, 1, 1, bias=True))
 
     def encode(self, vol: torch.Tensor) -> tuple[torch.Tensor, ...]:

@@ -33,9 +33,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from cfpnet.model.cost_volume import concat_volume
 from cfpnet.model.regression import disparity_regression
 
 _CL3D = torch.channels_last_3d
+# below this N*C*D*H, torch runs batch-1 3x3x3 convolutions on CPU with its slow native kernel, and
+# conv_transpose3d is the quicker way (same function)
+_SMALL = 20480
 
 
 def _bn_affine(bn: nn.modules.batchnorm._BatchNorm) -> tuple[torch.Tensor, torch.Tensor]:
@@ -87,23 +91,38 @@ def cat_channels(tensors: list[torch.Tensor]) -> torch.Tensor:
 
 
 def conv_transpose3d_s2(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
-                        padding: int, groups_in_batch: int = 1) -> torch.Tensor:
+                        padding: int, groups_in_batch: int = 1, out: torch.Tensor | None = None,
+                        out_offset: int = 0) -> torch.Tensor:
     """Exact ``conv_transpose3d(x, weight, bias, stride=2, padding, output_padding=1)`` by 8 phase
     correlations. x: B x Cin x D x H x W, weight: Cin x Cout x k x k x k -> B x Cout x 2D x 2H x 2W
     (channels-last). With ``groups_in_batch = G`` the batch of ``x`` holds G stacked inputs
     (G*B' x Cin x ...) whose results are returned side by side along channels: B' x G*Cout x ...
+    ``out`` (physical B' x 2D x 2H x 2W x Ctot, e.g. a concatenation buffer) receives the result in
+    channels ``out_offset : out_offset + G*Cout``; the phases are written there one by one, so only
+    one phase is held at a time. Returns the logical (channels-last) view of the written channels.
     """
     kernel = weight.shape[-1]
+    g = groups_in_batch
+    bsz = x.shape[0] // g
+    n_d, n_h, n_w = x.shape[-3:]
+    c = weight.shape[1]
+    if out is None:
+        out = x.new_empty(bsz, 2 * n_d, 2 * n_h, 2 * n_w, g * c)
+    target = out[..., out_offset: out_offset + g * c]
+    b = None if bias is None else bias.to(x.dtype)
+    if x.shape[0] * x.shape[1] * x.shape[2] * x.shape[3] <= _SMALL:
+        # tiny maps: torch's own transposed conv is quick there (the phase convs would hit slow paths)
+        y = F.conv_transpose3d(x, weight.to(x.dtype), b, stride=2, padding=padding, output_padding=1)
+        y = _phys(y).reshape(g, bsz, 2 * n_d, 2 * n_h, 2 * n_w, c).permute(1, 2, 3, 4, 0, 5)
+        target.view(bsz, 2 * n_d, 2 * n_h, 2 * n_w, g, c).copy_(y)
+        return _logical(target)
     wt = weight.transpose(0, 1).to(x.dtype)  # Cout x Cin x k x k x k
     taps = [_phase_taps(kernel, padding, r) for r in (0, 1)]
     lo = max(t[1] for t in taps)
     hi = max(t[2] for t in taps)
     xp = F.pad(x, (lo, hi, lo, hi, lo, hi))
-    n_d, n_h, n_w = x.shape[-3:]
-    b = None if bias is None else bias.to(x.dtype)
-    g = groups_in_batch
-    bsz = x.shape[0] // g
-    phases = []
+    # [B, D, rd, H, rh, W, rw, G, C] view of the output channels
+    grid = target.view(bsz, n_d, 2, n_h, 2, n_w, 2, g, c)
     for rd in (0, 1):
         for rh in (0, 1):
             for rw in (0, 1):
@@ -113,22 +132,20 @@ def conv_transpose3d_s2(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tenso
                 xs = xp[:, :, sd: sd + n_d + len(kd) - 1, sh: sh + n_h + len(kh) - 1,
                         sw: sw + n_w + len(kw) - 1]
                 y = F.conv3d(xs.contiguous(memory_format=_CL3D), w, b)
-                c = y.shape[1]
-                # physical G x B' x D x H x W x C -> B' x D x H x W x G x C (a view)
-                phases.append(_phys(y).view(g, bsz, n_d, n_h, n_w, c).permute(1, 2, 3, 4, 0, 5))
-    out = torch.stack(phases, dim=0).view(2, 2, 2, bsz, n_d, n_h, n_w, g, c)
-    del phases
-    # [rd, rh, rw, B, D, H, W, G, C] -> physical [B, D, rd, H, rh, W, rw, G*C], one copy
-    out = out.permute(3, 4, 0, 5, 1, 6, 2, 7, 8).reshape(bsz, 2 * n_d, 2 * n_h, 2 * n_w, g * c)
-    return _logical(out)
+                # physical G*B' x D x H x W x C -> B' x D x H x W x G x C
+                y = _phys(y).reshape(g, bsz, n_d, n_h, n_w, c).permute(1, 2, 3, 4, 0, 5)
+                grid[:, :, rd, :, rh, :, rw].copy_(y)
+                del y
+    return _logical(target)
 
 
-def _deconv_bn(x: torch.Tensor, seq: nn.Sequential, groups_in_batch: int = 1) -> torch.Tensor:
+def _deconv_bn(x: torch.Tensor, seq: nn.Sequential, groups_in_batch: int = 1,
+               out: torch.Tensor | None = None, out_offset: int = 0) -> torch.Tensor:
     """``Sequential(ConvTranspose3d stride 2, BN3d)`` applied exactly via :func:`conv_transpose3d_s2`."""
     deconv, bn = seq[0], seq[1]
     scale, shift = _bn_affine(bn)
     return conv_transpose3d_s2(x, deconv.weight * scale.view(1, -1, 1, 1, 1), shift, deconv.padding[0],
-                               groups_in_batch)
+                               groups_in_batch, out, out_offset)
 
 
 def composed_upsampling_weight(model: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
@@ -205,9 +222,14 @@ def _phase_regression(logits: torch.Tensor, return_confidence: bool):
         return unshuffle(disp)
 
 
-def fast_fuse(model: nn.Module, vol: torch.Tensor) -> torch.Tensor:
-    """The 3D encoder, both paths and dres5 with folded BN and sub-pixel deconvs -> B x C x D4 x H4 x W4."""
-    vol = vol.contiguous(memory_format=_CL3D)
+def fast_fuse(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """Features (B x C x H4 x W4, twice) -> cost volume -> 3D encoder, both paths and dres5, with folded
+    BN and sub-pixel deconvs -> fused B x C' x D4 x H4 x W4 (channels-last).
+
+    The volume is built here so that it can be freed right after ``dres0``; the concatenation in front
+    of each ``classif`` is a preallocated buffer that ``conv*_1`` and the three ``deconv5_*`` outputs
+    are written into."""
+    vol = concat_volume(left, right, model.config.volume_disparities // 4)
     cost0 = _conv(vol, _fold_conv(model.dres0[0]), relu=True)
     del vol
     cost1 = _conv(_conv(cost0, _fold_conv(model.dres1[0]), relu=True), _fold_conv(model.dres1[2]))
@@ -220,17 +242,19 @@ def fast_fuse(model: nn.Module, vol: torch.Tensor) -> torch.Tensor:
     for which in (1, 2):
         conv = getattr(model, f"conv{which}_1")
         d3, d4, d5 = (getattr(model, f"deconv{k}_{which}") for k in (3, 4, 5))
-        bsz = cost2.shape[0]
-        t34 = _deconv_bn(torch.cat([cost3, _deconv_bn(cost4, d3)], dim=0), d4)  # d4(cost3), d4(d3(cost4))
-        t34 = torch.cat([cost2, t34], dim=0).contiguous(memory_format=_CL3D)
-        up = _deconv_bn(t34, d5, groups_in_batch=3)  # [s2, s3, s4] side by side along channels
-        del t34
+        t34 = _deconv_bn(torch.cat([cost3, _deconv_bn(cost4, d3)], dim=0), d4, 2)  # [d4(cost3), d4(d3(c4))]
+        c_t = t34.shape[1] // 2
+        t34 = torch.cat([cost2, t34[:, :c_t], t34[:, c_t:]], dim=0).contiguous(memory_format=_CL3D)
         s1 = _conv(cost1, _fold_conv(conv[0]), relu=True)
-        cat = cat_channels([s1, up])
-        del s1, up
+        c1 = s1.shape[1]
+        buf = s1.new_empty(s1.shape[0], *s1.shape[2:], c1 + 3 * c_t)  # physical concat buffer
+        buf[..., :c1].copy_(_phys(s1))
+        del s1
+        _deconv_bn(t34, d5, groups_in_batch=3, out=buf, out_offset=c1)  # [s2, s3, s4]
+        del t34
         classif = getattr(model, f"classif{which}")
-        hidden = _conv(cat, _fold_conv(classif[0]), relu=True)
-        del cat
+        hidden = _conv(_logical(buf), _fold_conv(classif[0]), relu=True)
+        del buf
         outs.append(_conv(hidden, (classif[2].weight, classif[2].bias)))
         del hidden
     del cost1, cost2, cost3, cost4
@@ -239,9 +263,10 @@ def fast_fuse(model: nn.Module, vol: torch.Tensor) -> torch.Tensor:
     return _conv(fused, _fold_conv(model.dres5[0]), relu=True)
 
 
-def fast_aggregate(model: nn.Module, vol: torch.Tensor, size: tuple[int, int, int]) -> torch.Tensor:
-    """Volume -> B x D x H x W float32 cost logits (the full volume; used when the cost is asked for)."""
-    fused = fast_fuse(model, vol)
+def fast_aggregate(model: nn.Module, left: torch.Tensor, right: torch.Tensor,
+                   size: tuple[int, int, int]) -> torch.Tensor:
+    """Features -> B x D x H x W float32 cost logits (the full volume; used when the cost is asked for)."""
+    fused = fast_fuse(model, left, right)
     if model.upsampling != "deconv":
         return model.upsample(fused, size)
     logits = _upsample_phases(model, fused, size[0] // 4)
@@ -253,14 +278,10 @@ def fast_aggregate(model: nn.Module, vol: torch.Tensor, size: tuple[int, int, in
 
 def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False):
     """Padded inputs -> B x H x W disparity (and softmax-peak confidence), eval mode."""
-    from cfpnet.model.cost_volume import concat_volume
-
     cfg = model.config
     fl, fr = model.features(left, right)
-    vol = concat_volume(fl, fr, cfg.volume_disparities // 4)
+    fused = fast_fuse(model, fl, fr)
     del fl, fr
-    fused = fast_fuse(model, vol)
-    del vol
     if model.upsampling != "deconv":
         size = (cfg.volume_disparities, int(left.shape[-2]), int(left.shape[-1]))
         cost = model.upsample(fused, size)[:, : cfg.max_disparity]

@@ -88,14 +88,13 @@ class CFPNet(MatchingAggregation):
         """Padded inputs (H, W multiples of 32) -> B x D x H x W float32 cost logits (D = max_disparity)."""
         dv = self.config.volume_disparities
         fl, fr = self.features(left, right)
-        vol = concat_volume(fl, fr, dv // 4)
         size = (dv, int(left.shape[-2]), int(left.shape[-1]))
         if not self.training and self.fast:
             from cfpnet.model.fast import fast_aggregate
 
-            cost = fast_aggregate(self, vol, size)
+            cost = fast_aggregate(self, fl, fr, size)
         else:
-            cost = self.aggregate(vol, size)
+            cost = self.aggregate(concat_volume(fl, fr, dv // 4), size)
         return cost[:, : self.config.max_disparity]
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False):

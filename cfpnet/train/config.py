@@ -90,13 +90,15 @@ class SyntheticValConfig:
 
 @dataclass
 class ValidationConfig:
-    """Periodic validation: every ``every`` steps (0: only at the end) on synthetic and/or real pairs.
+    """Periodic validation: every ``every`` steps (0: only at the end) on synthetic and/or real pairs,
+    and at step 0 of a fresh run when ``at_start`` (the untrained baseline of the curve).
 
     ``max_pairs`` caps the pairs taken from each real dataset; ``max_disparity`` is the evaluation
     disparity range (null: the model's); pixels whose ground truth is >= it are not evaluated.
     """
 
     every: int = 100
+    at_start: bool = True
     synthetic: SyntheticValConfig | None = field(default_factory=SyntheticValConfig)
     datasets: list[SourceConfig] = field(default_factory=list)
     max_pairs: int | None = None

@@ -122,7 +122,19 @@ def wrap_model(model: torch.nn.Module, info: DistInfo, device: torch.device, syn
         warnings.warn("train.sync_bn: SyncBatchNorm needs CUDA; keeping per-process BatchNorm on "
                       f"{device.type}", stacklevel=2)
     ids = [device.index] if device.type == "cuda" else None
-    return torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, broadcast_buffers=True)
+    return torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
+
+
+def sync_buffers(model: torch.nn.Module, info: DistInfo) -> None:
+    """Copy rank 0's buffers (BatchNorm running statistics) to every rank.
+
+    DDP broadcasts them at the start of each forward, so after the last step each rank holds the
+    statistics updated by its own last batch; this makes the ranks' states identical again.
+    """
+    if not (info.enabled and dist.is_initialized()):
+        return
+    for buf in unwrap(model).buffers():
+        dist.broadcast(buf, src=0)
 
 
 def unwrap(model: torch.nn.Module) -> torch.nn.Module:

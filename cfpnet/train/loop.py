@@ -192,7 +192,8 @@ class Validator:
         v = cfg.validation
         pairs: list[tuple[str, dict[str, torch.Tensor]]] = []
         if v.synthetic is not None:
-            gen = (synthetic or synthetic_generator)(v.synthetic.size, v.synthetic.options)
+            opts = {"max_disparity": float(v.max_disparity or max_disparity), **v.synthetic.options}
+            gen = (synthetic or synthetic_generator)(v.synthetic.size, opts)
             for i in range(v.synthetic.count):
                 # seeds of the validation set: a separate stream keyed by (seed, "val", i)
                 seed = int(np.random.default_rng([v.synthetic.seed, 0x7A1, i]).integers(2**62))
@@ -275,7 +276,8 @@ class Trainer:
         self.step = 0
 
         if sources is None:
-            sources = [build_source(s) for s in cfg.data.sources]
+            defaults = {"max_disparity": float(self.max_disparity)}
+            sources = [build_source(s, tuple(cfg.data.crop), defaults) for s in cfg.data.sources]
             weights = [s.weight for s in cfg.data.sources]
         else:
             weights = ([s.weight for s in cfg.data.sources] if len(cfg.data.sources) == len(sources)
@@ -425,6 +427,11 @@ class Trainer:
         start = time.perf_counter()
         window_t, window_n, window_loss = time.perf_counter(), 0, 0.0
         try:
+            if self.step == 0 and cfg.validation.at_start and end > 0:
+                metrics = self.validate()
+                if metrics:
+                    result.validations[0] = metrics
+                    logger.log_val(0, metrics)
             while self.step < end:
                 loss = self.train_step(batches)
                 result.losses[self.step] = loss
@@ -447,6 +454,7 @@ class Trainer:
                         logger.log_val(self.step, metrics)
                 ck = t.checkpoint_every
                 if (ck and self.step % ck == 0) or self.step == end:
+                    dist_utils.sync_buffers(self.model, self.dist)  # all ranks = the saved state
                     path = self.save(final=self.step == t.max_steps)
                     if path is not None:
                         result.checkpoints.append(path)

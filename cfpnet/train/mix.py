@@ -113,31 +113,33 @@ class SyntheticSource:
 
 
 def synthetic_generator(size: tuple[int, int] | None, options: dict[str, Any]) -> Callable[[int], Sample]:
-    """``seed -> sample`` from :mod:`cfpnet.data.synthetic` (its ``generate_pair`` or dataset class)."""
+    """``seed -> sample`` of :class:`cfpnet.data.synthetic.SyntheticStereo`.
+
+    Args:
+        size: H W of the rendered scene (pixels); None keeps ``options``' or the generator's default.
+        options: fields of :class:`cfpnet.data.synthetic.SyntheticConfig` (``max_disparity``,
+            ``layers``, ``photometric``, ...).
+    """
     try:
-        from cfpnet.data import synthetic
+        from cfpnet.data.synthetic import SyntheticConfig, SyntheticStereo
     except ImportError as exc:
         raise DatasetError(f"synthetic data source: cfpnet.data.synthetic is not available ({exc})") from exc
     opts = dict(options)
     if size is not None:
-        opts.setdefault("height", int(size[0]))
-        opts.setdefault("width", int(size[1]))
-    gen = getattr(synthetic, "generate_pair", None)
-    if gen is not None:
-        def _from_function(seed: int) -> Sample:
-            return gen(seed=seed, **opts)
+        opts["height"], opts["width"] = int(size[0]), int(size[1])
+    for key in ("layers", "gain", "gamma"):
+        if key in opts and isinstance(opts[key], list):
+            opts[key] = tuple(opts[key])
+    try:
+        scene_cfg = SyntheticConfig(**opts)
+    except TypeError as exc:
+        raise DatasetError(f"synthetic source options {options}: {exc}") from exc
+    ds = SyntheticStereo(length=2**31, seed=0, config=scene_cfg)
 
-        return _from_function
-    cls = getattr(synthetic, "SyntheticStereo", None) or getattr(synthetic, "SyntheticStereoDataset", None)
-    if cls is None:
-        raise DatasetError("cfpnet.data.synthetic has neither generate_pair nor SyntheticStereo")
-    ds = cls(**opts)
+    def generate(seed: int) -> Sample:
+        return ds[int(seed)]
 
-    def _from_dataset(seed: int) -> Sample:
-        sample_fn = getattr(ds, "sample", None)
-        return sample_fn(seed) if sample_fn is not None else ds[seed % (2**31)]
-
-    return _from_dataset
+    return generate
 
 
 def open_dataset(path: str, family: str | None = None, options: dict[str, Any] | None = None) -> Dataset:
@@ -156,10 +158,17 @@ def open_dataset(path: str, family: str | None = None, options: dict[str, Any] |
     return found[0] if len(found) == 1 else torch.utils.data.ConcatDataset(found)
 
 
-def build_source(cfg: SourceConfig) -> Source:
-    """A :class:`Source` from its config entry."""
+def build_source(cfg: SourceConfig, size: tuple[int, int] | None = None,
+                 synthetic_defaults: dict[str, Any] | None = None) -> Source:
+    """A :class:`Source` from its config entry.
+
+    Args:
+        size: scene size for a synthetic source without its own ``size`` (the trainer passes the crop).
+        synthetic_defaults: generator options used where the entry sets none (e.g. ``max_disparity``).
+    """
     if cfg.type == "synthetic":
-        return SyntheticSource(cfg.size, cfg.options)
+        opts = {**(synthetic_defaults or {}), **cfg.options}
+        return SyntheticSource(cfg.size or size, opts)
     ds = open_dataset(str(cfg.path), cfg.family, cfg.options)
     return DatasetSource(ds, name=f"{cfg.family or 'dataset'}:{cfg.path}")
 
@@ -210,19 +219,30 @@ def random_crop(sample: Sample, crop: tuple[int, int], rng: np.random.Generator)
 
 
 def default_augment(options: dict[str, Any] | None) -> Augment | None:
-    """The augmentation of :mod:`cfpnet.data.augment` (``build_augment(**options)`` or ``Augment``),
-    or None when that module is absent or ``options`` is None."""
+    """The photometric/occlusion augmentation of :mod:`cfpnet.data.augment` (crops are done here).
+
+    ``options``: ``{"color_jitter": {...} | null, "occlude_right": {...} | null}``, each the keyword
+    arguments of :class:`~cfpnet.data.augment.ColorJitter` / :class:`~cfpnet.data.augment.OccludeRight`
+    (absent: their defaults; null: that step off). ``options=None``: no augmentation.
+    """
     if options is None:
         return None
-    try:
-        from cfpnet.data import augment as aug_mod
-    except ImportError:
-        return None
-    for name in ("build_augment", "StereoAugment", "Augmentation", "Augment"):
-        factory = getattr(aug_mod, name, None)
-        if factory is not None:
-            return factory(**options)
-    return None
+    from cfpnet.data import augment as aug
+
+    unknown = sorted(set(options) - {"color_jitter", "occlude_right"})
+    if unknown:
+        raise DatasetError(f"data.augment: unknown key {unknown[0]!r}; expected color_jitter, occlude_right")
+    steps: list[Callable[[Sample], Sample]] = []
+    for key, cls in (("color_jitter", aug.ColorJitter), ("occlude_right", aug.OccludeRight)):
+        opts = options.get(key, {})
+        if opts is None:
+            continue
+        opts = {k: tuple(v) if isinstance(v, list) else v for k, v in dict(opts).items()}
+        try:
+            steps.append(cls(**opts))
+        except TypeError as exc:
+            raise DatasetError(f"data.augment.{key}: {exc}") from exc
+    return aug.Compose(steps) if steps else None
 
 
 # ----------------------------------------------------------------------------------------- stream

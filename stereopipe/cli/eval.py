@@ -88,11 +88,18 @@ def eval_cmd(
             out_dir=out,
             error_maps=error_maps,
             progress=progress if sys.stderr.isatty() else None,
+            on_error="skip",
         )
+        for e in report.errors:
+            click.echo(f"failed: {e}", err=True)
+        if not report.rows:
+            raise click.ClickException(f"no scene could be evaluated ({len(report.errors)} failed)")
         csv_path, json_path = write_report(report, out)
     except (StereopipeError, CFPNetError) as exc:
         raise click.ClickException(str(exc)) from exc
     click.echo(format_table(report))
+    if report.errors:
+        click.echo(f"{len(report.errors)} scene(s) failed and are not in the means (see above)")
     click.echo(
         f"wrote {csv_path}, {json_path}"
         + (f", {out / 'error_maps'}/" if error_maps else "")

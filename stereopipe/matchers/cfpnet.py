@@ -104,6 +104,14 @@ def regress_with_confidence(cost: torch.Tensor, radius: int = 2) -> tuple[torch.
         return disp, peak_confidence(prob, radius)
 
 
+def format_bytes(n: float) -> str:
+    """``n`` bytes as a short human string (GiB, MiB or KiB)."""
+    for unit, size in (("GiB", 2**30), ("MiB", 2**20)):
+        if n >= size:
+            return f"{n / size:.2f} {unit}"
+    return f"{n / 1024:.1f} KiB"
+
+
 def available_memory(device: torch.device) -> int:
     """Bytes free for the network: free GPU memory on CUDA, available RAM otherwise."""
     if device.type == "cuda":
@@ -233,21 +241,23 @@ class CFPNetMatcher:
         est = _estimate_bytes(self.config, h, w, self.dtype)
         if est is None or est <= limit:
             return 1.0, est, limit, []
-        gib = 2**30
-        msg = (f"cfpnet: the memory estimate for {w}x{h} is {est / gib:.2f} GiB, over the limit of "
-               f"{limit / gib:.2f} GiB on {self.device}")
+        msg = (f"cfpnet: the memory estimate for {w}x{h} is {format_bytes(est)}, over the limit of "
+               f"{format_bytes(limit)} on {self.device}")
         if self.on_memory == "refuse":
             raise MatcherError(msg + " (on_memory='refuse'; use a smaller image, another device or "
                                      "--method sgm)")
-        factor = max(1.0, math.sqrt(est / limit))
-        while factor <= self.max_downscale:
+        candidates = []
+        factor = max(1.0, math.sqrt(est / limit))  # the estimate grows about with the area
+        while factor < self.max_downscale:
+            candidates.append(factor)
+            factor *= 1.1
+        for factor in [*candidates, self.max_downscale]:
             hs, ws = max(1, round(h / factor)), max(1, round(w / factor))
             small = _estimate_bytes(self.config, hs, ws, self.dtype)
             if small is not None and small <= limit:
                 return factor, small, limit, [
                     f"{msg}: input down-scaled by {factor:.2f} (to {round(w / factor)}x{round(h / factor)}, "
-                    f"estimate {small / gib:.2f} GiB) and disparity scaled back up; detail is lost"]
-            factor *= 1.1
+                    f"estimate {format_bytes(small)}) and disparity scaled back up; detail is lost"]
         raise MatcherError(msg + f"; even a down-scale by {self.max_downscale:g} does not fit "
                                  "(use a smaller image, another device or --method sgm)")
 
@@ -317,7 +327,7 @@ class CFPNetMatcher:
             disp_t, conf_t = self._forward(lt, rt)
             if self.device.type == "cuda":
                 torch.cuda.synchronize(self.device)
-        except torch.cuda.OutOfMemoryError as exc:
+        except (torch.cuda.OutOfMemoryError, MemoryError) as exc:
             raise MatcherError(f"cfpnet: out of memory on {self.device} for {w}x{h}: {exc}") from exc
         except RuntimeError as exc:
             raise MatcherError(f"cfpnet: the network failed on {self.device} for {w}x{h}: {exc}") from exc

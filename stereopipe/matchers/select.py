@@ -371,7 +371,7 @@ def select_matcher(
     Raises:
         ConfigError: unknown method. MatcherError: ``cfpnet`` without fallback cannot run.
     """
-    from stereopipe.matchers.cfpnet import CFPNetMatcher
+    from stereopipe.matchers.cfpnet import CFPNetMatcher, format_bytes
 
     method = (method or "auto").lower()
     if method not in METHODS:
@@ -428,6 +428,6 @@ def select_matcher(
         except MatcherError as exc:
             return _sgm(sopts), f"sgm: {exc}"
         if est is not None:
-            memory = f"memory estimate {est / 2**30:.2f} GiB fits the {limit / 2**30:.2f} GiB limit"
+            memory = f"memory estimate {format_bytes(est)} fits the {format_bytes(limit)} limit"
     reason = f"cfpnet: weights {path.name} beat SGM ({evidence}); {memory}"
     return FallbackMatcher(with_fusion(net), lambda: _sgm(sopts), name="auto", reason=reason), reason

@@ -11,8 +11,9 @@ The algorithm (J.-Y. Bouguet's calibration toolbox, as OpenCV documents and impl
 4. New principal points: the ones that centre the four undistorted, rotated image corners; with
    ``zero_disparity`` both cameras share them, otherwise only the coordinate across the baseline.
 5. ``alpha`` scales the focal length between "only valid pixels" (0) and "all source pixels" (1),
-   using the inscribed and bounding rectangles of 9x9 undistorted border samples (pixel centres
-   0 .. w-1, 0 .. h-1); the valid ROIs are the inscribed rectangles after that scaling.
+   using the inscribed and bounding rectangles of the undistorted image border (9 samples per side,
+   over the pixel centres 0 .. w-1, 0 .. h-1); the valid ROIs are the inscribed rectangles after that
+   scaling.
 
 Behaviour checked against OpenCV 5.1 (``tests/test_rectify_bouguet.py``): OpenCV >= 3.4.2 no longer
 shrinks the focal length for barrel distortion, and it holds the undistorted corners (step 4) in
@@ -87,8 +88,11 @@ def _border_rectangles(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Inscribed and bounding rectangles of the rectified image border.
 
-    Returns two ``B x 4`` tensors (x, y, w, h): the largest axis-aligned rectangle inside the image of
-    the source border (only valid pixels) and the smallest one containing it (all source pixels).
+    The source border is sampled at the 32 border points of a 9 x 9 grid over the pixel centres and
+    undistorted, rotated and projected with ``P``. Returns two ``B x 4`` tensors (x, y, w, h): the
+    rectangle inside the image of the left/right columns and top/bottom rows (only valid pixels) and the
+    bounding box of the border samples (all source pixels). Interior samples are not used: where a
+    strong distortion model is not invertible its iterative inverse can throw them far out.
     """
     n = _BORDER_SAMPLES
     w, h = image_size
@@ -102,8 +106,11 @@ def _border_rectangles(
     ix1 = px[:, :, -1].amin(1)
     iy0 = py[:, 0, :].amax(1)
     iy1 = py[:, -1, :].amin(1)
-    ox0, ox1 = px.flatten(1).amin(1), px.flatten(1).amax(1)
-    oy0, oy1 = py.flatten(1).amin(1), py.flatten(1).amax(1)
+    border = torch.zeros(n, n, dtype=torch.bool, device=K.device)
+    border[0, :] = border[-1, :] = border[:, 0] = border[:, -1] = True
+    bx, by = px[:, border], py[:, border]
+    ox0, ox1 = bx.amin(1), bx.amax(1)
+    oy0, oy1 = by.amin(1), by.amax(1)
     inner = torch.stack([ix0, iy0, ix1 - ix0, iy1 - iy0], -1)
     outer = torch.stack([ox0, oy0, ox1 - ox0, oy1 - oy0], -1)
     return inner, outer

@@ -26,7 +26,7 @@ import torch
 from calib.model import StereoCalibration
 from stereopipe.errors import ConfigError, InputError
 from stereopipe.frame import StereoFrame
-from stereopipe.rectify.bouguet import stereo_rectify
+from stereopipe.rectify.bouguet import StereoRectification, stereo_rectify
 from stereopipe.rectify.geometry import RectifiedGeometry
 from stereopipe.rectify.maps import (
     INTERPOLATIONS,
@@ -134,6 +134,7 @@ class Rectifier:
         self.fixed_point = bool(fixed_point)
         self.map_computations = 0
         self._cache: OrderedDict[str, RectificationMaps] = OrderedDict()
+        self._rect_cache: OrderedDict[str, StereoRectification] = OrderedDict()
 
     def __repr__(self) -> str:
         return (
@@ -153,6 +154,24 @@ class Rectifier:
                 f"calibration.scaled(({size[0]}, {size[1]}))"
             )
 
+    def _tensor(self, a: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=torch.float64, device=self.device)[None]
+
+    def rectification(self, calib: StereoCalibration) -> StereoRectification:
+        """The cached :func:`~stereopipe.rectify.bouguet.stereo_rectify` output of ``calib`` (batch of 1)."""
+        key = calibration_key(calib)
+        rect = self._rect_cache.get(key)
+        if rect is None:
+            t = self._tensor
+            rect = stereo_rectify(
+                t(calib.K1), t(calib.D1), t(calib.K2), t(calib.D2), tuple(calib.image_size), t(calib.R),
+                t(calib.T), alpha=self.alpha, zero_disparity=self.zero_disparity,
+            )  # fmt: skip
+            self._rect_cache[key] = rect
+            while len(self._rect_cache) > _CACHE_SIZE:
+                self._rect_cache.popitem(last=False)
+        return rect
+
     def maps(self, calib: StereoCalibration) -> RectificationMaps:
         """The cached :class:`RectificationMaps` of ``calib`` (computed on first request, on ``device``)."""
         key = calibration_key(calib)
@@ -160,27 +179,17 @@ class Rectifier:
         if entry is not None:
             self._cache.move_to_end(key)
             return entry
-        f64 = {"dtype": torch.float64, "device": self.device}
-
-        def t(a: np.ndarray) -> torch.Tensor:
-            return torch.as_tensor(np.asarray(a, dtype=np.float64), **f64)[None]
-
-        size = tuple(calib.image_size)
-        rect = stereo_rectify(
-            t(calib.K1), t(calib.D1), t(calib.K2), t(calib.D2), size, t(calib.R), t(calib.T),
-            alpha=self.alpha, zero_disparity=self.zero_disparity,
-        )  # fmt: skip
+        t = self._tensor
+        rect = self.rectification(calib)
         maps = torch.cat(
             [
                 undistort_rectify_map(t(calib.K1), t(calib.D1), rect.R1, rect.P1, rect.image_size),
                 undistort_rectify_map(t(calib.K2), t(calib.D2), rect.R2, rect.P2, rect.image_size),
             ]
         )
-        valid = map_valid_mask(maps, size).cpu().numpy()
+        valid = map_valid_mask(maps, tuple(calib.image_size)).cpu().numpy()
         maps = maps.to(torch.float32)
-        geometry = rect.geometry(0)
-        geometry.ndisp = calib.ndisp  # the calibration's disparity bound, at the (unchanged) image scale
-        entry = RectificationMaps(geometry, maps, valid)
+        entry = RectificationMaps(self._geometry(calib, rect), maps, valid)
         entry._on_device[str(maps.device)] = maps
         self.map_computations += 1
         self._cache[key] = entry
@@ -188,11 +197,23 @@ class Rectifier:
             self._cache.popitem(last=False)
         return entry
 
+    @staticmethod
+    def _geometry(calib: StereoCalibration, rect: StereoRectification) -> RectifiedGeometry:
+        geometry = rect.geometry(0)
+        geometry.ndisp = calib.ndisp  # the calibration's disparity bound, at the (unchanged) image scale
+        return geometry
+
     def geometry(self, calib: StereoCalibration) -> RectifiedGeometry:
-        """The rectified geometry of ``calib`` (pass-through geometry for already rectified rigs)."""
+        """The rectified geometry of ``calib`` (pass-through geometry for already rectified rigs).
+
+        Cheap: it does not build the maps.
+        """
         if calib.is_rectified:
             return RectifiedGeometry.from_rectified_calibration(calib)
-        return self.maps(calib).geometry
+        key = calibration_key(calib)
+        if key in self._cache:
+            return self._cache[key].geometry
+        return self._geometry(calib, self.rectification(calib))
 
     # ----------------------------------------------------------------- images
     def _use_kornia(self, image) -> bool:
