@@ -13,16 +13,18 @@ from typing import Any
 
 import torch
 
-from cfpnet.checkpoint import load_checkpoint, read_checkpoint_metadata
+from cfpnet.checkpoint import load_authors_checkpoint, load_checkpoint, read_checkpoint_metadata
 from cfpnet.errors import CheckpointError
 
 DEFAULT_WEIGHTS = "default"
+#: File suffixes read as the authors' checkpoint layout (``torch.save`` of ``{'epoch', 'state_dict', ...}``).
+AUTHORS_SUFFIXES = (".tar", ".pth", ".pt", ".ckpt")
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 HOW_TO_GET_WEIGHTS = (
     "No pretrained CFP-Net weights are published (the authors' weights do not survive), so the network "
-    "needs weights trained by you: train them with `stereopipe train` (see the model card / DEVELOPERS.md) "
-    "and pass the resulting checkpoint with `--weights FILE` (a .safetensors written by "
+    "needs weights trained by you: train them with `stereopipe train CONFIG.yaml` (example configs in "
+    "configs/) and pass the resulting checkpoint with `--weights FILE` (RUN/final.safetensors, written by "
     "cfpnet.checkpoint.save_checkpoint), or, for an authors'-layout .tar checkpoint you have, load it with "
     "cfpnet.checkpoint.load_authors_checkpoint; or use `--method sgm`, which needs no weights."
 )
@@ -73,8 +75,12 @@ def resolve_weights(weights: str | os.PathLike[str] | None = None) -> Path:
 
 
 def weights_metadata(weights: str | os.PathLike[str] | None = None) -> dict[str, Any]:
-    """The metadata (training data, metrics, validation record, ...) of a checkpoint, no tensors read."""
-    return read_checkpoint_metadata(resolve_weights(weights))
+    """The metadata (training data, metrics, validation record, ...) of a checkpoint, no tensors read
+    (``{}`` for an authors'-layout file, which carries none)."""
+    path = resolve_weights(weights)
+    if path.suffix in AUTHORS_SUFFIXES:
+        return {}
+    return read_checkpoint_metadata(path)
 
 
 def load(
@@ -83,14 +89,20 @@ def load(
     """The network with trained weights, in eval mode; ``model.config`` and ``model.metadata`` set.
 
     Args:
-        weights: a shipped name (``"default"``) or a checkpoint path.
+        weights: a shipped name (``"default"``) or a checkpoint path: ``.safetensors`` written by
+            :func:`cfpnet.checkpoint.save_checkpoint`, or an authors'-layout ``.tar``/``.pth`` file
+            (loaded into the paper's network, max disparity 192).
         map_location: device to put the model on.
 
     Raises:
         NoWeightsError: nothing of that name is available (the message says how to get weights).
         CheckpointError: the file is unreadable or does not fit its configuration.
     """
-    model, config, metadata = load_checkpoint(resolve_weights(weights), map_location=map_location)
+    path = resolve_weights(weights)
+    if path.suffix in AUTHORS_SUFFIXES:  # the authors' torch.save layout: the paper's network, D = 192
+        model, config, metadata = load_authors_checkpoint(path, map_location=map_location)
+    else:
+        model, config, metadata = load_checkpoint(path, map_location=map_location)
     model.config = config
     model.metadata = metadata
     return model

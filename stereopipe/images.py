@@ -17,50 +17,39 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image as H x W x 3 uint8 RGB.
 
     Grayscale images are replicated to three channels, an alpha channel is dropped and 16-bit
-    images are scaled to 8 bits (value / 257).
+    images are scaled to 8 bits (value / 257) — the same decoding the datasets use
+    (:func:`cfpnet.data.datasets.base.read_rgb`).
 
     Raises:
         InputError: the file is missing, not an image, or empty.
     """
-    import cv2
+    from cfpnet.data.datasets.base import read_rgb
+    from cfpnet.errors import DatasetError
 
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: no such file")
     if p.is_dir():
         raise InputError(f"{p}: is a directory, expected an image file")
-    raw = cv2.imread(os.fspath(p), cv2.IMREAD_UNCHANGED)
-    if raw is None or raw.size == 0:
-        raise InputError(f"{p}: cannot read as an image (unknown format or corrupt file)")
-    if raw.dtype == np.uint16:
-        raw = (raw.astype(np.uint32) // 257).astype(np.uint8)
-    elif raw.dtype != np.uint8:
-        raise InputError(f"{p}: unsupported pixel type {raw.dtype} (expected 8- or 16-bit)")
-    if raw.ndim == 2:
-        return np.repeat(raw[:, :, None], 3, axis=2)
-    if raw.shape[2] == 4:
-        raw = raw[:, :, :3]
-    if raw.shape[2] == 1:
-        return np.repeat(raw, 3, axis=2)
-    return np.ascontiguousarray(raw[:, :, ::-1])
+    try:
+        return read_rgb(p)
+    except DatasetError as exc:
+        raise InputError(f"{exc} (unknown format or corrupt file)") from exc
 
 
-def write_image(path: str | os.PathLike, rgb: np.ndarray) -> None:
-    """Write an H x W x 3 uint8 RGB (or H x W) image; the format follows the suffix."""
-    import cv2
+def expand_sequence(spec: str, side: str | None = None) -> list[Path]:
+    """The image files a LEFT/RIGHT argument names: one file, a directory (sorted), or a glob.
 
-    arr = rgb[:, :, ::-1] if rgb.ndim == 3 else rgb
-    if not cv2.imwrite(os.fspath(path), np.ascontiguousarray(arr)):
-        raise OSError(f"{path}: could not write image")
-
-
-def expand_sequence(spec: str) -> list[Path]:
-    """The image files a LEFT/RIGHT argument names: one file, a directory (sorted), or a glob."""
+    ``side`` ("left"/"right"): in a directory holding both sides, keep the names containing it.
+    """
     p = Path(spec)
     if p.is_dir():
         files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
+        if side is not None:
+            files = [f for f in files if side in f.name.lower()]
         if not files:
-            raise InputError(f"{p}: directory holds no images ({', '.join(IMAGE_SUFFIXES)})")
+            what = f"{side} images" if side else "images"
+            raise InputError(f"{p}: directory holds no {what} ({', '.join(IMAGE_SUFFIXES)})")
         return files
     if any(ch in spec for ch in "*?["):
         files = sorted(Path(f) for f in glob.glob(spec) if Path(f).is_file())

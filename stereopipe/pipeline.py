@@ -135,7 +135,7 @@ class Pipeline:
     ) -> Pipeline:
         """The standard flow: rectify, disparity, depth, point cloud [, mesh]."""
         stages: list[Stage] = [
-            build_stage("rectify"),
+            build_stage("rectify", {"device": device} if device != "cpu" else {}),
             build_stage(
                 "disparity",
                 {
@@ -147,7 +147,8 @@ class Pipeline:
                 },
             ),
             build_stage("depth", {"z_range": depth_range} if depth_range else {}),
-            build_stage("pointcloud"),
+            # the cloud holds measured pixels only: hole-filled or unmatched ones have confidence 0
+            build_stage("pointcloud", {"min_confidence": 0.01}),
         ]
         if mesh:
             stages.append(build_stage("mesh"))

@@ -28,6 +28,8 @@ class ProcessOptions:
     gt_path: Path | None = None
     gt_scale: float | None = None
     rescale_calibration: bool = False
+    calib_units: str | None = None
+    square_size: float | None = None
     ascii_ply: bool = False
 
 
@@ -56,7 +58,13 @@ def load_frame(
                 f"(StereoCalibration.scaled) if the images were only resized"
             )
         calibration = calibration.scaled(size)
-    return StereoFrame(left=left, right=right, calibration=calibration, name=Path(left_path).stem)
+    frame = StereoFrame(left=left, right=right, calibration=calibration, name=Path(left_path).stem)
+    if calibration.source_units == "squares":
+        frame.warn(
+            "the calibration has no metric scale (translations in chessboard squares): depth and points "
+            "are in squares; pass --square-size (and --calib-units) to get metres"
+        )
+    return frame
 
 
 def build_pipeline(options: ProcessOptions) -> Pipeline:
@@ -99,7 +107,12 @@ def process_pairs(
     from stereopipe.report import frame_report
 
     first = read_image(pairs[0][0])
-    calibration = load_calibration(calib_path, image_size=(first.shape[1], first.shape[0]))
+    calibration = load_calibration(
+        calib_path,
+        image_size=(first.shape[1], first.shape[0]),
+        units=options.calib_units,
+        square_size=options.square_size,
+    )
     pipeline = build_pipeline(options)
     gt = None
     if options.gt_path is not None:

@@ -218,3 +218,14 @@ def test_downscaled_disparity_is_scaled_back_to_full_resolution_pixels():
     np.testing.assert_allclose(res.disparity[valid], 5.0 * 96 / small_w, rtol=1e-5)
     assert any("no probability volume" in w for w in res.info["warnings"])
     assert np.all(res.confidence[valid] == 1.0)
+
+
+def test_an_authors_tar_checkpoint_loads_as_weights(tmp_path):
+    torch.manual_seed(0)
+    paper = cfpnet.build(CFPNetConfig())
+    state = {f"module.{k}": v for k, v in paper.state_dict().items() if not k.endswith("num_batches_tracked")}
+    torch.save({"epoch": 910, "state_dict": state, "train_loss": 0.5}, tmp_path / "checkpoint_910.tar")
+    m = CFPNetMatcher(weights=str(tmp_path / "checkpoint_910.tar"))
+    assert m.config == CFPNetConfig() and m.metadata["epoch"] == 910
+    assert all(torch.equal(a, b) for a, b in zip(m.model.state_dict().values(), paper.state_dict().values(),
+                                                  strict=True))

@@ -41,6 +41,21 @@ def test_maps_match_opencv(alpha: float) -> None:
     print(f"alpha={alpha}: worst map error over the valid area {worst:.2e} px")
 
 
+def test_maps_for_a_new_image_size_match_opencv() -> None:
+    new = (260, 150)
+    for i, r in enumerate(rigs(14, 6, SIZE)):
+        T = r["T"].reshape(3, 1)
+        _, R2, _, P2, *_ = cv2.stereoRectify(
+            r["K1"], r["D1"], r["K2"], r["D2"], SIZE, r["R"], T, alpha=0.5, newImageSize=new
+        )
+        mx, my = cv2.initUndistortRectifyMap(r["K2"], r["D2"], R2, P2, new, cv2.CV_32FC1)
+        ref = np.stack([mx, my], -1)
+        mine = undistort_rectify_map(t(r["K2"]), t(r["D2"]), t(R2), t(P2), new)[0].numpy()
+        assert mine.shape == (new[1], new[0], 2)
+        valid = map_valid_mask(torch.from_numpy(ref)[None], SIZE)[0].numpy()
+        assert np.abs(mine - ref)[valid].max() < 0.05, f"rig {i}"
+
+
 def invertible_over_image(K: np.ndarray, D: np.ndarray, size: tuple[int, int]) -> bool:
     """True when the radial distortion r -> r * radial(r) is increasing out to the image corners."""
     if len(D) == 0:

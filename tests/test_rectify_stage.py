@@ -9,6 +9,7 @@ import torch
 from conftest import data_path
 from test_rectify_bouguet import rigs
 
+from calib.errors import CalibrationError
 from calib.io import load_calibration
 from calib.model import StereoCalibration
 from stereopipe.errors import ConfigError, InputError
@@ -150,3 +151,35 @@ def test_no_calibration_passes_through_with_warning() -> None:
     frame = RectifyStage()(StereoFrame(left, right, None))
     assert frame.rectified_left is left and frame.geometry is None
     assert frame.warnings and "no calibration" in frame.warnings[0]
+
+
+def test_kitti_style_rectified_rig_passes_through() -> None:
+    # KITTI's rectified P_rect_02 / P_rect_03: same K, baseline along x only, no distortion.
+    left_path = data_path("kitti2015", "training", "image_2", "000046_10.png")
+    right_path = data_path("kitti2015", "training", "image_3", "000046_10.png")
+    left, right = read_image(left_path), read_image(right_path)
+    h, w = left.shape[:2]
+    K = np.array([[721.5377, 0, 609.5593], [0, 721.5377, 172.854], [0, 0, 1]])
+    calib = StereoCalibration(K1=K, D1=[], K2=K, D2=[], R=np.eye(3), T=[-0.5327, 0, 0], image_size=(w, h))
+    frame = RectifyStage(alpha=1.0)(StereoFrame(left, right, calib))
+    assert frame.rectified_left is left and frame.rectified_right is right
+    assert frame.geometry.passthrough and frame.geometry.doffs == 0
+    assert frame.geometry.baseline == pytest.approx(0.5327)
+
+
+def test_degenerate_rectification_and_bad_device_are_reported() -> None:
+    # A very wide camera whose distortion model folds over inside the image: OpenCV itself returns a
+    # negative focal length at alpha = 1 for this rig; the stage refuses it with a clear error.
+    r = rigs(12, 12, SIZE)[4]
+    calib = StereoCalibration(
+        K1=r["K1"], D1=r["D1"], K2=r["K2"], D2=r["D2"], R=r["R"], T=r["T"], image_size=SIZE, source="rig.yaml"
+    )
+    P1 = cv2.stereoRectify(r["K1"], r["D1"], r["K2"], r["D2"], SIZE, r["R"], r["T"].reshape(3, 1), alpha=1.0)[
+        2
+    ]
+    assert P1[0, 0] < 0
+    with pytest.raises(CalibrationError, match=r"rig.yaml.*degenerate.*alpha=0"):
+        RectifyStage(alpha=1.0)(StereoFrame(*pair(0), calib))
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="device"):
+            RectifyStage(device="cuda")

@@ -84,6 +84,8 @@ def test_explicit_methods(weights_dir, model):
 def test_auto_reasons(weights_dir, model):
     m, reason = select_matcher("auto", sgm_options=SGM_OPTS)
     assert isinstance(m, SGMMatcher) and reason.startswith("sgm: no trained CFP-Net weights")
+    m, reason = select_matcher("auto", str(weights_dir / "typo.safetensors"))
+    assert isinstance(m, SGMMatcher) and reason == f"sgm: weights file not found: {weights_dir / 'typo.safetensors'}"
     save_checkpoint(weights_dir / "default", model)  # no validation record
     m, reason = select_matcher("auto")
     assert isinstance(m, SGMMatcher) and "no validation record" in reason
@@ -213,3 +215,19 @@ def test_compare_without_weights_keeps_sgm_and_records_the_error(weights_dir):
     assert result.info["method"] == "sgm" and "cfpnet" not in matcher.last.results
     assert "no trained CFP-Net weights" in matcher.last.errors["cfpnet"]
     assert any("compare: cfpnet failed" in w for w in result.info["warnings"])
+
+
+def test_fusion_matcher_end_to_end(weights_dir, model):
+    save_checkpoint(weights_dir / "default", model, metadata={"validation": record(0.2, 0.3)})
+    matcher, _ = select_matcher("auto", fusion=True, sgm_options=SGM_OPTS)
+    left, right = texture_pair()
+    result = matcher.match(left, right, max_disparity=16)
+    assert result.info["method"] == "fusion" and result.info["requested"] == "auto"
+    fusion = matcher.primary
+    src = fusion.last_source
+    assert src.shape == (48, 96)
+    # the untrained network is unsure everywhere (peak mass ~5/32), so SGM's confident pixels win
+    sgm = SGMMatcher(**SGM_OPTS, lr_check=True).match(left, right, max_disparity=16)
+    confident = np.isfinite(sgm.disparity) & (sgm.confidence >= 0.5)
+    np.testing.assert_array_equal(src == 1, confident)
+    np.testing.assert_array_equal(result.disparity[confident], sgm.disparity[confident])

@@ -31,17 +31,31 @@ def _ddp_worker(rank: int, world: int, port: int, tmp: str) -> None:
     from cfpnet.train import distributed as dist_utils
     from cfpnet.train.loop import Trainer
 
-    os.environ.update({"RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank),
-                       "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})
+    os.environ.update(
+        {
+            "RANK": str(rank),
+            "WORLD_SIZE": str(world),
+            "LOCAL_RANK": str(rank),
+            "MASTER_ADDR": "127.0.0.1",
+            "MASTER_PORT": str(port),
+        }
+    )
     torch.set_num_threads(1)
     cfg = small_config(Path(tmp), max_steps=STEPS, checkpoint_every=2, amp="none")
     trainer = Trainer(config_from_dict(cfg), sources=[PlaneSource()])
     initial = {k: v.detach().clone() for k, v in trainer.raw_model.state_dict().items()}
     result = trainer.train()
-    torch.save({"losses": result.losses, "checkpoints": [str(p) for p in result.checkpoints],
-                "initial": initial, "final": trainer.raw_model.state_dict(),
-                "is_ddp": isinstance(trainer.model, torch.nn.parallel.DistributedDataParallel),
-                "world": trainer.dist.world_size}, Path(tmp) / f"rank{rank}.pt")
+    torch.save(
+        {
+            "losses": result.losses,
+            "checkpoints": [str(p) for p in result.checkpoints],
+            "initial": initial,
+            "final": trainer.raw_model.state_dict(),
+            "is_ddp": isinstance(trainer.model, torch.nn.parallel.DistributedDataParallel),
+            "world": trainer.dist.world_size,
+        },
+        Path(tmp) / f"rank{rank}.pt",
+    )
     dist_utils.cleanup(trainer.dist)
 
 
@@ -57,15 +71,22 @@ def test_ddp_two_gloo_processes_agree(tmp_path: Path) -> None:
     assert r0["losses"] != r1["losses"]  # each rank saw its own samples
     for k in r0["final"]:
         assert torch.equal(r0["final"][k], r1["final"][k]), k
-    moved = [k for k in r0["final"] if r0["final"][k].is_floating_point()
-             and not torch.equal(r0["final"][k], r0["initial"][k])]
+    moved = [
+        k
+        for k in r0["final"]
+        if r0["final"][k].is_floating_point() and not torch.equal(r0["final"][k], r0["initial"][k])
+    ]
     assert len(moved) > len(r0["final"]) // 2
     # only rank 0 wrote checkpoints (steps 2 and 3) and logs
     assert r1["checkpoints"] == [] and [Path(p).name for p in r0["checkpoints"]] == [
-        "step_0000002.safetensors", "step_0000003.safetensors"]
+        "step_0000002.safetensors",
+        "step_0000003.safetensors",
+    ]
     ck = tmp_path / "run" / "checkpoints"
     assert sorted(p.name for p in ck.iterdir()) == sorted(
-        [f"step_000000{s}{ext}" for s in (2, 3) for ext in (".safetensors", ".json", ".train.pt")] + ["latest.txt"])
+        [f"step_000000{s}{ext}" for s in (2, 3) for ext in (".safetensors", ".json", ".train.pt")]
+        + ["latest.txt"]
+    )
     from cfpnet.checkpoint import load_checkpoint
 
     model, _, meta = load_checkpoint(ck / "step_0000003.safetensors")

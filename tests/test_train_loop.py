@@ -20,6 +20,7 @@ from cfpnet.train.loop import Trainer, Validator, run_training
 from cfpnet.train.mix import MixedStream, StepBatchSampler, to_training_tensors
 from cfpnet.train.schedule import build_optimizer, build_scheduler
 
+
 @pytest.fixture(autouse=True)
 def one_thread():
     """One torch thread: far steadier than two on the shared, oversubscribed CPU (restored after)."""
@@ -39,7 +40,9 @@ class PlaneSource:
     so the left disparity is exact and there are no occlusions.
     """
 
-    def __init__(self, size: tuple[int, int] = (64, 96), max_disp: float = 20.0, name: str = "planes") -> None:
+    def __init__(
+        self, size: tuple[int, int] = (64, 96), max_disp: float = 20.0, name: str = "planes"
+    ) -> None:
         self.size, self.max_disp, self.name = size, max_disp, name
 
     def generate(self, seed: int) -> dict:
@@ -49,8 +52,9 @@ class PlaneSource:
         noise = torch.rand(1, 3, h // 4 + 2, w // 4 + 2, generator=g)
         tex = F.interpolate(noise, size=(h, w), mode="bicubic", align_corners=False)
         tex = (tex + 0.15 * torch.rand(1, 3, h, w, generator=g)).clamp(0, 1)
-        ys, xs = torch.meshgrid(torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32),
-                                indexing="ij")
+        ys, xs = torch.meshgrid(
+            torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32), indexing="ij"
+        )
         a = float(rng.uniform(2, self.max_disp * 0.6))
         b, c = float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.05, 0.05))
         disp = (a + b * xs + c * ys).clamp(0, self.max_disp)
@@ -68,20 +72,33 @@ def small_config(tmp_path: Path, **train: object) -> dict:
         "seed": 3,
         "out_dir": str(tmp_path / "run"),
         "model": dict(TINY_MODEL),
-        "data": {"crop": [64, 96], "batch_size": 1, "augment": None,
-                 "sources": [{"type": "synthetic", "weight": 1.0}]},
+        "data": {
+            "crop": [64, 96],
+            "batch_size": 1,
+            "augment": None,
+            "sources": [{"type": "synthetic", "weight": 1.0}],
+        },
         "validation": {"every": 0, "synthetic": None},
         "optimizer": {"name": "adamw", "lr": 2e-3},
         "schedule": {"name": "cosine", "warmup_steps": 1, "min_lr": 1e-4},
-        "train": {"max_steps": 6, "amp": "bf16", "device": "cpu", "checkpoint_every": 3, "log_every": 1,
-                  "progress": False, "tensorboard": False, **train},
+        "train": {
+            "max_steps": 6,
+            "amp": "bf16",
+            "device": "cpu",
+            "checkpoint_every": 3,
+            "log_every": 1,
+            "progress": False,
+            "tensorboard": False,
+            **train,
+        },
     }
 
 
 def plane_validator(count: int = 3, max_disparity: int = 32) -> Validator:
     src = PlaneSource()
-    return Validator([(f"plane/{i}", to_training_tensors(src.generate(10_000 + i))) for i in range(count)],
-                     max_disparity)
+    return Validator(
+        [(f"plane/{i}", to_training_tensors(src.generate(10_000 + i))) for i in range(count)], max_disparity
+    )
 
 
 # --------------------------------------------------------------------------------------- config
@@ -122,7 +139,9 @@ def test_schedules_follow_their_formulas() -> None:
         return out
 
     assert lrs({"name": "constant"}) == [1.0] * 10
-    assert lrs({"name": "step", "step_size": 4, "gamma": 0.1}) == pytest.approx([1] * 4 + [0.1] * 4 + [0.01] * 2)
+    assert lrs({"name": "step", "step_size": 4, "gamma": 0.1}) == pytest.approx(
+        [1] * 4 + [0.1] * 4 + [0.01] * 2
+    )
     cos = lrs({"name": "cosine", "warmup_steps": 2, "min_lr": 0.1})
     assert cos[:2] == pytest.approx([1 / 3, 2 / 3])
     assert cos[2] == pytest.approx(1.0)
@@ -139,7 +158,10 @@ def test_stream_is_deterministic_weighted_and_rank_disjoint() -> None:
     a, b = PlaneSource(name="a"), PlaneSource(name="b")
     stream = MixedStream([a, b], [3.0, 1.0], crop=(32, 64), seed=5)
     s1, s2 = stream[17], stream[17]
-    assert torch.equal(s1["left"], s2["left"]) and torch.equal(s1["disparity"], s2["disparity"], )
+    assert torch.equal(s1["left"], s2["left"]) and torch.equal(
+        s1["disparity"],
+        s2["disparity"],
+    )
     assert s1["left"].shape == (3, 32, 64) and s1["disparity"].shape == (32, 64)
     assert not torch.equal(stream[18]["left"], s1["left"])
     share = np.mean([stream.source_of(i) == 0 for i in range(4000)])
@@ -172,8 +194,9 @@ def test_resume_is_bit_exact(tmp_path: Path) -> None:
     assert part.step == 3 and part.checkpoints[-1].name == "step_0000003.safetensors"
     torch.manual_seed(12345)  # disturb the global RNGs: the resume must restore them
     np.random.seed(999)
-    second = Trainer(config_from_dict(small_config(tmp_path / "b", accumulate=2)), sources=src,
-                     resume=part.checkpoints[-1])
+    second = Trainer(
+        config_from_dict(small_config(tmp_path / "b", accumulate=2)), sources=src, resume=part.checkpoints[-1]
+    )
     assert second.step == 3
     rest = second.train()
     assert {**part.losses, **rest.losses} == full.losses  # exactly equal floats, step for step
@@ -228,7 +251,9 @@ def test_short_training_lowers_validation_epe(tmp_path: Path) -> None:
     from cfpnet.train.logging import read_csv
 
     val = read_csv(run / "val.csv")
-    assert [int(r["step"]) for r in val] == [0, 40, 80] and val[-1]["epe"] == pytest.approx(after["epe"], rel=1e-4)
+    assert [int(r["step"]) for r in val] == [0, 40, 80] and val[-1]["epe"] == pytest.approx(
+        after["epe"], rel=1e-4
+    )
     assert len(read_csv(run / "train.csv")) == 8
     from cfpnet.checkpoint import load_checkpoint
 

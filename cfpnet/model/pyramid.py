@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from cfpnet.config import CFPNetConfig
-from cfpnet.model.blocks import convbn, convbn_relu
+from cfpnet.model.blocks import convbn
 
 
 class ClampedAvgPool2d(nn.Module):
@@ -64,10 +64,11 @@ class CrossFormPyramid(nn.Module):
                     ClampedAvgPool2d(k), convbn(c_in, cb, 1, 1), nn.ReLU(inplace=True)))
         if cfg.pyramid == "cfsp":
             self.concat_dilate_pool = nn.Sequential(
-                convbn_relu(2 * cb, cb, 3), nn.Conv2d(cb, cb, 1, bias=False))
+                convbn(2 * cb, cb, 3), nn.ReLU(inplace=True), nn.Conv2d(cb, cb, 1, bias=False))
         c_cat = c_final + c_stage2 + c_in + self.levels * cb
         c_mid, c_out = cfg.channels(128), cfg.channels(32)
-        self.lastconv = nn.Sequential(convbn_relu(c_cat, c_mid, 3), nn.Conv2d(c_mid, c_out, 1, bias=False))
+        self.lastconv = nn.Sequential(convbn(c_cat, c_mid, 3), nn.ReLU(inplace=True),
+                                      nn.Conv2d(c_mid, c_out, 1, bias=False))
 
     def pyramid_levels(self, x: torch.Tensor) -> list[torch.Tensor]:
         """B x C x H x W (inPooling) -> one B x 32 x H x W map per level."""

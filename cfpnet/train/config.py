@@ -266,8 +266,11 @@ def _build(cls: Any, data: Any, src: str, where: str) -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source"}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise _fail(src, f"{where + '.' if where else ''}{unknown[0]}",
-                    f"unknown key; expected one of {', '.join(sorted(fields))}")
+        raise _fail(
+            src,
+            f"{where + '.' if where else ''}{unknown[0]}",
+            f"unknown key; expected one of {', '.join(sorted(fields))}",
+        )
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         if name not in data:
@@ -278,7 +281,9 @@ def _build(cls: Any, data: Any, src: str, where: str) -> Any:
         if nested is not None:
             kind, sub = nested
             if kind == "one":
-                kwargs[name] = None if value is None and "None" in str(f.type) else _build(sub, value, src, key)
+                kwargs[name] = (
+                    None if value is None and "None" in str(f.type) else _build(sub, value, src, key)
+                )
             else:
                 if not isinstance(value, list):
                     raise _fail(src, key, f"expected a list, got {value!r}")
@@ -288,23 +293,27 @@ def _build(cls: Any, data: Any, src: str, where: str) -> Any:
     return cls(**kwargs)
 
 
-_NESTED.update({
-    "TrainConfig.data": ("one", DataConfig),
-    "TrainConfig.validation": ("one", ValidationConfig),
-    "TrainConfig.optimizer": ("one", OptimizerConfig),
-    "TrainConfig.schedule": ("one", ScheduleConfig),
-    "TrainConfig.train": ("one", LoopConfig),
-    "DataConfig.sources": ("list", SourceConfig),
-    "ValidationConfig.synthetic": ("one", SyntheticValConfig),
-    "ValidationConfig.datasets": ("list", SourceConfig),
-})
+_NESTED.update(
+    {
+        "TrainConfig.data": ("one", DataConfig),
+        "TrainConfig.validation": ("one", ValidationConfig),
+        "TrainConfig.optimizer": ("one", OptimizerConfig),
+        "TrainConfig.schedule": ("one", ScheduleConfig),
+        "TrainConfig.train": ("one", LoopConfig),
+        "DataConfig.sources": ("list", SourceConfig),
+        "ValidationConfig.synthetic": ("one", SyntheticValConfig),
+        "ValidationConfig.datasets": ("list", SourceConfig),
+    }
+)
 
 
 def _positive(cfg_val: float | int | None, src: str, where: str, *, allow_zero: bool = False) -> None:
     if cfg_val is None:
         return
     if cfg_val < 0 or (cfg_val == 0 and not allow_zero):
-        raise _fail(src, where, f"expected a {'non-negative' if allow_zero else 'positive'} number, got {cfg_val}")
+        raise _fail(
+            src, where, f"expected a {'non-negative' if allow_zero else 'positive'} number, got {cfg_val}"
+        )
 
 
 def _choice(value: str, options: tuple[str, ...], src: str, where: str) -> None:

@@ -45,10 +45,13 @@ def env_info() -> DistInfo:
         world = int(os.environ.get("WORLD_SIZE", "1"))
         local = int(os.environ.get("LOCAL_RANK", str(rank)))
     except ValueError as exc:
-        raise CFPNetError(f"distributed environment: RANK/WORLD_SIZE/LOCAL_RANK must be integers ({exc})") from exc
+        raise CFPNetError(
+            f"distributed environment: RANK/WORLD_SIZE/LOCAL_RANK must be integers ({exc})"
+        ) from exc
     if world < 1 or not 0 <= rank < world:
-        raise CFPNetError(f"distributed environment: expected 0 <= RANK < WORLD_SIZE, got RANK={rank} "
-                          f"WORLD_SIZE={world}")
+        raise CFPNetError(
+            f"distributed environment: expected 0 <= RANK < WORLD_SIZE, got RANK={rank} WORLD_SIZE={world}"
+        )
     return DistInfo(rank, world, local)
 
 
@@ -64,14 +67,17 @@ def init_from_env(device: torch.device, backend: str | None = None) -> DistInfo:
         return info
     for var in ("MASTER_ADDR", "MASTER_PORT"):
         if var not in os.environ:
-            raise CFPNetError(f"distributed environment: WORLD_SIZE={info.world_size} but {var} is not set "
-                              "(launch with torchrun)")
+            raise CFPNetError(
+                f"distributed environment: WORLD_SIZE={info.world_size} but {var} is not set "
+                "(launch with torchrun)"
+            )
     if not dist.is_initialized():
         chosen = backend or ("nccl" if device.type == "cuda" else "gloo")
         if chosen == "nccl":
             torch.cuda.set_device(info.local_rank)
-        dist.init_process_group(backend=chosen, init_method="env://", rank=info.rank,
-                                world_size=info.world_size)
+        dist.init_process_group(
+            backend=chosen, init_method="env://", rank=info.rank, world_size=info.world_size
+        )
     return info
 
 
@@ -111,16 +117,19 @@ def cleanup(info: DistInfo) -> None:
         dist.destroy_process_group()
 
 
-def wrap_model(model: torch.nn.Module, info: DistInfo, device: torch.device, sync_bn: bool = False
-               ) -> torch.nn.Module:
-    """``DistributedDataParallel(model)`` under DDP (after an optional SyncBatchNorm conversion, CUDA only)."""
+def wrap_model(
+    model: torch.nn.Module, info: DistInfo, device: torch.device, sync_bn: bool = False
+) -> torch.nn.Module:
+    """``DistributedDataParallel(model)`` under DDP (after an optional SyncBatchNorm conversion on CUDA)."""
     if not info.enabled:
         return model
     if sync_bn and device.type == "cuda":
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     elif sync_bn:
-        warnings.warn("train.sync_bn: SyncBatchNorm needs CUDA; keeping per-process BatchNorm on "
-                      f"{device.type}", stacklevel=2)
+        warnings.warn(
+            f"train.sync_bn: SyncBatchNorm needs CUDA; keeping per-process BatchNorm on {device.type}",
+            stacklevel=2,
+        )
     ids = [device.index] if device.type == "cuda" else None
     return torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
 

@@ -80,8 +80,17 @@ class TrainLogger:
         active: False on ranks other than 0 (then every method does nothing).
     """
 
-    def __init__(self, out_dir: Path, total_steps: int, start_step: int = 0, *, resumed: bool = False,
-                 tensorboard: bool = True, progress: bool = True, active: bool = True) -> None:
+    def __init__(
+        self,
+        out_dir: Path,
+        total_steps: int,
+        start_step: int = 0,
+        *,
+        resumed: bool = False,
+        tensorboard: bool = True,
+        progress: bool = True,
+        active: bool = True,
+    ) -> None:
         self.active = active
         self.tb = None
         self.bar = None
@@ -98,17 +107,23 @@ class TrainLogger:
             except ImportError as exc:  # tensorboard is an optional extra
                 warnings.warn(f"TensorBoard logging disabled: {exc}", stacklevel=2)
             else:
-                self.tb = SummaryWriter(log_dir=str(out_dir / "tb"), purge_step=start_step + 1 if resumed else None)
+                self.tb = SummaryWriter(
+                    log_dir=str(out_dir / "tb"), purge_step=start_step + 1 if resumed else None
+                )
         if progress:
             from tqdm.auto import tqdm
 
-            self.bar = tqdm(total=total_steps, initial=start_step, desc="train", unit="step", dynamic_ncols=True)
+            self.bar = tqdm(
+                total=total_steps, initial=start_step, desc="train", unit="step", dynamic_ncols=True
+            )
 
     def step(self, step: int, loss: float, lr: float, samples_per_s: float) -> None:
         """Advance the progress bar to ``step`` (1-based count of finished steps)."""
         if self.bar is not None:
             self.bar.n = step
-            self.bar.set_postfix(loss=f"{loss:.3f}", lr=f"{lr:.2e}", samples_s=f"{samples_per_s:.2f}", refresh=False)
+            self.bar.set_postfix(
+                loss=f"{loss:.3f}", lr=f"{lr:.2e}", samples_s=f"{samples_per_s:.2f}", refresh=False
+            )
             self.bar.refresh()
 
     def log_train(self, row: Mapping[str, Any]) -> None:

@@ -141,8 +141,10 @@ def resolve_checkpoint(path: str | os.PathLike[str]) -> Path:
         raise CheckpointError(f"resume: checkpoint not found: {st}")
     state = training_state_path(st)
     if not state.is_file():
-        raise CheckpointError(f"resume: {st} has no training state {state.name} next to it (weights-only "
-                              "checkpoints cannot resume a run; start a new run instead)")
+        raise CheckpointError(
+            f"resume: {st} has no training state {state.name} next to it (weights-only "
+            "checkpoints cannot resume a run; start a new run instead)"
+        )
     return st
 
 
@@ -186,9 +188,12 @@ class Validator:
         self.max_disparity = max_disparity
 
     @classmethod
-    def from_config(cls, cfg: TrainConfig, max_disparity: int,
-                    synthetic: Callable[[tuple[int, int], dict[str, Any]], Callable[[int], dict]] | None = None
-                    ) -> Validator:
+    def from_config(
+        cls,
+        cfg: TrainConfig,
+        max_disparity: int,
+        synthetic: Callable[[tuple[int, int], dict[str, Any]], Callable[[int], dict]] | None = None,
+    ) -> Validator:
         v = cfg.validation
         pairs: list[tuple[str, dict[str, torch.Tensor]]] = []
         if v.synthetic is not None:
@@ -243,10 +248,17 @@ class Trainer:
         validator: override the validation set.
     """
 
-    def __init__(self, cfg: TrainConfig, out_dir: str | os.PathLike[str] | None = None, *,
-                 resume: str | os.PathLike[str] | None = None, model_factory: ModelFactory | None = None,
-                 loss_fn: LossFn | None = None, sources: list[Source] | None = None,
-                 validator: Validator | None = None) -> None:
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        out_dir: str | os.PathLike[str] | None = None,
+        *,
+        resume: str | os.PathLike[str] | None = None,
+        model_factory: ModelFactory | None = None,
+        loss_fn: LossFn | None = None,
+        sources: list[Source] | None = None,
+        validator: Validator | None = None,
+    ) -> None:
         self.cfg = cfg
         t = cfg.train
         if t.threads:
@@ -280,12 +292,21 @@ class Trainer:
             sources = [build_source(s, tuple(cfg.data.crop), defaults) for s in cfg.data.sources]
             weights = [s.weight for s in cfg.data.sources]
         else:
-            weights = ([s.weight for s in cfg.data.sources] if len(cfg.data.sources) == len(sources)
-                       else [1.0] * len(sources))
+            weights = (
+                [s.weight for s in cfg.data.sources]
+                if len(cfg.data.sources) == len(sources)
+                else [1.0] * len(sources)
+            )
         self.source_names = [getattr(s, "name", type(s).__name__) for s in sources]
-        self.stream = MixedStream(sources, weights, cfg.data.crop, cfg.seed, default_augment(cfg.data.augment))
+        self.stream = MixedStream(
+            sources, weights, cfg.data.crop, cfg.seed, default_augment(cfg.data.augment)
+        )
         self.validator = validator
-        if self.validator is None and self.dist.is_main and (cfg.validation.synthetic or cfg.validation.datasets):
+        if (
+            self.validator is None
+            and self.dist.is_main
+            and (cfg.validation.synthetic or cfg.validation.datasets)
+        ):
             self.validator = Validator.from_config(cfg, self.max_disparity)
         self.last_val: dict[str, float] = {}
 
@@ -297,11 +318,16 @@ class Trainer:
         from safetensors.torch import load_file
 
         cfg_dict, meta = read_checkpoint_header(st)
-        load_state_into(self.raw_model, load_file(str(st), device="cpu"), source=f"checkpoint {st}",
-                        checkpoint_config=cfg_dict)
+        load_state_into(
+            self.raw_model,
+            load_file(str(st), device="cpu"),
+            source=f"checkpoint {st}",
+            checkpoint_config=cfg_dict,
+        )
         # restores the torch / numpy / python RNG states too (last step of __init__: nothing draws after)
-        payload = load_training_state(training_state_path(st), optimizer=self.optimizer, restore_rng=True,
-                                      map_location=self.device)
+        payload = load_training_state(
+            training_state_path(st), optimizer=self.optimizer, restore_rng=True, map_location=self.device
+        )
         sched_state = dict(payload["scheduler"])
         self.scheduler.load_state_dict(sched_state)
         extra = payload.get("extra", {})
@@ -309,8 +335,10 @@ class Trainer:
             self.scaler.load_state_dict(extra["scaler"])
         world = int(extra.get("world_size", 1))
         if world != self.dist.world_size:
-            self._log(f"note: resuming a run of {world} processes with {self.dist.world_size}: the data order "
-                      "continues per step but differs from the uninterrupted run")
+            self._log(
+                f"note: resuming a run of {world} processes with {self.dist.world_size}: the data order "
+                "continues per step but differs from the uninterrupted run"
+            )
         self.step = int(payload["step"])
         self.last_val = dict(meta.get("metrics", {}) or {})
 
@@ -335,9 +363,16 @@ class Trainer:
         }
         st = save_checkpoint(ck_dir / name, self.raw_model, self.model_config, meta)
         save_training_state(
-            training_state_path(st), optimizer=self.optimizer, scheduler=self._scheduler_state(), step=self.step,
-            extra={"scaler": self.scaler.state_dict() if self.scaler.is_enabled() else {},
-                   "world_size": self.dist.world_size, "seed": self.cfg.seed})
+            training_state_path(st),
+            optimizer=self.optimizer,
+            scheduler=self._scheduler_state(),
+            step=self.step,
+            extra={
+                "scaler": self.scaler.state_dict() if self.scaler.is_enabled() else {},
+                "world_size": self.dist.world_size,
+                "seed": self.cfg.seed,
+            },
+        )
         (ck_dir / "latest.txt").write_text(name + "\n")
         self._prune(ck_dir, keep=name)
         if final:
@@ -360,11 +395,18 @@ class Trainer:
 
     def _batches(self) -> Iterator[dict[str, torch.Tensor]]:
         d, t = self.cfg.data, self.cfg.train
-        sampler = StepBatchSampler(d.batch_size, self.step, t.accumulate, self.dist.rank, self.dist.world_size)
+        sampler = StepBatchSampler(
+            d.batch_size, self.step, t.accumulate, self.dist.rank, self.dist.world_size
+        )
         loader = torch.utils.data.DataLoader(
-            self.stream, batch_sampler=sampler, num_workers=d.num_workers, collate_fn=collate,
+            self.stream,
+            batch_sampler=sampler,
+            num_workers=d.num_workers,
+            collate_fn=collate,
             generator=torch.Generator(),  # keep the global torch RNG untouched by the loader
-            pin_memory=self.device.type == "cuda", persistent_workers=False)
+            pin_memory=self.device.type == "cuda",
+            persistent_workers=False,
+        )
         return iter(loader)
 
     def _autocast(self) -> contextlib.AbstractContextManager[Any]:
@@ -383,8 +425,11 @@ class Trainer:
             right = normalise(batch["right"].to(self.device, non_blocking=True))
             gt = batch["disparity"].to(self.device)
             mask = batch["valid"].to(self.device) & (gt >= 0) & (gt < self.max_disparity)
-            sync = (self.dist.enabled and m < t.accumulate - 1
-                    and isinstance(self.model, torch.nn.parallel.DistributedDataParallel))
+            sync = (
+                self.dist.enabled
+                and m < t.accumulate - 1
+                and isinstance(self.model, torch.nn.parallel.DistributedDataParallel)
+            )
             with self.model.no_sync() if sync else contextlib.nullcontext():  # type: ignore[operator]
                 with self._autocast():
                     pred = self.model(left, right)
@@ -419,8 +464,15 @@ class Trainer:
         if self.dist.is_main:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             (self.out_dir / "config.yaml").write_text(cfg.to_yaml())
-        logger = TrainLogger(self.out_dir, t.max_steps, self.step, resumed=self.resume_from is not None,
-                             tensorboard=t.tensorboard, progress=t.progress, active=self.dist.is_main)
+        logger = TrainLogger(
+            self.out_dir,
+            t.max_steps,
+            self.step,
+            resumed=self.resume_from is not None,
+            tensorboard=t.tensorboard,
+            progress=t.progress,
+            active=self.dist.is_main,
+        )
         per_step = cfg.data.batch_size * t.accumulate * self.dist.world_size
         batches = self._batches()
         self.model.train()
@@ -443,8 +495,15 @@ class Trainer:
                 logger.step(self.step, loss, lr, rate)
                 if self.step % t.log_every == 0 or self.step == end:
                     mean = dist_utils.all_reduce_mean(torch.tensor(window_loss / window_n), self.dist)
-                    logger.log_train({"step": self.step, "loss": float(mean), "lr": lr, "samples_per_s": rate,
-                                      "elapsed_s": now - start})
+                    logger.log_train(
+                        {
+                            "step": self.step,
+                            "loss": float(mean),
+                            "lr": lr,
+                            "samples_per_s": rate,
+                            "elapsed_s": now - start,
+                        }
+                    )
                     window_t, window_n, window_loss = now, 0, 0.0
                 every = cfg.validation.every
                 if (every and self.step % every == 0) or self.step == t.max_steps:
@@ -469,9 +528,15 @@ class Trainer:
         return result
 
 
-def run_training(cfg: TrainConfig, out_dir: str | os.PathLike[str] | None = None, *,
-                 resume: str | os.PathLike[str] | None = None, max_steps: int | None = None,
-                 stop_at: int | None = None, **trainer_kwargs: Any) -> TrainResult:
+def run_training(
+    cfg: TrainConfig,
+    out_dir: str | os.PathLike[str] | None = None,
+    *,
+    resume: str | os.PathLike[str] | None = None,
+    max_steps: int | None = None,
+    stop_at: int | None = None,
+    **trainer_kwargs: Any,
+) -> TrainResult:
     """Build a :class:`Trainer` (joining the torchrun process group if there is one), train, clean up.
 
     Args:

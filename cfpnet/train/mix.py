@@ -103,8 +103,13 @@ class SyntheticSource:
         options: keyword options of the generator.
     """
 
-    def __init__(self, size: tuple[int, int] | None = None, options: dict[str, Any] | None = None,
-                 generate: Callable[[int], Sample] | None = None, name: str = "synthetic") -> None:
+    def __init__(
+        self,
+        size: tuple[int, int] | None = None,
+        options: dict[str, Any] | None = None,
+        generate: Callable[[int], Sample] | None = None,
+        name: str = "synthetic",
+    ) -> None:
         self.generate = generate or synthetic_generator(size, options or {})
         self.name = name
 
@@ -151,15 +156,18 @@ def open_dataset(path: str, family: str | None = None, options: dict[str, Any] |
         if options:
             cls = detect._CLASSES.get(family)
             if cls is None:
-                raise DatasetError(f"{path}: unknown dataset family {family!r} (known: {', '.join(detect.LAYOUTS)})")
+                raise DatasetError(
+                    f"{path}: unknown dataset family {family!r} (known: {', '.join(detect.LAYOUTS)})"
+                )
             return cls(path, **options)
         return detect.open_layout(path, family)
     found, problems = detect.open_datasets([path])
     return found[0] if len(found) == 1 else torch.utils.data.ConcatDataset(found)
 
 
-def build_source(cfg: SourceConfig, size: tuple[int, int] | None = None,
-                 synthetic_defaults: dict[str, Any] | None = None) -> Source:
+def build_source(
+    cfg: SourceConfig, size: tuple[int, int] | None = None, synthetic_defaults: dict[str, Any] | None = None
+) -> Source:
     """A :class:`Source` from its config entry.
 
     Args:
@@ -183,7 +191,9 @@ def to_training_tensors(sample: Sample) -> Sample:
     for key in ("left", "right"):
         img = sample[key]
         if isinstance(img, np.ndarray):
-            img = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1) if img.ndim == 3 else img[None]))
+            img = torch.from_numpy(
+                np.ascontiguousarray(img.transpose(2, 0, 1) if img.ndim == 3 else img[None])
+            )
         if img.ndim == 2:
             img = img[None]
         if img.shape[0] == 1:
@@ -215,7 +225,7 @@ def random_crop(sample: Sample, crop: tuple[int, int], rng: np.random.Generator)
         H, W = sample["left"].shape[-2:]
     y = int(rng.integers(H - h + 1))
     x = int(rng.integers(W - w + 1))
-    return {k: v[..., y:y + h, x:x + w].contiguous() for k, v in sample.items()}
+    return {k: v[..., y : y + h, x : x + w].contiguous() for k, v in sample.items()}
 
 
 def default_augment(options: dict[str, Any] | None) -> Augment | None:
@@ -260,8 +270,14 @@ class MixedStream(Dataset):
             seeded per sample either way).
     """
 
-    def __init__(self, sources: Sequence[Source], weights: Sequence[float], crop: tuple[int, int], seed: int,
-                 augment: Augment | None = None) -> None:
+    def __init__(
+        self,
+        sources: Sequence[Source],
+        weights: Sequence[float],
+        crop: tuple[int, int],
+        seed: int,
+        augment: Augment | None = None,
+    ) -> None:
         if not sources or len(sources) != len(weights):
             raise DatasetError("MixedStream: expected one weight per source and at least one source")
         w = np.asarray(weights, dtype=np.float64)
@@ -278,7 +294,9 @@ class MixedStream(Dataset):
 
     def source_of(self, index: int) -> int:
         """The source index that sample ``index`` comes from."""
-        return int(np.random.default_rng([self.seed, int(index)]).choice(len(self.sources), p=self.probabilities))
+        return int(
+            np.random.default_rng([self.seed, int(index)]).choice(len(self.sources), p=self.probabilities)
+        )
 
     def __getitem__(self, index: int) -> Sample:
         rng = np.random.default_rng([self.seed, int(index)])
@@ -308,8 +326,15 @@ class StepBatchSampler(Sampler[list[int]]):
     rank sees disjoint samples, and the position is the step counter (nothing else to save).
     """
 
-    def __init__(self, batch_size: int, start_step: int = 0, accumulate: int = 1, rank: int = 0,
-                 world_size: int = 1, end_step: int | None = None) -> None:
+    def __init__(
+        self,
+        batch_size: int,
+        start_step: int = 0,
+        accumulate: int = 1,
+        rank: int = 0,
+        world_size: int = 1,
+        end_step: int | None = None,
+    ) -> None:
         self.batch_size, self.start_step, self.accumulate = batch_size, start_step, accumulate
         self.rank, self.world_size, self.end_step = rank, world_size, end_step
 

@@ -61,8 +61,15 @@ def build_scheduler(
     """The config's schedule over ``max_steps`` optimizer steps (call ``.step()`` after each update)."""
     if cfg.name == "onecycle":
         return torch.optim.lr_scheduler.OneCycleLR(
-            optimizer, max_lr=peak_lr, total_steps=max_steps, pct_start=cfg.pct_start,
-            div_factor=cfg.div_factor, final_div_factor=cfg.final_div_factor, cycle_momentum=False)
-    factor = LRFactor(cfg.name, max_steps, cfg.warmup_steps, cfg.min_lr / peak_lr, cfg.decay_start,
-                      cfg.step_size, cfg.gamma)
+            optimizer,
+            max_lr=peak_lr,
+            total_steps=max_steps,
+            pct_start=cfg.pct_start,
+            div_factor=cfg.div_factor,
+            final_div_factor=cfg.final_div_factor,
+            cycle_momentum=False,
+        )
+    factor = LRFactor(
+        cfg.name, max_steps, cfg.warmup_steps, cfg.min_lr / peak_lr, cfg.decay_start, cfg.step_size, cfg.gamma
+    )
     return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import glob
 from pathlib import Path
 
 import click
-
-_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 
 
 def parse_pattern(text: str) -> tuple[int, int]:
@@ -20,31 +17,6 @@ def parse_pattern(text: str) -> tuple[int, int]:
     if cols < 2 or rows < 2:
         raise click.BadParameter(f"a chessboard needs at least 2x2 inner corners, got {text!r}")
     return cols, rows
-
-
-def expand_images(spec: str, side: str | None = None) -> list[Path]:
-    """Image files named by a directory, a glob or one file, sorted.
-
-    ``side`` ("left"/"right"): in a directory holding both sides, keep the names containing it.
-    """
-    from stereopipe.errors import InputError
-
-    p = Path(spec)
-    if p.is_dir():
-        files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in _IMAGE_SUFFIXES)
-        if side is not None:
-            files = [f for f in files if side in f.name.lower()]
-        if not files:
-            raise InputError(f"{p}: directory holds no {side + ' ' if side else ''}images")
-        return files
-    if any(ch in spec for ch in "*?["):
-        files = sorted(Path(f) for f in glob.glob(spec) if Path(f).is_file())
-        if not files:
-            raise InputError(f"{spec}: pattern matches no files")
-        return files
-    if not p.exists():
-        raise InputError(f"{p}: no such file or directory")
-    return [p]
 
 
 @click.command()
@@ -118,9 +90,11 @@ def calibrate(
     if not square > 0:
         raise click.BadParameter(f"must be > 0, got {square}", param_hint="--square")
     assert units is not None
+    from stereopipe.images import expand_sequence
+
     same_dir = Path(left).is_dir() and Path(left).resolve() == Path(right).resolve()
-    lefts = expand_images(left, "left" if same_dir else None)
-    rights = expand_images(right, "right" if same_dir else None)
+    lefts = expand_sequence(left, "left" if same_dir else None)
+    rights = expand_sequence(right, "right" if same_dir else None)
     if len(lefts) != len(rights):
         raise InputError(f"LEFT names {len(lefts)} image(s) but RIGHT names {len(rights)}; they must pair up")
     if fmt is None:

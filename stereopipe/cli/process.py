@@ -28,6 +28,10 @@ import click
 @click.option("--gt-scale", type=float, default=None, help="Scale of an 8-bit Middlebury GT image (e.g. 4).")
 @click.option("--rescale-calibration", is_flag=True,
               help="Scale the calibration's intrinsics to the images' size when they differ.")
+@click.option("--calib-units", type=str, default=None,
+              help="Length unit of an OpenCV calibration's T where the file does not say (m, mm, squares).")
+@click.option("--square-size", type=float, default=None,
+              help="Chessboard square side in --calib-units, for an OpenCV calibration made in squares.")
 @click.option("--ascii", "ascii_ply", is_flag=True, help="Write PLY files as ASCII instead of binary.")
 def process(
     calib_path: Path,
@@ -44,6 +48,8 @@ def process(
     gt_path: Path | None,
     gt_scale: float | None,
     rescale_calibration: bool,
+    calib_units: str | None,
+    square_size: float | None,
     ascii_ply: bool,
 ) -> None:
     """Rectify LEFT/RIGHT with CALIB, compute disparity, depth, a point cloud [and a mesh], write to OUT.
@@ -70,6 +76,8 @@ def process(
         gt_path=gt_path,
         gt_scale=gt_scale,
         rescale_calibration=rescale_calibration,
+        calib_units=calib_units,
+        square_size=square_size,
         ascii_ply=ascii_ply,
     )
     summary = process_pairs(calib_path, pairs, out_dir, options)

@@ -9,15 +9,30 @@ import click
 
 @click.command()
 @click.argument("config_path", metavar="CONFIG.yaml", type=click.Path(path_type=Path))
-@click.option("--resume", "resume", type=click.Path(path_type=Path), default=None,
-              help="Checkpoint (.safetensors with its .train.pt) or run directory to continue bit-exactly.")
-@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
-              help="Run directory (default: the config's out_dir, or the resumed run's directory).")
+@click.option(
+    "--resume",
+    "resume",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Checkpoint (.safetensors with its .train.pt) or run directory to continue bit-exactly.",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Run directory (default: the config's out_dir, or the resumed run's directory).",
+)
 @click.option("--max-steps", type=click.IntRange(min=1), default=None, help="Override train.max_steps.")
-@click.option("--stop-at", type=click.IntRange(min=1), default=None,
-              help="Stop after this step, keeping the schedule of max_steps (continue later with --resume).")
-def train(config_path: Path, resume: Path | None, out_dir: Path | None, max_steps: int | None,
-          stop_at: int | None) -> None:
+@click.option(
+    "--stop-at",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Stop after this step, keeping the schedule of max_steps (continue later with --resume).",
+)
+def train(
+    config_path: Path, resume: Path | None, out_dir: Path | None, max_steps: int | None, stop_at: int | None
+) -> None:
     """Train CFP-Net as CONFIG.yaml describes (data mix, optimizer, schedule, checkpoints, logs).
 
     Multi-GPU / multi-machine: `torchrun --nproc-per-node N -m cfpnet.train CONFIG.yaml`.

@@ -11,6 +11,9 @@ import numpy as np
 from stereopipe.errors import InputError, StereopipeError
 from stereopipe.export._suffix import suffix_of
 from stereopipe.export.atomic import atomic_path
+from stereopipe.images import read_image
+
+__all__ = ["IMAGE_SUFFIXES", "read_image", "write_image"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
@@ -26,11 +29,3 @@ def write_image(image: np.ndarray, path: str | os.PathLike) -> Path:
         if not cv2.imwrite(str(tmp), bgr):
             raise StereopipeError(f"{path}: OpenCV could not write the image")
     return Path(path)
-
-
-def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Read an image as H x W x 3 uint8 RGB."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise InputError(f"{path}: cannot read image")
-    return np.ascontiguousarray(img[..., ::-1])

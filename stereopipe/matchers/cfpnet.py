@@ -79,7 +79,7 @@ def peak_confidence(prob: torch.Tensor, radius: int = 2) -> torch.Tensor:
         B x H x W in [0, 1].
     """
     d = prob.shape[1]
-    peak = prob.argmax(dim=1, keepdim=True)
+    peak = prob.max(dim=1, keepdim=True).indices  # (faster than argmax on CPU)
     mass = torch.zeros_like(prob[:, 0])
     for offset in range(-radius, radius + 1):  # 2r+1 gathers of B x 1 x H x W, no D-sized temporaries
         idx = peak + offset

@@ -406,7 +406,9 @@ def select_matcher(
         raise ConfigError("method 'auto' always falls back to SGM; fallback=False is not allowed with it")
     try:
         path = resolve_weights(weights)
-    except CFPNetError:
+    except CFPNetError as exc:
+        if weights is not None:  # the user named weights that are not there: say so
+            return _sgm(sopts), f"sgm: {str(exc).split('. ')[0]}"
         return _sgm(sopts), ("sgm: no trained CFP-Net weights are available (train them with `stereopipe "
                              "train` and pass --weights FILE)")
     try:

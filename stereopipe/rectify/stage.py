@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from calib.errors import CalibrationError
 from calib.model import StereoCalibration
 from stereopipe.errors import ConfigError, InputError
 from stereopipe.frame import StereoFrame
@@ -129,7 +130,11 @@ class Rectifier:
         self.alpha = alpha
         self.interpolation = interpolation
         self.zero_disparity = bool(zero_disparity)
-        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        try:
+            self.device = torch.device(device) if device is not None else torch.device("cpu")
+            torch.empty(1, device=self.device)
+        except (RuntimeError, AssertionError) as exc:
+            raise ConfigError(f"rectify.device: {device!r} is not usable here ({exc})") from exc
         self.backend = backend
         self.fixed_point = bool(fixed_point)
         self.map_computations = 0
@@ -167,6 +172,19 @@ class Rectifier:
                 t(calib.K1), t(calib.D1), t(calib.K2), t(calib.D2), tuple(calib.image_size), t(calib.R),
                 t(calib.T), alpha=self.alpha, zero_disparity=self.zero_disparity,
             )  # fmt: skip
+            f = rect.P1[0, 0, 0].item()
+            if not (
+                np.isfinite(rect.P1.cpu().numpy()).all()
+                and np.isfinite(rect.P2.cpu().numpy()).all()
+                and f > 0
+            ):
+                raise CalibrationError(
+                    f"rectification is degenerate (rectified focal length {f:.4g} px with "
+                    f"alpha={self.alpha}); the distortion model is probably not valid over the whole image: "
+                    "try alpha=0",
+                    calib.source or None,
+                    "D1/D2",
+                )
             self._rect_cache[key] = rect
             while len(self._rect_cache) > _CACHE_SIZE:
                 self._rect_cache.popitem(last=False)

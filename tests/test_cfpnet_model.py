@@ -1,0 +1,209 @@
+"""CFP-Net model: configuration, parameter counts, shapes, fast path == reference, regression, loss."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+import cfpnet
+import cfpnet.model.fast as fast
+from cfpnet import CFPNetConfig, build, count_parameters, disparity_loss, valid_mask
+from cfpnet.errors import CFPNetError
+from cfpnet.model.cost_volume import concat_volume, concat_volume_loop
+from cfpnet.model.regression import disparity_regression
+
+
+def tiny(max_disparity: int = 32, **kw) -> cfpnet.CFPNet:
+    cfg = dict(max_disparity=max_disparity, width=0.25, blocks=(1, 1, 1),
+               dilations=((8, 1), (4, 1), (2, 2), (1, 1)), pool_sizes=(16, 8, 4, 2))
+    cfg.update(kw)
+    torch.manual_seed(0)
+    return build(cfg)
+
+
+def randomise_bn(model: torch.nn.Module, sharpen: float = 1.0) -> torch.nn.Module:
+    """Random BN statistics and affine parameters (so that folding is really exercised)."""
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for mod in model.modules():
+            if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):
+                n = mod.num_features
+                mod.running_mean.copy_(torch.rand(n, generator=g) - 0.5)
+                mod.running_var.copy_(torch.rand(n, generator=g) + 0.5)
+                mod.weight.copy_(torch.rand(n, generator=g) + 0.5)
+                mod.bias.copy_(torch.rand(n, generator=g) - 0.5)
+        if hasattr(model, "deconv2"):
+            model.deconv2[1].weight.mul_(sharpen)
+    return model
+
+
+# -- configuration and parameter counts -------------------------------------------------------------
+
+def test_paper_parameter_counts() -> None:
+    model = cfpnet.cfpnet_paper()
+    fe = count_parameters(model.feature_extraction)
+    assert count_parameters(model) == 4_532_738
+    assert fe == 2_196_256
+    assert count_parameters(model) - fe == 2_336_482
+    assert count_parameters(build(keep_unused=True)) == 4_688_514  # the authors' count incl. deconv6_*
+
+
+@pytest.mark.parametrize("pyramid,expected", [("spp", 4_328_386), ("aspp", 4_496_578)])
+def test_ablation_parameter_counts(pyramid: str, expected: int) -> None:
+    # the authors' removal (branch and level fusion dropped) + their unused 155,776 gives 4.48M / 4.65M
+    model = build(pyramid=pyramid)
+    assert count_parameters(model) == expected
+    assert count_parameters(model) + 155_776 == pytest.approx({"spp": 4.48e6, "aspp": 4.65e6}[pyramid], rel=2e-3)
+
+
+def test_width_multiplier_scales_parameters() -> None:
+    half = count_parameters(build(width=0.5))
+    assert 0.2 * 4_532_738 < half < 0.3 * 4_532_738
+
+
+def test_state_dict_layout() -> None:
+    keys = set(cfpnet.cfpnet_paper().state_dict())
+    for k in ["feature_extraction.layer0.0.0.weight", "feature_extraction.layer1.0.downsample.0.weight",
+              "feature_extraction.layer2.7.conv2.1.running_var", "feature_extraction.layer3_after.0.0.weight",
+              "feature_extraction.layer1_final.0.1.weight", "feature_extraction.dilate3.2.0.weight",
+              "feature_extraction.branch1.1.0.weight", "feature_extraction.concat_dilate_pool.2.weight",
+              "feature_extraction.lastconv.0.0.weight", "dres0.0.0.weight", "dres1.2.1.bias",
+              "conv1_1.0.0.weight", "deconv3_2.0.weight", "deconv5_1.1.running_mean", "classif1.2.bias",
+              "classif2.0.0.weight", "dres5.0.1.weight", "deconv1.0.weight", "deconv2.1.weight"]:
+        assert k in keys, k
+    assert not any(k.startswith("deconv6") for k in keys)
+    assert "feature_extraction.layer2.8.conv1.0.0.weight" not in keys  # 8 blocks in stage 2
+    assert cfpnet.cfpnet_paper().state_dict()["feature_extraction.lastconv.0.0.weight"].shape[1] == 352
+
+
+def test_config_roundtrip_and_errors() -> None:
+    cfg = CFPNetConfig(max_disparity=96, pyramid="spp", width=0.5)
+    assert CFPNetConfig.from_dict(cfg.to_dict()) == cfg
+    assert build(cfg.to_dict()).config == cfg
+    with pytest.raises(CFPNetError, match="max_disparity"):
+        CFPNetConfig(max_disparity=30)
+    with pytest.raises(CFPNetError, match="pyramid"):
+        CFPNetConfig(pyramid="fpn")
+    with pytest.raises(CFPNetError, match="unknown"):
+        CFPNetConfig.from_dict({"maxdisp": 192})
+    with pytest.raises(CFPNetError, match="B x 3 x H x W"):
+        tiny()(torch.zeros(1, 1, 32, 32), torch.zeros(1, 1, 32, 32))
+
+
+# -- shapes, dtypes, equivalence --------------------------------------------------------------------
+
+@pytest.mark.parametrize("size", [(37, 61), (100, 333)])
+@pytest.mark.parametrize("training", [False, True])
+def test_shapes_and_dtypes_odd_sizes(size: tuple[int, int], training: bool) -> None:
+    model = tiny().train(training)
+    left, right = torch.randn(2, 3, *size), torch.randn(2, 3, *size)
+    with torch.set_grad_enabled(training):
+        disp, conf = model(left, right, return_confidence=True)
+    assert disp.shape == conf.shape == (2, *size)
+    assert disp.dtype == conf.dtype == torch.float32
+    assert torch.isfinite(disp).all() and disp.min() >= 0 and disp.max() <= 31
+    assert conf.min() >= 1 / 32 - 1e-6 and conf.max() <= 1 + 1e-6
+
+
+def test_batch_one_training_on_small_maps() -> None:
+    # 32x32, D=32: 1x1 pooled maps and a 1x1x1 volume at 1/32; plain BN would raise in training
+    model = tiny().train()
+    disp = model(torch.randn(1, 3, 32, 32), torch.randn(1, 3, 32, 32))
+    disp.mean().backward()
+    assert disp.shape == (1, 32, 32)
+
+
+@pytest.mark.parametrize("max_disparity", [32, 36])
+@pytest.mark.parametrize("force_phases", [False, True])
+def test_fast_path_equals_reference(max_disparity: int, force_phases: bool, monkeypatch) -> None:
+    if force_phases:  # run the sub-pixel phase convolutions even on these small maps
+        monkeypatch.setattr(fast, "_SMALL", 0)
+    model = randomise_bn(tiny(max_disparity), sharpen=30.0).eval()
+    left, right = torch.randn(1, 3, 45, 77), torch.randn(1, 3, 45, 77)
+    with torch.inference_mode():
+        ref = model.forward_reference(left, right)
+        disp, conf = model(left, right, return_confidence=True)
+        model.fast = False
+        disp0, conf0 = model(left, right, return_confidence=True)
+    assert ref.std() > 1.0  # a non-trivial output
+    assert (disp - ref).abs().max() < 1e-3
+    assert (disp0 - ref).abs().max() < 1e-3
+    assert (conf - conf0).abs().max() < 1e-4
+
+
+@pytest.mark.parametrize("kernel", [3, 5])
+def test_sub_pixel_transposed_conv_is_exact(kernel: int) -> None:
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(6, 16, 6, 16, 10, generator=g)  # 6*16*6*16 > _SMALL: the phase path
+    w = torch.randn(16, 8, kernel, kernel, kernel, generator=g)
+    b = torch.randn(8, generator=g)
+    ref = torch.nn.functional.conv_transpose3d(x, w, b, stride=2, padding=kernel // 2, output_padding=1)
+    out = fast.conv_transpose3d_s2(x, w, b, kernel // 2, groups_in_batch=3)
+    assert out.shape == (2, 24, 12, 32, 20)
+    assert torch.allclose(out, torch.cat(list(ref.split(2)), dim=1), atol=1e-4)
+
+
+def test_cost_volume_matches_loop() -> None:
+    left, right = torch.randn(2, 5, 7, 13), torch.randn(2, 5, 7, 13)
+    vol = concat_volume(left, right, 9)
+    assert vol.shape == (2, 10, 9, 7, 13)
+    assert torch.equal(vol, concat_volume_loop(left, right, 9))
+
+
+def test_eval_is_deterministic() -> None:
+    model = randomise_bn(tiny()).eval()
+    left, right = torch.randn(1, 3, 40, 64), torch.randn(1, 3, 40, 64)
+    with torch.inference_mode():
+        assert torch.equal(model(left, right), model(left, right))
+
+
+def test_bf16_autocast_agrees_with_fp32() -> None:
+    model = randomise_bn(tiny(), sharpen=10.0).eval()
+    left, right = torch.randn(1, 3, 64, 96), torch.randn(1, 3, 64, 96)
+    with torch.inference_mode():
+        d32 = model(left, right)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            d16, c16 = model(left, right, return_confidence=True)
+    assert d16.dtype == c16.dtype == torch.float32
+    err = (d16 - d32).abs()
+    assert d32.std() > 1.0
+    assert err.median() < 0.1 and err.mean() < 0.25, (err.median(), err.mean())
+
+
+# -- regression and loss ----------------------------------------------------------------------------
+
+def test_soft_argmin_known_distribution() -> None:
+    d = torch.arange(48, dtype=torch.float64)
+    p = torch.exp(-0.5 * ((d - 17.3) / 2.0) ** 2)
+    p = p / p.sum()
+    expected = float((p * d).sum())
+    cost = torch.log(p).float().view(1, 48, 1, 1).expand(2, 48, 3, 4)  # softmax(log p) = p
+    disp, conf = disparity_regression(cost, return_confidence=True)
+    assert disp.shape == (2, 3, 4)
+    assert torch.allclose(disp, torch.full_like(disp, expected), atol=1e-4)
+    assert math.isclose(expected, 17.3, abs_tol=1e-3)
+    assert torch.allclose(conf, torch.full_like(conf, float(p.max())), atol=1e-6)
+    # softmax over +cost: a high cost is the likely disparity
+    peaked = torch.zeros(1, 48, 1, 1)
+    peaked[0, 9] = 50.0
+    assert torch.allclose(disparity_regression(peaked), torch.tensor(9.0), atol=1e-4)
+
+
+def test_loss_masks_and_weight() -> None:
+    pred = torch.tensor([[[1.0, 2.0, 50.0, 7.0]]], requires_grad=True)
+    gt = torch.tensor([[[1.5, 0.0, 300.0, 4.0]]])
+    sl1 = [0.5 * 0.5 ** 2, 2.0 - 0.5, 250 - 0.5, 3.0 - 0.5]
+    below = disparity_loss(pred, gt, "below_max", max_disparity=192)
+    assert below.item() == pytest.approx(2.5 * (sl1[0] + sl1[1] + sl1[3]) / 3)
+    positive = disparity_loss(pred, gt, "positive")
+    assert positive.item() == pytest.approx(2.5 * (sl1[0] + sl1[2] + sl1[3]) / 3)
+    given = torch.tensor([[[True, False, False, False]]])
+    assert disparity_loss(pred, gt, given).item() == pytest.approx(2.5 * sl1[0])
+    assert valid_mask(gt, "positive_below_max", 192).tolist() == [[[True, False, False, True]]]
+    empty = disparity_loss(pred, gt, torch.zeros_like(given))
+    empty.backward()
+    assert empty.item() == 0.0 and pred.grad is not None
+    with pytest.raises(CFPNetError):
+        disparity_loss(pred, gt, "below_max")
