@@ -110,6 +110,18 @@ def _model_config(model: torch.nn.Module) -> Any:
     return getattr(model, "config", None)
 
 
+def unwrap_model(model: torch.nn.Module) -> torch.nn.Module:
+    """The plain module inside DataParallel/DistributedDataParallel (``.module``) or ``torch.compile``
+    (``._orig_mod``) wrappers, so that stored keys never carry ``module.`` / ``_orig_mod.`` prefixes."""
+    while True:
+        if isinstance(model, (torch.nn.DataParallel, torch.nn.parallel.DistributedDataParallel)):
+            model = model.module
+        elif hasattr(model, "_orig_mod") and isinstance(model._orig_mod, torch.nn.Module):
+            model = model._orig_mod
+        else:
+            return model
+
+
 def _versions() -> dict[str, str]:
     return {
         "torch": torch.__version__,
@@ -232,6 +244,7 @@ def save_checkpoint(
         sidecar: also write the human-readable ``NAME.json``.
     """
     st_path, json_path = checkpoint_paths(path)
+    model = unwrap_model(model)
     cfg = _config_to_dict(config if config is not None else _model_config(model))
     meta: dict[str, Any] = dict(metadata or {})
     state = {k: v.detach().to("cpu").contiguous().clone() for k, v in model.state_dict().items()}
@@ -391,7 +404,8 @@ def save_training_state(
 
     Args:
         path: output file (conventionally ``NAME.train.pt``).
-        model, optimizer, scheduler: objects with ``state_dict()`` (or state dicts already).
+        model, optimizer, scheduler: objects with ``state_dict()`` (or state dicts already); a wrapped
+            model (DDP, ``torch.compile``) is unwrapped.
         step: the iteration count reached.
         rng: store torch (CPU and CUDA), numpy-global and python ``random`` generator states.
         extra: other picklable-by-``weights_only`` values (numbers, strings, lists, dicts, tensors).
@@ -399,7 +413,7 @@ def save_training_state(
     path = Path(path)
     payload: dict[str, Any] = {"format": TRAINING_STATE_FORMAT, "step": step, "extra": dict(extra or {})}
     if model is not None:
-        payload["model"] = _state_dict_of(model)
+        payload["model"] = _state_dict_of(unwrap_model(model) if isinstance(model, torch.nn.Module) else model)
     if optimizer is not None:
         payload["optimizer"] = _state_dict_of(optimizer)
     if scheduler is not None:

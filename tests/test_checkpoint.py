@@ -221,3 +221,10 @@ def test_authors_layout_of_the_paper_network_maps_every_tensor():
     loaded, _, _ = load_authors_checkpoint(blob)  # default config = the paper's network
     ref, got = paper.state_dict(), loaded.state_dict()
     assert set(ref) == set(got) and all(torch.equal(ref[k], got[k]) for k in ref)
+
+
+def test_wrapped_models_are_saved_without_prefixes(tmp_path):
+    model = tiny_model()
+    path = save_checkpoint(tmp_path / "dp", torch.nn.DataParallel(model))
+    loaded, _, _ = load_checkpoint(path)
+    assert set(loaded.state_dict()) == set(model.state_dict())

@@ -547,6 +547,10 @@ def run_training(
         if max_steps < 1:
             raise TrainConfigError(f"--max-steps: expected a positive integer, got {max_steps}")
         cfg.train.max_steps = int(max_steps)
+        if cfg.schedule.warmup_steps >= max_steps:  # a short trial run of a long config
+            print(f"note: --max-steps {max_steps}: warm-up shortened from {cfg.schedule.warmup_steps} to "
+                  f"{max_steps - 1} steps", flush=True)
+            cfg.schedule.warmup_steps = max_steps - 1
         from cfpnet.train.config import validate
 
         validate(cfg)
