@@ -15,7 +15,7 @@ def _tiny(**kw):
     return build(cfg)
 
 
-def shifted_pair(h: int = 32, w: int = 64, seed: int = 3):
+def shifted_pair(h: int = 32, w: int = 48, seed: int = 3):
     """A random texture and its exact shifted copy: disparity 5 px in the top half, 11 px below.
 
     left(x) = T(x), right(x) = T(x + d(y)), so right(x - d) = left(x) exactly (integer shifts per row).
@@ -54,7 +54,7 @@ def test_tiny_model_overfits_one_pair() -> None:
         opt.step()
         first = loss.item() if first is None else first
         loss_now = loss.item()
-        if step % 10 == 9 and loss_now < first / 10:
+        if step % 5 == 4 and loss_now < first / 10:
             model.eval()
             with torch.no_grad():
                 epe = (model(left, right) - gt)[mask].abs().mean().item()

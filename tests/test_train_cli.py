@@ -28,11 +28,20 @@ def _config(tmp_path: Path, middlebury: Path) -> Path:
     cfg = {
         "seed": 2,
         "model": {"width": 0.125, "max_disparity": 32, "blocks": [1, 1, 1]},
-        "data": {"crop": [64, 96], "batch_size": 2, "sources": [
-            {"type": "synthetic", "weight": 1.0},
-            {"type": "dataset", "path": str(middlebury), "family": "middlebury2005_2006", "weight": 1.0}]},
-        "validation": {"every": 1, "at_start": False, "synthetic": {"count": 2, "size": [64, 96]},
-                       "datasets": [{"type": "dataset", "path": str(middlebury / "Aloe")}]},
+        "data": {
+            "crop": [64, 96],
+            "batch_size": 2,
+            "sources": [
+                {"type": "synthetic", "weight": 1.0},
+                {"type": "dataset", "path": str(middlebury), "family": "middlebury2005_2006", "weight": 1.0},
+            ],
+        },
+        "validation": {
+            "every": 0,
+            "at_start": False,
+            "synthetic": {"count": 2, "size": [64, 96]},
+            "datasets": [{"type": "dataset", "path": str(middlebury / "Aloe")}],
+        },
         "optimizer": {"name": "adam", "lr": 1e-3},
         "schedule": {"name": "step", "step_size": 1, "gamma": 0.5},
         "train": {"max_steps": 2, "checkpoint_every": 1, "log_every": 1, "threads": 1, "progress": False},
@@ -55,7 +64,7 @@ def test_cli_trains_mixed_sources_and_resumes(tmp_path: Path, shared_data: Path,
     assert "trained to step 2" in capsys.readouterr().out
     assert [int(r["step"]) for r in read_csv(out / "train.csv")] == [1, 2]
     val = read_csv(out / "val.csv")
-    assert [int(r["step"]) for r in val] == [1, 2]
+    assert [int(r["step"]) for r in val] == [2]  # every: 0 = at the end only
     assert 0 < val[-1]["epe"] < 32 and val[-1]["density"] == 1.0
     assert list((out / "tb").glob("events.out.tfevents.*"))
     from cfpnet.checkpoint import read_checkpoint_metadata
@@ -73,6 +82,11 @@ def test_cli_reports_config_errors_in_one_line(tmp_path: Path, capsys) -> None:
     assert exc.value.code == 1
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "bad.yaml" in err and "schedule.warmup_steps" in err
+    bad.write_text("model: {width: 0.1, pyramid: fpn}\n")
+    with pytest.raises(SystemExit):
+        main(["train", str(bad)])
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and "'model'" in err and "pyramid" in err
     with pytest.raises(SystemExit):
         main(["train", str(tmp_path / "none.yaml")])
     assert "not found" in capsys.readouterr().err

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 
 from cfpnet.train.config import TrainConfigError, config_from_dict, load_config
 from cfpnet.train.loop import Trainer, Validator, run_training
-from cfpnet.train.mix import MixedStream, StepBatchSampler, to_training_tensors
+from cfpnet.train.mix import MixedStream, StepBatchSampler, collate, default_augment, to_training_tensors
 from cfpnet.train.schedule import build_optimizer, build_scheduler
 
 
@@ -156,7 +156,7 @@ def test_schedules_follow_their_formulas() -> None:
 
 def test_stream_is_deterministic_weighted_and_rank_disjoint() -> None:
     a, b = PlaneSource(name="a"), PlaneSource(name="b")
-    stream = MixedStream([a, b], [3.0, 1.0], crop=(32, 64), seed=5)
+    stream = MixedStream([a, b], [3.0, 1.0], crop=(32, 64), seed=5, augment=default_augment({}))
     s1, s2 = stream[17], stream[17]
     assert torch.equal(s1["left"], s2["left"]) and torch.equal(
         s1["disparity"],
@@ -173,6 +173,11 @@ def test_stream_is_deterministic_weighted_and_rank_disjoint() -> None:
     assert not i0 & i1 and len(i0) == len(i1) == 12 and i0 | i1 == set(range(24))
     resumed = list(StepBatchSampler(2, start_step=1, accumulate=2, rank=1, world_size=2, end_step=3))
     assert resumed == list(r1)[2:]
+    # loader workers (forked, own global RNG states) deliver exactly the same samples
+    loader = torch.utils.data.DataLoader(stream, batch_sampler=r1, num_workers=2, collate_fn=collate)
+    for indices, batch in zip(r1, loader, strict=True):
+        direct = collate([stream[i] for i in indices])
+        assert torch.equal(batch["left"], direct["left"]) and torch.equal(batch["source"], direct["source"])
 
 
 # ----------------------------------------------------------------------------------------- resume

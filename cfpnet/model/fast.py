@@ -23,8 +23,10 @@ Every step is an exact algebraic rewrite of the plain modules (equal up to float
    (phase, slice) axes of the 64-channel output, so the full-resolution cost volume is never shuffled;
    only the B x H x W disparity is. The trilinear resize to (D, H, W) of the authors' code is the
    identity at these sizes and is skipped.
-5. Activations in ``channels_last_3d`` (faster oneDNN convolutions), in-place ReLUs, intermediates freed
-   early; the regression runs in float32 under any autocast.
+5. Activations in ``channels_last`` / ``channels_last_3d`` (oneDNN convolutions without layout
+   reorders), the cost volume built directly in that layout, the concatenations before ``classif``
+   as buffers written in place, in-place ReLUs, intermediates freed early; the regression runs in
+   float32 under any autocast.
 """
 
 from __future__ import annotations
@@ -279,9 +281,11 @@ def fast_aggregate(model: nn.Module, left: torch.Tensor, right: torch.Tensor,
 def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False):
     """Padded inputs -> B x H x W disparity (and softmax-peak confidence), eval mode."""
     cfg = model.config
-    fl, fr = model.features(left, right)
-    fused = fast_fuse(model, fl, fr)
-    del fl, fr
+    imgs = torch.cat([left, right], dim=0).contiguous(memory_format=torch.channels_last)
+    feats = model.feature_extraction(imgs)  # channels-last 2D convolutions (no per-layer reorders)
+    del imgs
+    fused = fast_fuse(model, feats[: left.shape[0]], feats[left.shape[0]:])
+    del feats
     if model.upsampling != "deconv":
         size = (cfg.volume_disparities, int(left.shape[-2]), int(left.shape[-1]))
         cost = model.upsample(fused, size)[:, : cfg.max_disparity]

@@ -55,7 +55,8 @@ class CFPNet(MatchingAggregation):
     ``(disparity, confidence)`` where confidence is the softmax peak ``max_d p(d)`` (B x H x W, in
     [1/D, 1]). In ``eval()`` mode with ``fast=True`` (default) the inference path of
     :mod:`cfpnet.model.fast` runs (same weights, same function: BN folded into convs, the final
-    upsampling as one sub-pixel convolution); in training, or with ``fast=False``, the plain modules run.
+    upsampling as one sub-pixel convolution); in training, with ``fast=False``, or while tracing for
+    ONNX export / ``torch.jit.trace``, the plain modules run (the exportable form of the same function).
     """
 
     def __init__(self, config: CFPNetConfig | None = None) -> None:
@@ -78,6 +79,13 @@ class CFPNet(MatchingAggregation):
             raise CFPNetError(
                 f"CFPNet inputs: left {tuple(left.shape)} and right {tuple(right.shape)} differ in shape")
 
+    def _use_fast(self) -> bool:
+        """The fast path runs in eval mode with ``fast=True``, except while tracing/exporting (ONNX,
+        ``torch.jit.trace``), which records the plain modules (the same function)."""
+        if self.training or not self.fast:
+            return False
+        return not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export())
+
     # -- forward ------------------------------------------------------------------------------
     def features(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Both views through the shared extractor in one batch -> two B x C x H/4 x W/4 maps."""
@@ -89,7 +97,7 @@ class CFPNet(MatchingAggregation):
         dv = self.config.volume_disparities
         fl, fr = self.features(left, right)
         size = (dv, int(left.shape[-2]), int(left.shape[-1]))
-        if not self.training and self.fast:
+        if self._use_fast():
             from cfpnet.model.fast import fast_aggregate
 
             cost = fast_aggregate(self, fl, fr, size)
@@ -102,7 +110,7 @@ class CFPNet(MatchingAggregation):
         h, w = int(left.shape[-2]), int(left.shape[-1])
         left_p, top = pad_to_multiple(left)
         right_p, _ = pad_to_multiple(right)
-        if not self.training and self.fast:
+        if self._use_fast():
             from cfpnet.model.fast import fast_forward
 
             out = fast_forward(self, left_p, right_p, return_confidence)

@@ -41,7 +41,7 @@ from cfpnet.checkpoint import (
     save_checkpoint,
     save_training_state,
 )
-from cfpnet.errors import CheckpointError
+from cfpnet.errors import CFPNetError, CheckpointError
 from cfpnet.train import distributed as dist_utils
 from cfpnet.train.config import TrainConfig, TrainConfigError
 from cfpnet.train.logging import TrainLogger
@@ -276,7 +276,10 @@ class Trainer:
         self.loss_fn = loss_fn or default_loss
 
         seed_everything(cfg.seed)
-        model = (model_factory or default_model_factory)(dict(cfg.model))
+        try:
+            model = (model_factory or default_model_factory)(dict(cfg.model))
+        except CFPNetError as exc:  # a bad model section: say which file and section
+            raise TrainConfigError(f"{cfg.source}: field 'model': {exc}") from exc
         self.model_config = getattr(model, "config", None)
         self.max_disparity = model_max_disparity(model, cfg.model)
         self.raw_model = model.to(self.device)

@@ -44,6 +44,7 @@ data:
   augment: {color_jitter: {}, occlude_right: {}}
 validation:
   every: 500
+  at_start: false                # the untrained baseline costs minutes on the full real scenes
   synthetic: {count: 8, size: [256, 320], seed: 1000003}
   datasets:                      # real scenes never trained on (the notes' held-out Middlebury set and more)
     - {type: dataset, path: ../shared/data/middlebury2003, family: middlebury2003}
@@ -60,4 +61,4 @@ train:
   checkpoint_every: 250          # ~5 min
   keep_checkpoints: 4
   log_every: 10
-  threads: null
+  threads: 1                     # on the shared 2-core machine one thread per process is far steadier
