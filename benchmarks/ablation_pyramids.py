@@ -10,8 +10,8 @@ order: the stream is a function of the seed and the step), with the same optimiz
 number of steps, then evaluated on one fixed held-out set of synthetic pairs (seeds apart from
 training). Printed, in one table from this one run: bad-1, bad-3, bad-5 (% of pixels with ground
 truth below the max disparity, invalid predictions counted as bad; this network predicts everywhere),
-EPE, parameters (at this width, and at the paper's full size), training time and forward time per
-validation pair.
+EPE, parameters (at this width, and at the paper's full size), training time (wall clock, so a busy machine
+inflates it) and forward time of one validation pair (interleaved across the variants).
 
 The paper's Table 2 (SPP 4.22M, ASPP 4.36M parameters) cannot be reproduced from the authors' files
 (../shared/CFPNET.md 1g.10); here ``spp`` / ``aspp`` drop the dilated / pooling branch of every level
@@ -124,14 +124,12 @@ def train_config(a: argparse.Namespace, pyramid: str) -> dict:
 
 @torch.no_grad()
 def evaluate(model: torch.nn.Module, val: Validator) -> dict[str, float]:
-    """Pooled-per-pair means of bad-1/3/5 (%), EPE (px) and the forward time per pair (ms)."""
+    """Means over the pairs of bad-1/3/5 (%) and EPE (px)."""
     model.eval()
-    rows, times = [], []
+    rows = []
     for _name, p in val.pairs:
         left, right = normalise(p["left"][None]), normalise(p["right"][None])
-        t0 = time.perf_counter()
         pred = model(left, right)
-        times.append(time.perf_counter() - t0)
         gt = p["disparity"][None]
         mask = p["valid"][None] & (gt >= 0) & (gt < val.max_disparity)
         m = compute_metrics(pred, gt, mask)
@@ -143,9 +141,24 @@ def evaluate(model: torch.nn.Module, val: Validator) -> dict[str, float]:
                 "epe": m["epe"],
             }
         )
-    out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
-    out["forward_ms"] = 1000 * float(np.median(times[1:] if len(times) > 1 else times))
-    return out
+    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+
+
+@torch.no_grad()
+def forward_times(models: dict[str, torch.nn.Module], val: Validator, rounds: int = 3) -> dict[str, float]:
+    """Forward time (ms) of one validation pair per model: the minimum over ``rounds`` round-robin passes
+    (one warm-up pass first), so that a busy machine slows every variant alike."""
+    _name, p = val.pairs[0]
+    left, right = normalise(p["left"][None]), normalise(p["right"][None])
+    best = {k: float("inf") for k in models}
+    for r in range(rounds + 1):
+        for k, m in models.items():
+            m.eval()
+            t0 = time.perf_counter()
+            m(left, right)
+            if r:
+                best[k] = min(best[k], 1000 * (time.perf_counter() - t0))
+    return best
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -164,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         f"validation: {len(val.pairs)} held-out synthetic pairs; torch threads {a.threads}",
         flush=True,
     )
-    results = {}
+    results: dict[str, dict] = {}
+    models: dict[str, torch.nn.Module] = {}
     for pyramid in a.pyramids:
         cfg = config_from_dict(train_config(a, pyramid))
         trainer = Trainer(cfg)
@@ -180,7 +194,10 @@ def main(argv: list[str] | None = None) -> int:
             "parameters_paper_size": full,
             "final_loss": res.losses[max(res.losses)],
         }
+        models[pyramid] = trainer.raw_model
         print(f"  {pyramid}: trained in {train_s:.0f} s, {metrics}", flush=True)
+    for name, ms in forward_times(models, val).items():  # interleaved, so that load affects all alike
+        results[name]["forward_ms"] = ms
     header = (
         f"{'pyramid':8s} {'bad-1 %':>8s} {'bad-3 %':>8s} {'bad-5 %':>8s} {'EPE px':>7s} {'params':>9s} "
         f"{'params@paper':>12s} {'train s':>8s} {'fwd ms':>7s}"
@@ -194,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['train_s']:8.1f} {r['forward_ms']:7.1f}"
         )
     print(
-        "\n(fwd ms: median forward of one validation pair, fp32, batch 1; params@paper: the same "
+        "\n(fwd ms: fastest of 3 interleaved forwards of one validation pair, fp32, batch 1; params@paper: the same "
         "pyramid in the full-width paper network. One seed: differences of a few points are within "
         "run-to-run noise.)"
     )

@@ -102,3 +102,19 @@ def test_python_m_cfpnet_train_entry_point(tmp_path: Path, capsys) -> None:
     bad.write_text("data: {batch_size: 0}\n")
     assert module_main([str(bad)]) == 1
     assert "data.batch_size" in capsys.readouterr().err
+
+
+def test_shipped_training_configs_are_valid() -> None:
+    from cfpnet.config import CFPNetConfig
+    from cfpnet.train.config import load_config
+
+    repo = Path(__file__).resolve().parents[1]
+    names = sorted(p.name for p in (repo / "configs" / "train").glob("*.yaml"))
+    assert {"smoke.yaml", "cpu.yaml"} <= set(names)
+    for name in names:
+        cfg = load_config(repo / "configs" / "train" / name)
+        model = CFPNetConfig.from_dict(dict(cfg.model))
+        assert all(c % 32 == 0 for c in cfg.data.crop), name  # the network's size multiple: no padding
+        assert model.max_disparity % 32 == 0
+    cpu = load_config(repo / "configs" / "train" / "cpu.yaml")
+    assert cpu.data.crop == (256, 320) and cpu.model["max_disparity"] == 96 and cpu.train.amp == "auto"

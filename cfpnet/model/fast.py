@@ -224,6 +224,70 @@ def _phase_regression(logits: torch.Tensor, return_confidence: bool):
         return unshuffle(disp)
 
 
+def _fold2d(seq: nn.Sequential) -> tuple[torch.Tensor, torch.Tensor, nn.Conv2d]:
+    """``Sequential(Conv2d, BN2d)`` -> folded (weight, bias, conv for stride/padding/dilation)."""
+    conv, bn = seq[0], seq[1]
+    scale, shift = _bn_affine(bn)
+    return conv.weight * scale.view(-1, 1, 1, 1), shift, conv
+
+
+def _conv2d(x: torch.Tensor, seq: nn.Sequential, relu: bool = False) -> torch.Tensor:
+    w, b, conv = _fold2d(seq)
+    y = F.conv2d(x, w.to(x.dtype), b.to(x.dtype), conv.stride, conv.padding, conv.dilation)
+    return F.relu_(y) if relu else y
+
+
+def _block(x: torch.Tensor, blk: nn.Module) -> torch.Tensor:
+    out = _conv2d(_conv2d(x, blk.conv1[0], relu=True), blk.conv2)
+    out += x if blk.downsample is None else _conv2d(x, blk.downsample)
+    return out
+
+
+def _stage(x: torch.Tensor, stage: nn.Sequential) -> torch.Tensor:
+    for blk in stage:
+        x = _block(x, blk)
+    return x
+
+
+def fast_features(fe: nn.Module, img: torch.Tensor) -> torch.Tensor:
+    """:class:`~cfpnet.model.features.FeatureExtraction` forward with every BN folded into its conv.
+
+    img: B x 3 x H x W (channels-last is fastest) -> B x C x H/4 x W/4."""
+    from cfpnet.model.pyramid import upsample_bilinear
+
+    x0 = _conv2d(img, fe.layer0[0], relu=True)
+    s1 = _stage(x0, fe.layer1)
+    s1 += _conv2d(x0, fe.layer1_after[0], relu=True)
+    del x0
+    s2 = _stage(s1, fe.layer2)
+    s2 += _conv2d(s1, fe.layer2_after[0], relu=True)
+    s3 = _stage(s2, fe.layer3)
+    s3 += _conv2d(s2, fe.layer3_after[0], relu=True)
+    f1 = _conv2d(s1, fe.layer1_final[0], relu=True)
+    del s1
+    p = upsample_bilinear(s3, (int(s2.shape[-2]), int(s2.shape[-1])))
+    del s3
+    size = (int(p.shape[-2]), int(p.shape[-1]))
+    levels = []
+    for i in range(1, fe.levels + 1):
+        parts = []
+        if fe.pyramid_kind in ("cfsp", "aspp"):
+            br = getattr(fe, f"dilate{i}")
+            parts.append(_conv2d(_conv2d(p, br[0], relu=True), br[2], relu=True))
+        if fe.pyramid_kind in ("cfsp", "spp"):
+            br = getattr(fe, f"branch{i}")
+            parts.append(upsample_bilinear(_conv2d(br[0](p), br[1], relu=True), size))
+        if fe.pyramid_kind == "cfsp":
+            fuse = fe.concat_dilate_pool
+            y = _conv2d(torch.cat(parts, dim=1), fuse[0], relu=True)
+            levels.append(F.conv2d(y, fuse[2].weight.to(y.dtype)))
+        else:
+            levels.append(parts[0])
+    head = fe.lastconv
+    y = _conv2d(torch.cat([f1, s2, p, *levels], dim=1), head[0], relu=True)
+    return F.conv2d(y, head[2].weight.to(y.dtype))
+
+
 def fast_fuse(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """Features (B x C x H4 x W4, twice) -> cost volume -> 3D encoder, both paths and dres5, with folded
     BN and sub-pixel deconvs -> fused B x C' x D4 x H4 x W4 (channels-last).
@@ -282,7 +346,7 @@ def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, retu
     """Padded inputs -> B x H x W disparity (and softmax-peak confidence), eval mode."""
     cfg = model.config
     imgs = torch.cat([left, right], dim=0).contiguous(memory_format=torch.channels_last)
-    feats = model.feature_extraction(imgs)  # channels-last 2D convolutions (no per-layer reorders)
+    feats = fast_features(model.feature_extraction, imgs)  # channels-last, BN folded
     del imgs
     fused = fast_fuse(model, feats[: left.shape[0]], feats[left.shape[0]:])
     del feats

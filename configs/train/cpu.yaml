@@ -52,4 +52,5 @@ train:
   checkpoint_every: 250          # ~5 min
   keep_checkpoints: 4
   log_every: 10
-  threads: null
+  threads: null                  # torch default (2 here). On a busy shared machine set 1: with 2 threads and
+                                 # other jobs running, steps of the smoke config took ~16 s instead of ~0.6 s

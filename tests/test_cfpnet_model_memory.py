@@ -1,0 +1,51 @@
+"""The inference memory estimate against a measured peak (fresh process, ru_maxrss)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from cfpnet import CFPNetConfig, estimate_memory
+from cfpnet.errors import CFPNetError
+
+_CHILD = r"""
+import json, os, resource, torch, cfpnet
+torch.manual_seed(0)
+cfg = cfpnet.CFPNetConfig(max_disparity={d}, width={w})
+model = cfpnet.build(cfg).eval()
+left, right = torch.randn(1, 3, {h}, {wd}), torch.randn(1, 3, {h}, {wd})
+with open("/proc/self/statm") as fh:
+    before = int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+with torch.inference_mode():
+    model(left, right)
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({{"extra": peak - before}}))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/statm")
+def test_estimate_within_factor_two_of_measured_peak() -> None:
+    d, w, h, wd = 96, 1.0, 192, 384
+    code = _CHILD.format(d=d, w=w, h=h, wd=wd)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    measured = json.loads(res.stdout.strip().splitlines()[-1])["extra"]
+    est = estimate_memory(CFPNetConfig(max_disparity=d, width=w), h, wd)
+    assert 0.5 <= measured / est <= 2.0, (measured, est)
+
+
+def test_estimate_scales_with_size_disparity_and_dtype() -> None:
+    cfg = CFPNetConfig()
+    small = estimate_memory(cfg, 256, 512)
+    assert estimate_memory(cfg, 384, 1248) > 3 * small
+    assert estimate_memory(CFPNetConfig(max_disparity=96), 384, 1248) < estimate_memory(cfg, 384, 1248)
+    assert estimate_memory(cfg, 384, 1248, dtype=torch.bfloat16) < estimate_memory(cfg, 384, 1248)
+    assert estimate_memory(cfg, 384, 1248, batch=2) > 1.9 * estimate_memory(cfg, 384, 1248) - 1e8
+    assert estimate_memory(cfg, 384, 1248, path="reference") > estimate_memory(cfg, 384, 1248)
+    assert estimate_memory(cfg.to_dict(), 250, 500) == estimate_memory(cfg, 256, 512)  # padded to 32
+    with pytest.raises(CFPNetError):
+        estimate_memory(cfg, 0, 10)
