@@ -23,11 +23,10 @@ Example:
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
 from pathlib import Path
 
+from calib.atomic import atomic_path
 from calib.errors import CalibrationError
 from calib.formats import kalibr, kitti, middlebury, opencv, ros, stereopipe_yaml
 from calib.formats._common import ReadOptions, read_text
@@ -176,18 +175,9 @@ def save_calibration(calib: StereoCalibration, path: str | os.PathLike, fmt: str
     suffix = target.suffix.lower()
     if fmt == "opencv" and suffix not in (".yml", ".yaml", ".xml"):
         raise CalibrationError("an OpenCV file needs a .yml, .yaml or .xml name", str(target))
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=target.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    try:
+    with atomic_path(target) as tmp_path:
         if fmt == "stereopipe":
             stereopipe_yaml.write(calib, tmp_path)
         else:
             opencv.write(calib, tmp_path)
-        os.replace(tmp_path, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp_path.unlink()
-        raise
     return target

@@ -28,9 +28,7 @@ import json
 import os
 import platform
 import random
-import tempfile
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +37,7 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
+from calib.atomic import atomic_path
 from cfpnet.errors import CheckpointError
 
 CHECKPOINT_FORMAT = "cfpnet-checkpoint/1"
@@ -62,20 +61,6 @@ def checkpoint_paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
     if p.suffix in (".safetensors", ".json"):
         p = p.with_suffix("")
     return p.with_name(p.name + ".safetensors"), p.with_name(p.name + ".json")
-
-
-@contextmanager
-def _atomic(path: Path) -> Iterator[Path]:
-    """A temporary path in ``path``'s folder, renamed onto ``path`` only if the block succeeds."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _config_to_dict(config: Any) -> dict[str, Any]:
@@ -262,10 +247,10 @@ def save_checkpoint(
         header = {"format": CHECKPOINT_FORMAT, "config": json.dumps(cfg), "metadata": json.dumps(meta)}
     except TypeError as exc:
         raise CheckpointError(f"checkpoint metadata for {st_path} is not JSON-serialisable: {exc}") from exc
-    with _atomic(st_path) as tmp:
+    with atomic_path(st_path) as tmp:
         save_file(state, str(tmp), metadata=header)
     if sidecar:
-        with _atomic(json_path) as tmp:
+        with atomic_path(json_path) as tmp:
             tmp.write_text(json.dumps({"format": CHECKPOINT_FORMAT, "weights": st_path.name, "config": cfg,
                                        "metadata": meta}, indent=2, sort_keys=True) + "\n")
     if optimizer_state is not None:
@@ -420,7 +405,7 @@ def save_training_state(
         payload["scheduler"] = _state_dict_of(scheduler)
     if rng:
         payload["rng"] = _rng_state()
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         torch.save(payload, tmp)
     return path
 
