@@ -4,10 +4,12 @@
     >>> model = cfpnet.cfpnet_paper().eval()           # 4,532,738 parameters
     >>> disp = model(left, right)                      # B x 3 x H x W ImageNet-normalised -> B x H x W
     >>> disp, conf = model(left, right, return_confidence=True)   # conf = softmax peak
+    >>> model = cfpnet.load("default")                 # shipped weights with model.metadata
 """
 
 from cfpnet.builder import build, cfpnet_aspp, cfpnet_paper, cfpnet_slim, cfpnet_spp, slim_config
 from cfpnet.config import CFPNetConfig
+from cfpnet.hub import available_weights, load
 from cfpnet.loss import disparity_loss, valid_mask
 from cfpnet.memory import estimate_memory
 from cfpnet.model.network import CFPNet, count_parameters
@@ -15,6 +17,7 @@ from cfpnet.model.network import CFPNet, count_parameters
 __all__ = [
     "CFPNet",
     "CFPNetConfig",
+    "available_weights",
     "build",
     "cfpnet_aspp",
     "cfpnet_paper",
@@ -23,6 +26,7 @@ __all__ = [
     "count_parameters",
     "disparity_loss",
     "estimate_memory",
+    "load",
     "slim_config",
     "valid_mask",
 ]

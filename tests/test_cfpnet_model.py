@@ -15,6 +15,15 @@ from cfpnet.model.cost_volume import concat_volume, concat_volume_loop
 from cfpnet.model.regression import disparity_regression
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny tensors: one intra-op thread (2 threads on a shared 2-core machine stall on every op)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def tiny(max_disparity: int = 32, **kw) -> cfpnet.CFPNet:
     cfg = dict(max_disparity=max_disparity, width=0.25, blocks=(1, 1, 1),
                dilations=((8, 1), (4, 1), (2, 2), (1, 1)), pool_sizes=(16, 8, 4, 2))

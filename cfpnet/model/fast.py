@@ -4,8 +4,9 @@ Every step is an exact algebraic rewrite of the plain modules (equal up to float
 
 1. **BN folding.** In eval a BatchNorm is a per-channel affine map ``a*x + b``; it is folded into the
    preceding 3D convolution / transposed convolution (weights scaled by ``a``, bias ``b``). The folded
-   weights are recomputed from the live parameters at every call (milliseconds), so nothing is cached
-   and gradients still flow if someone differentiates an eval-mode forward.
+   weights are recomputed from the live parameters at every call (milliseconds), so nothing is cached.
+   The path runs only with autograd off (it writes in place); with autograd on, eval mode runs the
+   plain modules.
 2. **Transposed convolutions as sub-pixel convolutions.** A stride-2 ``ConvTranspose3d`` (output
    padding 1, output size 2n) splits into 8 output phases (one per parity of D, H, W); phase ``r`` is an
    ordinary correlation of the input with the taps ``k`` where ``r + padding - k`` is even. The 8
@@ -25,8 +26,13 @@ Every step is an exact algebraic rewrite of the plain modules (equal up to float
    identity at these sizes and is skipped.
 5. Activations in ``channels_last`` / ``channels_last_3d`` (oneDNN convolutions without layout
    reorders), the cost volume built directly in that layout, the concatenations before ``classif``
-   as buffers written in place, in-place ReLUs, intermediates freed early; the regression runs in
-   float32 under any autocast.
+   as buffers written in place, conv+bias+ReLU as one oneDNN call on CPU
+   (``torch.ops.mkldnn._convolution_pointwise``, falling back to conv + in-place ReLU elsewhere),
+   intermediates freed early; the regression runs in float32 under any autocast.
+6. The 2D extractor runs with every BN folded (:func:`fast_features`), channels-last.
+
+Measured (``benchmarks/bench_cfpnet.py --profile``): the 3D convolutions are ~75% of the fast fp32
+forward; the two ``classif`` 128->64 convolutions alone ~35%.
 """
 
 from __future__ import annotations
@@ -57,11 +63,28 @@ def _fold_conv(seq: nn.Sequential) -> tuple[torch.Tensor, torch.Tensor]:
     return conv.weight * scale.view(-1, 1, 1, 1, 1), shift
 
 
+def _pointwise_op():
+    """oneDNN's fused conv+ReLU (CPU only; the op inductor uses), or None where torch lacks it."""
+    try:
+        return torch.ops.mkldnn._convolution_pointwise
+    except (AttributeError, RuntimeError):
+        return None
+
+
+_CONV_RELU = _pointwise_op()
+
+
 def _conv(x: torch.Tensor, wb: tuple[torch.Tensor, torch.Tensor | None], stride: int = 1,
           relu: bool = False) -> torch.Tensor:
     w, b = wb
     k = w.shape[-1]
-    y = F.conv3d(x, w.to(x.dtype), None if b is None else b.to(x.dtype), stride=stride, padding=k // 2)
+    w = w.to(x.dtype)
+    b = None if b is None else b.to(x.dtype)
+    if relu and _CONV_RELU is not None and x.device.type == "cpu" and b is not None \
+            and x.dtype in (torch.float32, torch.bfloat16) and x.shape[1] * x.shape[2] * x.shape[3] > _SMALL:
+        p = k // 2
+        return _CONV_RELU(x, w, b, [p] * 3, [stride] * 3, [1] * 3, 1, "relu", [], "")
+    y = F.conv3d(x, w, b, stride=stride, padding=k // 2)
     return F.relu_(y) if relu else y
 
 
@@ -118,22 +141,25 @@ def conv_transpose3d_s2(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tenso
         y = _phys(y).reshape(g, bsz, 2 * n_d, 2 * n_h, 2 * n_w, c).permute(1, 2, 3, 4, 0, 5)
         target.view(bsz, 2 * n_d, 2 * n_h, 2 * n_w, g, c).copy_(y)
         return _logical(target)
-    wt = weight.transpose(0, 1).to(x.dtype)  # Cout x Cin x k x k x k
+    # flipped kernel: the taps of a phase (k descending by 2) become an ascending stride-2 slice
+    wf = weight.transpose(0, 1).flip(2, 3, 4).to(x.dtype)  # Cout x Cin x k x k x k
     taps = [_phase_taps(kernel, padding, r) for r in (0, 1)]
-    lo = max(t[1] for t in taps)
-    hi = max(t[2] for t in taps)
-    xp = F.pad(x, (lo, hi, lo, hi, lo, hi))
+    xc = x.contiguous(memory_format=_CL3D)
     # [B, D, rd, H, rh, W, rw, G, C] view of the output channels
     grid = target.view(bsz, n_d, 2, n_h, 2, n_w, 2, g, c)
     for rd in (0, 1):
         for rh in (0, 1):
             for rw in (0, 1):
-                (kd, ld, _), (kh, lh, _), (kw, lw, _) = taps[rd], taps[rh], taps[rw]
-                w = wt[:, :, kd][:, :, :, kh][:, :, :, :, kw]
-                sd, sh, sw = lo - ld, lo - lh, lo - lw
-                xs = xp[:, :, sd: sd + n_d + len(kd) - 1, sh: sh + n_h + len(kh) - 1,
-                        sw: sw + n_w + len(kw) - 1]
-                y = F.conv3d(xs.contiguous(memory_format=_CL3D), w, b)
+                sl, pads, offs = [], [], []
+                for ks, left, right in (taps[rd], taps[rh], taps[rw]):
+                    first = kernel - 1 - ks[0]
+                    sl.append(slice(first, first + 2 * (len(ks) - 1) + 1, 2))
+                    # symmetric padding max(left, right), then drop the extra leading outputs
+                    pads.append(max(left, right))
+                    offs.append(max(left, right) - left)
+                w = wf[:, :, sl[0], sl[1], sl[2]]
+                y = F.conv3d(xc, w, b, padding=tuple(pads))
+                y = y[:, :, offs[0]: offs[0] + n_d, offs[1]: offs[1] + n_h, offs[2]: offs[2] + n_w]
                 # physical G*B' x D x H x W x C -> B' x D x H x W x G x C
                 y = _phys(y).reshape(g, bsz, n_d, n_h, n_w, c).permute(1, 2, 3, 4, 0, 5)
                 grid[:, :, rd, :, rh, :, rw].copy_(y)
@@ -233,7 +259,10 @@ def _fold2d(seq: nn.Sequential) -> tuple[torch.Tensor, torch.Tensor, nn.Conv2d]:
 
 def _conv2d(x: torch.Tensor, seq: nn.Sequential, relu: bool = False) -> torch.Tensor:
     w, b, conv = _fold2d(seq)
-    y = F.conv2d(x, w.to(x.dtype), b.to(x.dtype), conv.stride, conv.padding, conv.dilation)
+    w, b = w.to(x.dtype), b.to(x.dtype)
+    if relu and _CONV_RELU is not None and x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16):
+        return _CONV_RELU(x, w, b, list(conv.padding), list(conv.stride), list(conv.dilation), 1, "relu", [], "")
+    y = F.conv2d(x, w, b, conv.stride, conv.padding, conv.dilation)
     return F.relu_(y) if relu else y
 
 

@@ -53,10 +53,11 @@ class CFPNet(MatchingAggregation):
     Inputs are B x 3 x H x W ImageNet-normalised RGB of any size: they are zero-padded top/right to
     multiples of 32 and the output cropped back. ``model(left, right, return_confidence=True)`` returns
     ``(disparity, confidence)`` where confidence is the softmax peak ``max_d p(d)`` (B x H x W, in
-    [1/D, 1]). In ``eval()`` mode with ``fast=True`` (default) the inference path of
-    :mod:`cfpnet.model.fast` runs (same weights, same function: BN folded into convs, the final
-    upsampling as one sub-pixel convolution); in training, with ``fast=False``, or while tracing for
-    ONNX export / ``torch.jit.trace``, the plain modules run (the exportable form of the same function).
+    [1/D, 1]). In ``eval()`` mode under ``torch.no_grad()``/``torch.inference_mode()`` with
+    ``fast=True`` (default) the inference path of :mod:`cfpnet.model.fast` runs (same weights, same
+    function: BN folded into convs, sub-pixel deconvolutions, the final upsampling as one sub-pixel
+    convolution). In training, with autograd on, with ``fast=False``, or while tracing for ONNX export
+    / ``torch.jit.trace``, the plain modules run (the exportable form of the same function).
     """
 
     def __init__(self, config: CFPNetConfig | None = None) -> None:
@@ -80,9 +81,10 @@ class CFPNet(MatchingAggregation):
                 f"CFPNet inputs: left {tuple(left.shape)} and right {tuple(right.shape)} differ in shape")
 
     def _use_fast(self) -> bool:
-        """The fast path runs in eval mode with ``fast=True``, except while tracing/exporting (ONNX,
+        """The fast path runs in eval mode with ``fast=True`` and autograd off (``torch.no_grad`` /
+        ``torch.inference_mode``: it writes in place), except while tracing/exporting (ONNX,
         ``torch.jit.trace``), which records the plain modules (the same function)."""
-        if self.training or not self.fast:
+        if self.training or not self.fast or torch.is_grad_enabled():
             return False
         return not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export())
 
