@@ -17,6 +17,8 @@ import json, os, resource, torch, cfpnet
 torch.manual_seed(0)
 cfg = cfpnet.CFPNetConfig(max_disparity={d}, width={w})
 model = cfpnet.build(cfg).eval()
+with torch.inference_mode():  # library start-up (oneDNN, thread pools) is not what the estimate covers
+    model(torch.randn(1, 3, 64, 64), torch.randn(1, 3, 64, 64))
 left, right = torch.randn(1, 3, {h}, {wd}), torch.randn(1, 3, {h}, {wd})
 with open("/proc/self/statm") as fh:
     before = int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
@@ -29,12 +31,13 @@ print(json.dumps({{"extra": peak - before}}))
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/statm")
 def test_estimate_within_factor_two_of_measured_peak() -> None:
-    d, w, h, wd = 96, 1.0, 192, 384
+    d, w, h, wd = 96, 1.0, 256, 512
     code = _CHILD.format(d=d, w=w, h=h, wd=wd)
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     measured = json.loads(res.stdout.strip().splitlines()[-1])["extra"]
     est = estimate_memory(CFPNetConfig(max_disparity=d, width=w), h, wd)
+    print(f"measured {measured / 2**20:.0f} MiB, estimate {est / 2**20:.0f} MiB, ratio {measured / est:.2f}")
     assert 0.5 <= measured / est <= 2.0, (measured, est)
 
 
