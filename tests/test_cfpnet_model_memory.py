@@ -1,4 +1,4 @@
-"""The inference memory estimate against a measured peak (fresh process, ru_maxrss)."""
+"""The inference memory estimate against the measured peak of one forward (fresh process, VmHWM reset)."""
 
 from __future__ import annotations
 
@@ -13,23 +13,31 @@ from cfpnet import CFPNetConfig, estimate_memory
 from cfpnet.errors import CFPNetError
 
 _CHILD = r"""
-import json, os, resource, torch, cfpnet
+import ctypes, json
+ctypes.CDLL(None).prctl(41, 1, 0, 0, 0)  # PR_SET_THP_DISABLE: huge pages would make RSS depend on the host's state
+import torch, cfpnet
+
+
+def status_kb(field):
+    with open("/proc/self/status") as fh:
+        return next(int(line.split()[1]) for line in fh if line.startswith(field + ":"))
+
+
 torch.manual_seed(0)
 cfg = cfpnet.CFPNetConfig(max_disparity={d}, width={w})
 model = cfpnet.build(cfg).eval()
 with torch.inference_mode():  # library start-up (oneDNN, thread pools) is not what the estimate covers
     model(torch.randn(1, 3, 64, 64), torch.randn(1, 3, 64, 64))
 left, right = torch.randn(1, 3, {h}, {wd}), torch.randn(1, 3, {h}, {wd})
-with open("/proc/self/statm") as fh:
-    before = int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+with open("/proc/self/clear_refs", "w") as fh:  # reset the peak RSS (VmHWM) to the current RSS
+    fh.write("5")
+before = status_kb("VmRSS")
 with torch.inference_mode():
     model(left, right)
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({{"extra": peak - before}}))
+print(json.dumps({{"extra": (status_kb("VmHWM") - before) * 1024}}))
 """
 
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/statm")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
 def test_estimate_within_factor_two_of_measured_peak() -> None:
     d, w, h, wd = 96, 1.0, 256, 512
     code = _CHILD.format(d=d, w=w, h=h, wd=wd)
