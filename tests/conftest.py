@@ -24,3 +24,15 @@ def shared_data() -> Path:
     if not DATA.is_dir():
         pytest.skip(f"real data folder not available: {DATA}")
     return DATA
+
+
+@pytest.fixture
+def one_thread():
+    """One torch intra-op thread for tests of tiny tensors (two threads on a shared 2-core machine stall on
+    every op); restored afterwards. Use with ``pytestmark = pytest.mark.usefixtures("one_thread")``."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

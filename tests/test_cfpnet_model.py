@@ -14,14 +14,7 @@ from cfpnet.errors import CFPNetError
 from cfpnet.model.cost_volume import concat_volume, concat_volume_loop
 from cfpnet.model.regression import disparity_regression
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: one intra-op thread (2 threads on a shared 2-core machine stall on every op)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def tiny(max_disparity: int = 32, **kw) -> cfpnet.CFPNet:

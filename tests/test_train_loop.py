@@ -20,14 +20,7 @@ from cfpnet.train.loop import Trainer, Validator, run_training
 from cfpnet.train.mix import MixedStream, StepBatchSampler, collate, default_augment, to_training_tensors
 from cfpnet.train.schedule import build_optimizer, build_scheduler
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: far steadier than two on the shared, oversubscribed CPU (restored after)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 TINY_MODEL = {"width": 0.125, "max_disparity": 32, "blocks": [1, 1, 1], "upsampling": "deconv"}
