@@ -22,8 +22,16 @@ def user_error_types() -> tuple[type[BaseException], ...]:
     return (StereopipeError, CalibrationError, CFPNetError, FileNotFoundError, PermissionError)
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    """Warnings reach the user as one plain line (they are also recorded in report.json)."""
+    click.echo(f"stereopipe: warning: {message}", err=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``stereopipe`` console script."""
+    import warnings
+
+    warnings.showwarning = _show_warning
     try:
         cli.main(args=argv, prog_name="stereopipe", standalone_mode=False)
     except click.exceptions.Abort:
