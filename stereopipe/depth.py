@@ -97,12 +97,14 @@ def disparity_to_points(disparity: np.ndarray, Q: np.ndarray) -> np.ndarray:
 
 
 def depth_statistics(depth: np.ndarray) -> dict[str, float]:
-    """Valid fraction and min / 5 % / median / 95 % / max of the finite depths (for the report)."""
+    """Valid fraction and min / 5 % / median / 95 % / max / mean of the finite values of a map (depth
+    or disparity; for the report)."""
     z = depth[np.isfinite(depth)]
     out = {"valid_fraction": float(z.size / depth.size) if depth.size else 0.0}
     if z.size:
         q = np.percentile(z, [0, 5, 50, 95, 100])
-        out.update(min=float(q[0]), p05=float(q[1]), median=float(q[2]), p95=float(q[3]), max=float(q[4]))
+        out.update(min=float(q[0]), p05=float(q[1]), median=float(q[2]), p95=float(q[3]), max=float(q[4]),
+                   mean=float(z.mean()))
     return out
 
 

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from stereopipe.depth import depth_statistics
 from stereopipe.frame import StereoFrame
 
 
@@ -25,21 +26,6 @@ def versions() -> dict[str, str]:
         except Exception:  # a missing optional library is reported as absent, not fatal
             out[name] = "absent"
     return out
-
-
-def _stats(values: np.ndarray) -> dict[str, float] | None:
-    v = values[np.isfinite(values)]
-    if v.size == 0:
-        return None
-    p = np.percentile(v, [5, 50, 95])
-    return {
-        "min": float(v.min()),
-        "p05": float(p[0]),
-        "median": float(p[1]),
-        "p95": float(p[2]),
-        "max": float(v.max()),
-        "mean": float(v.mean()),
-    }
 
 
 def calibration_summary(frame: StereoFrame) -> dict[str, Any]:
@@ -85,15 +71,15 @@ def frame_report(frame: StereoFrame) -> dict[str, Any]:
     if frame.disparity is not None:
         valid = np.isfinite(frame.disparity)
         report["valid_fraction"] = float(valid.mean())
-        report["disparity_stats_px"] = _stats(frame.disparity)
-    if frame.depth is not None:
-        report["depth_stats_m"] = _stats(frame.depth)
+        report["disparity_stats_px"] = depth_statistics(frame.disparity)
+    if frame.depth is not None:  # the depth stage's own statistics when it recorded them
+        report["depth_stats_m"] = frame.info.get("depth") or depth_statistics(frame.depth)
     if frame.cloud is not None:
         report["cloud_points"] = len(frame.cloud.points)
     if frame.mesh is not None:
         report["mesh"] = {"vertices": len(frame.mesh.vertices), "triangles": len(frame.mesh.triangles)}
     for key, value in frame.info.items():
-        if key != "disparity":
+        if key not in ("disparity", "depth"):
             report.setdefault(key, value)
     report["calibration"] = calibration_summary(frame)
     report["warnings"] = list(frame.warnings)
