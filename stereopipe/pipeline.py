@@ -132,6 +132,7 @@ class Pipeline:
         max_disparity: int | None = None,
         depth_range: tuple[float, float] | None = None,
         weights: str | None = None,
+        fusion: bool = False,
     ) -> Pipeline:
         """The standard flow: rectify, disparity, depth, point cloud [, mesh]."""
         stages: list[Stage] = [
@@ -144,6 +145,7 @@ class Pipeline:
                     "max_disparity": max_disparity,
                     "depth_range": depth_range,
                     "weights": weights,
+                    "fusion": fusion,
                 },
             ),
             build_stage("depth", {"z_range": depth_range} if depth_range else {}),

@@ -31,6 +31,7 @@ class ProcessOptions:
     calib_units: str | None = None
     square_size: float | None = None
     ascii_ply: bool = False
+    fusion: bool = False
 
 
 def load_frame(
@@ -78,6 +79,7 @@ def build_pipeline(options: ProcessOptions) -> Pipeline:
         max_disparity=options.max_disparity,
         depth_range=options.depth_range,
         weights=str(options.weights) if options.weights else None,
+        fusion=options.fusion,
     )
 
 

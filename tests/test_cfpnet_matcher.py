@@ -56,13 +56,19 @@ def test_odd_size_shapes_nan_and_confidence(model):
     assert d.shape == (37, 61) and d.dtype == np.float32
     assert c.shape == (37, 61) and c.dtype == np.float32
     assert np.all((c >= 0) & (c <= 1))
-    invalid = ~np.isfinite(d)
     cols = np.arange(61)[None, :].repeat(37, 0)
-    with np.errstate(invalid="ignore"):
-        assert np.all(invalid | (cols - d >= 0))  # no valid pixel matches left of the right image
-    assert np.all(c[invalid] == 0)
-    assert invalid[:, 0].all()  # column 0 could only be valid where d == 0 exactly (soft-argmin: never)
-    assert 0 < np.isfinite(d).mean() < 1
+    # default: pixels matching left of the right image keep the estimate, with confidence 0
+    assert np.isfinite(d).all()
+    outside = cols - d < 0
+    assert outside[:, 0].all()  # column 0 matches inside only where d == 0 exactly (soft-argmin: never)
+    assert np.all(c[outside] == 0) and (c[~outside] > 0).any()
+    assert res.info["outside_right"] == "keep"
+    dropped = CFPNetMatcher(model=model, outside_right="drop").match(left, right)
+    invalid = ~np.isfinite(dropped.disparity)
+    np.testing.assert_array_equal(invalid, outside)  # "drop": exactly those are NaN
+    np.testing.assert_array_equal(dropped.disparity[~invalid], d[~invalid])
+    assert np.all(dropped.confidence[invalid] == 0)
+    assert 0 < np.isfinite(dropped.disparity).mean() < 1
     assert res.info["method"] == "cfpnet" and res.info["time_s"] > 0
     assert set(res.info["timings"]) == {"preprocess_s", "network_s", "postprocess_s"}
     assert "peak mass" in res.info["confidence"]
@@ -70,7 +76,7 @@ def test_odd_size_shapes_nan_and_confidence(model):
 
 def test_disparity_is_the_network_output_and_normalisation_is_imagenet(model):
     left, right = texture_pair()
-    res = CFPNetMatcher(model=model).match(left, right)
+    res = CFPNetMatcher(model=model, outside_right="drop").match(left, right)
     with torch.no_grad():
         expected = model(normalised(left), normalised(right))[0].numpy()
     valid = np.isfinite(res.disparity)
@@ -213,11 +219,12 @@ def test_downscaled_disparity_is_scaled_back_to_full_resolution_pixels():
     res = CFPNetMatcher(model=net, memory_limit_bytes=int(half * 1.01)).match(left, right)
     f = res.info["scale_factor"]
     small_w = round(96 / f)
-    valid = np.isfinite(res.disparity)
-    assert valid[:, 20:].all()
-    np.testing.assert_allclose(res.disparity[valid], 5.0 * 96 / small_w, rtol=1e-5)
+    assert np.isfinite(res.disparity).all()
+    np.testing.assert_allclose(res.disparity, 5.0 * 96 / small_w, rtol=1e-5)
     assert any("no probability volume" in w for w in res.info["warnings"])
-    assert np.all(res.confidence[valid] == 1.0)
+    matchable = np.arange(96)[None, :] - res.disparity >= 0
+    assert matchable[:, 20:].all()
+    assert np.all(res.confidence[matchable] == 1.0) and np.all(res.confidence[~matchable] == 0.0)
 
 
 def test_an_authors_tar_checkpoint_loads_as_weights(tmp_path):

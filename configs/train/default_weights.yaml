@@ -4,9 +4,6 @@
 # Training data: the synthetic generator and the 23 Middlebury 2005/2006 scenes (30 %).
 # Held out for validation and never trained on: Middlebury 2001 (4 scenes), 2003 (teddy),
 # 2014 quarter size (10 scenes), ETH3D playground_1l, KITTI 2015 000046 (all in ../shared/data).
-# The CPU recipe for the shipped weights (the lead's long run; about 2.5 h on the 2-core machine).
-#   stereopipe train configs/train/cpu.yaml --out runs/cpu
-#   stereopipe train configs/train/cpu.yaml --resume runs/cpu   # after an interruption: bit-exact continuation
 #
 # Why these settings (../shared/TRAINING-NOTES.md, measured on this machine):
 # - network: the CFP-Net structure at half width (stages 16/32/64, 3D widths 16/16/32/32), blocks 2/4/2,
@@ -20,11 +17,13 @@
 #   1e-4: "the learning-rate decay gave most of the final gain" (bad-2 25.3 -> 20.1 in 8 min of decay), and
 #   checkpoints at a constant lr swing by 2-3 points, so only the decayed end is worth shipping.
 #   AdamW with a small decoupled weight decay (1e-4); a 200-step warm-up guards the BatchNorm start.
-# - 7000 steps ~ 2.5 CPU-hours: the notes' estimate for clearly beating tuned SGBM on mean bad-2 (2-3 h with
-#   a decayed lr). Decay over the last 1400 steps (20 %, the notes' 8 of 52 min was 15 %).
-# - synthetic data only by default. The notes saw a small gain (bad-2 20.1 -> 18.6, one seed, about the
-#   noise) from 50 % Middlebury 2005/2006 crops during the decay; uncomment the source below to use them,
-#   but then that family is no longer held out of `stereopipe eval`.
+# - planned as 7000 steps (~6 h at the 3 s/step measured on the shared machine); cut to 4400 at step 2000, so
+#   that the decayed end fits the second session (steps 2000-4400 ~ 2.2 h): constant lr to step 3000, cosine
+#   decay over the last 1400 steps (32 %, the notes' 8 of 52 min was 15 %). The schedule is rebuilt from this
+#   file on resume, so steps 0-2000 were identical under both plans (lr 1e-3 after the warm-up).
+# - data: the synthetic generator (exact GT, any disparity distribution) plus 30 % crops of the 23 real
+#   Middlebury 2005/2006 scenes; the notes saw a small gain from real crops (bad-2 20.1 -> 18.6, one seed).
+#   That family is therefore not part of the held-out evaluation of these weights.
 seed: 1
 out_dir: runs/default
 model:
@@ -53,12 +52,12 @@ validation:
     - {type: dataset, path: ../shared/data/eth3d, family: eth3d}
     - {type: dataset, path: ../shared/data/kitti2015, family: kitti2015}
 optimizer: {name: adamw, lr: 1.0e-3, betas: [0.9, 0.999], weight_decay: 1.0e-4, grad_clip: null}
-schedule: {name: cosine, warmup_steps: 200, decay_start: 5600, min_lr: 1.0e-4}
+schedule: {name: cosine, warmup_steps: 200, decay_start: 3000, min_lr: 1.0e-4}
 train:
-  max_steps: 7000
+  max_steps: 4400
   accumulate: 1
   amp: auto                      # bf16 on CPU; fp16 + GradScaler on CUDA
   checkpoint_every: 250          # ~5 min
-  keep_checkpoints: 4
+  keep_checkpoints: 12
   log_every: 10
   threads: 1                     # on the shared 2-core machine one thread per process is far steadier

@@ -44,6 +44,8 @@ import click
 @click.option(
     "--error-maps/--no-error-maps", default=True, show_default=True, help="Write per-scene error maps."
 )
+@click.option("--fusion/--no-fusion", default=False, show_default=True,
+              help="Evaluate the network fused per pixel with SGM (cfpnet/auto).")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 def eval_cmd(
     dataset_paths: tuple[Path, ...],
@@ -53,6 +55,7 @@ def eval_cmd(
     max_disparity: int | None,
     invalid_as_bad: bool,
     error_maps: bool,
+    fusion: bool,
     device: str,
 ) -> None:
     """Evaluate a matcher on DATASET_PATH... (scene folders, dataset roots or list files).
@@ -74,7 +77,9 @@ def eval_cmd(
         for p in problems:
             click.echo(f"skipped: {p}", err=True)
         n = sum(len(d) for d in datasets)
-        matcher, reason = select_matcher(method, str(weights) if weights is not None else None, device=device)
+        matcher, reason = select_matcher(
+            method, str(weights) if weights is not None else None, device=device, fusion=fusion
+        )
         click.echo(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}", err=True)
 
         def progress(row: dict) -> None:

@@ -32,6 +32,9 @@ import click
               help="Length unit of an OpenCV calibration's T where the file does not say (m, mm, squares).")
 @click.option("--square-size", type=float, default=None,
               help="Chessboard square side in --calib-units, for an OpenCV calibration made in squares.")
+@click.option("--fusion/--no-fusion", default=False, show_default=True,
+              help="Per pixel, take SGM's disparity where the network is unsure and SGM is confident and "
+                   "left-right consistent (cfpnet/auto; see MODEL_CARD.md for its measured effect).")
 @click.option("--ascii", "ascii_ply", is_flag=True, help="Write PLY files as ASCII instead of binary.")
 def process(
     calib_path: Path,
@@ -51,6 +54,7 @@ def process(
     calib_units: str | None,
     square_size: float | None,
     ascii_ply: bool,
+    fusion: bool,
 ) -> None:
     """Rectify LEFT/RIGHT with CALIB, compute disparity, depth, a point cloud [and a mesh], write to OUT.
 
@@ -79,6 +83,7 @@ def process(
         calib_units=calib_units,
         square_size=square_size,
         ascii_ply=ascii_ply,
+        fusion=fusion,
     )
     summary = process_pairs(calib_path, pairs, out_dir, options)
     failed = [f for f in summary["frames"] if f["status"] != "ok"]

@@ -7,8 +7,11 @@ The network pads to what it needs and crops back, so any size works.
 Output (:class:`MatchResult`):
 
 - ``disparity``: H x W float32 pixels, NaN where invalid: not finite, outside ``[0, max_disparity)``,
-  or ``x - d < 0`` (the match would fall left of the right image), or outside the rectified valid
-  rectangle ``geometry.roi1`` when the images were resampled.
+  or outside the rectified valid rectangle ``geometry.roi1`` when the images were resampled.
+  Where ``x - d < 0`` (the match would fall left of the right image, so nothing can confirm it) the
+  network's estimate is kept with confidence 0 (``outside_right="keep"``, the default, like SGM's
+  filled holes: dense disparity, and the point cloud's confidence threshold drops these pixels) or
+  set to NaN (``outside_right="drop"``).
 - ``confidence``: H x W float32 in [0, 1], 0 where the disparity is invalid. It is the **softmax peak
   mass**: the probability the network's disparity distribution (softmax over the full-resolution
   cost volume) puts within +-``confidence_radius`` px (default 2) of its most likely disparity. A
@@ -153,6 +156,8 @@ class CFPNetMatcher:
         on_memory: ``"downscale"`` or ``"refuse"`` when the estimate exceeds the limit.
         max_downscale: largest down-scaling factor accepted before refusing.
         confidence_radius: window half-width of the peak-mass confidence, pixels.
+        outside_right: ``"keep"`` (estimate kept, confidence 0) or ``"drop"`` (NaN) for pixels whose
+            match falls left of the right image (``x - d < 0``).
 
     Raises:
         MatcherError: no trained weights (says how to get them), unusable checkpoint, bad device.
@@ -172,9 +177,13 @@ class CFPNetMatcher:
         on_memory: str = "downscale",
         max_downscale: float = 4.0,
         confidence_radius: int = 2,
+        outside_right: str = "keep",
     ) -> None:
         if dtype not in _DTYPES:
             raise MatcherError(f"cfpnet: dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
+        if outside_right not in ("keep", "drop"):
+            raise MatcherError(f"cfpnet: outside_right must be 'keep' or 'drop', got {outside_right!r}")
+        self.outside_right = outside_right
         if on_memory not in ("downscale", "refuse"):
             raise MatcherError(f"cfpnet: on_memory must be 'downscale' or 'refuse', got {on_memory!r}")
         self.device = self._check_device(device)
@@ -344,11 +353,14 @@ class CFPNetMatcher:
         conf = np.ones_like(disp) if conf_t is None else conf_t[0].cpu().numpy().astype(np.float32)
         if conf_t is None:
             warnings.append("cfpnet: the network gave no probability volume; confidence is 1 on valid pixels")
-        valid = valid_disparity_mask(disp, max_d)
+        matchable = valid_disparity_mask(disp, max_d)
+        valid = matchable if self.outside_right == "drop" else valid_disparity_mask(disp, max_d, inside_right=False)
         if geometry is not None and not geometry.passthrough:
-            valid &= roi_mask(geometry.roi1, disp.shape, transposed=vertical)
+            inside = roi_mask(geometry.roi1, disp.shape, transposed=vertical)
+            valid &= inside
+            matchable &= inside
         disp[~valid] = np.nan
-        conf = np.where(valid, np.clip(conf, 0.0, 1.0), 0.0).astype(np.float32)
+        conf = np.where(matchable, np.clip(conf, 0.0, 1.0), 0.0).astype(np.float32)
         if vertical:
             disp, conf = np.ascontiguousarray(disp.T), np.ascontiguousarray(conf.T)
         t3 = time.perf_counter()
@@ -365,6 +377,7 @@ class CFPNetMatcher:
             "confidence": CONFIDENCE_DEFINITION.format(r=self.confidence_radius) if conf_t is not None
             else "none (1 on valid pixels)",
             "valid_fraction": float(valid.mean()),
+            "outside_right": self.outside_right,
             "time_s": t3 - t0,
             "timings": {"preprocess_s": t1 - t0, "network_s": t2 - t1, "postprocess_s": t3 - t2},
             "warnings": warnings,
@@ -398,11 +411,14 @@ def _is_cfpnet(model: torch.nn.Module) -> bool:
     return isinstance(model, CFPNet) and hasattr(model, "cost")
 
 
-def valid_disparity_mask(disp: np.ndarray, max_disparity: int) -> np.ndarray:
-    """H x W bool: finite, in ``[0, max_disparity)`` and ``x - d >= 0`` (match inside the right image)."""
-    x = np.arange(disp.shape[1], dtype=np.float32)[None, :]
+def valid_disparity_mask(disp: np.ndarray, max_disparity: int, inside_right: bool = True) -> np.ndarray:
+    """H x W bool: finite, in ``[0, max_disparity)`` and (``inside_right``) ``x - d >= 0``, the match
+    inside the right image."""
     with np.errstate(invalid="ignore"):
-        return np.isfinite(disp) & (disp >= 0) & (disp < max_disparity) & (x - disp >= 0)
+        ok = np.isfinite(disp) & (disp >= 0) & (disp < max_disparity)
+        if inside_right:
+            ok &= np.arange(disp.shape[1], dtype=np.float32)[None, :] - disp >= 0
+        return ok
 
 
 def roi_mask(roi: tuple[int, int, int, int], shape: tuple[int, int], transposed: bool = False) -> np.ndarray:

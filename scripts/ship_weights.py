@@ -1,0 +1,128 @@
+"""Ship a trained checkpoint as package weights, then attach its validation record against SGM.
+
+Two steps, because the record must describe the file that is shipped (fp16-rounded), not the
+training checkpoint:
+
+    # 1. write cfpnet/weights/default.safetensors (+ .json) in float16 from a training checkpoint
+    python scripts/ship_weights.py ship runs/default/checkpoints/step_0004400.safetensors
+    # 2. evaluate the shipped file and SGM on the held-out scenes (MODEL_CARD.md has the commands) ...
+    stereopipe eval --method cfpnet -o eval_cfpnet $H
+    stereopipe eval --method sgm -o eval_sgm $H
+    # 3. ... and store the two tables in the weights' metadata (what `--method auto` reads)
+    python scripts/ship_weights.py record --cfpnet eval_cfpnet --sgm eval_sgm [--fusion eval_fusion]
+
+``record`` rewrites only the metadata (the tensors are read and written back unchanged) and prints
+the per-scene markdown table that MODEL_CARD.md shows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cfpnet.checkpoint import load_checkpoint, save_checkpoint, validation_record  # noqa: E402
+from cfpnet.hub import WEIGHTS_DIR  # noqa: E402
+
+#: the deciding metric of ``--method auto``: bad-2 over all GT pixels, a missing prediction counted as bad
+METRIC = "bad-2_all"
+TABLE_METRICS = ("bad-1_all", "bad-2_all", "epe_all", "d1_all", "density_all")
+
+
+def read_eval(folder: Path) -> dict[str, Any]:
+    """``metrics.json`` written by ``stereopipe eval -o FOLDER``."""
+    path = folder / "metrics.json"
+    if not path.is_file():
+        raise SystemExit(f"ship_weights: {path} not found (run `stereopipe eval ... -o {folder}` first)")
+    doc = json.loads(path.read_text())
+    if not doc.get("invalid_as_bad", False):
+        raise SystemExit(f"ship_weights: {path} was evaluated with --invalid-ignored; the record needs invalid = bad")
+    return doc
+
+
+def per_scene(doc: dict[str, Any], metric: str) -> dict[str, float]:
+    """``{"family/scene": value}`` of one metric (NaN where the scene has none)."""
+    out = {}
+    for row in doc["scenes"]:
+        v = row.get(metric)
+        out[f"{row['family']}/{row['scene']}"] = float("nan") if v is None else float(v)
+    return out
+
+
+def markdown_table(docs: dict[str, dict[str, Any]]) -> str:
+    """Per-scene table: for each metric one column per method (rates in %, EPE in px)."""
+    names = list(docs)
+    scenes = list(per_scene(next(iter(docs.values())), METRIC))
+    head = ["scene"] + [f"{m.removesuffix('_all')} {n}" for m in TABLE_METRICS for n in names]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def fmt(metric: str, v: float) -> str:
+        return f"{v:.2f}" if metric.startswith("epe") else f"{100 * v:.1f}"
+
+    cols = {(m, n): per_scene(docs[n], m) for m in TABLE_METRICS for n in names}
+    for s in scenes:
+        lines.append("| " + " | ".join([s] + [fmt(m, cols[(m, n)][s]) for m in TABLE_METRICS for n in names]) + " |")
+    means = [fmt(m, sum(cols[(m, n)].values()) / len(scenes)) for m in TABLE_METRICS for n in names]
+    lines.append("| **mean** | " + " | ".join(f"**{v}**" for v in means) + " |")
+    return "\n".join(lines)
+
+
+def ship(args: argparse.Namespace) -> None:
+    model, config, meta = load_checkpoint(args.checkpoint)
+    meta = dict(meta)
+    meta.pop("validation", None)  # a record describes one file; it is attached after evaluating this one
+    meta["source_checkpoint"] = str(args.checkpoint)
+    target = args.out_dir / f"{args.name}.safetensors"
+    save_checkpoint(target, model, config, meta, dtype=torch.float16)
+    print(f"wrote {target} (float16, {sum(p.numel() for p in model.parameters()):,} parameters) from "
+          f"{args.checkpoint}, step {meta.get('iterations')}")
+
+
+def record(args: argparse.Namespace) -> None:
+    target = args.out_dir / f"{args.name}.safetensors"
+    model, config, meta = load_checkpoint(target)
+    docs = {"CFP-Net": read_eval(args.cfpnet), "SGM": read_eval(args.sgm)}
+    if args.fusion is not None:
+        docs["fusion"] = read_eval(args.fusion)
+    net, sgm = per_scene(docs["CFP-Net"], METRIC), per_scene(docs["SGM"], METRIC)
+    if set(net) != set(sgm):
+        raise SystemExit(f"ship_weights: the two evaluations cover different scenes: {sorted(set(net) ^ set(sgm))}")
+    tables = {name: {m: per_scene(d, m) for m in TABLE_METRICS} for name, d in docs.items()}
+    meta["validation"] = validation_record(
+        sorted(net), METRIC, net, sgm, lower_is_better=True, command=args.command, tables=tables,
+        fusion_mean=(sum(per_scene(docs["fusion"], METRIC).values()) / len(net)) if "fusion" in docs else None,
+    )
+    # the stored tensors are float16 already; writing them as float16 again is lossless
+    save_checkpoint(target, model, config, meta, dtype=torch.float16)
+    v = meta["validation"]
+    print(f"{target}: validation {METRIC} over {len(net)} scenes: CFP-Net {100 * v['cfpnet_mean']:.1f} %, "
+          f"SGM {100 * v['sgm_mean']:.1f} %" + (f", fusion {100 * v['fusion_mean']:.1f} %" if "fusion" in docs else ""))
+    print()
+    print(markdown_table(docs))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--name", default="default", help="shipped name (cfpnet.load(NAME))")
+    ap.add_argument("--out-dir", type=Path, default=WEIGHTS_DIR, help="weights folder (default: the package's)")
+    sub = ap.add_subparsers(dest="step", required=True)
+    s = sub.add_parser("ship", help="write NAME.safetensors in float16 from a training checkpoint")
+    s.add_argument("checkpoint", type=Path)
+    r = sub.add_parser("record", help="attach the validation record from two `stereopipe eval` folders")
+    r.add_argument("--cfpnet", type=Path, required=True, help="eval folder of the shipped weights")
+    r.add_argument("--sgm", type=Path, required=True, help="eval folder of SGM on the same scenes")
+    r.add_argument("--fusion", type=Path, default=None, help="eval folder of --fusion (optional)")
+    r.add_argument("--command", default="see MODEL_CARD.md", help="the eval command, stored in the record")
+    args = ap.parse_args(argv)
+    (ship if args.step == "ship" else record)(args)
+
+
+if __name__ == "__main__":
+    main()
