@@ -9,7 +9,8 @@ Paths (all on the same weights, batch 1):
              slice writes, every module unfused in eager fp32 (NCDHW), transposed convolutions as
              ``ConvTranspose3d``, trilinear resize, softmax over the full volume (the authors' forward).
   fast32     ``model.eval()(left, right)`` under ``torch.inference_mode`` (cfpnet.model.fast: BN folded,
-             sub-pixel deconvs, composed final upsampling, channels-last, phase-layout soft-argmin).
+             sub-pixel deconvs, composed final upsampling, channels-last, phase-layout soft-argmin,
+             Winograd F(4,3) along D for the stride-1 3x3x3 convolutions).
   fastbf16   the same under ``torch.autocast("cpu", dtype=torch.bfloat16)`` (regression in fp32).
 
 Each measurement runs in its own child process so that its peak memory is its own: "peak RSS" is the

@@ -9,6 +9,7 @@ import torch
 
 import cfpnet
 import cfpnet.model.fast as fast
+import cfpnet.model.winograd as winograd
 from cfpnet import CFPNetConfig, build, count_parameters, disparity_loss, valid_mask
 from cfpnet.errors import CFPNetError
 from cfpnet.model.cost_volume import concat_volume, concat_volume_loop
@@ -119,9 +120,22 @@ def test_batch_one_training_on_small_maps() -> None:
 
 @pytest.mark.parametrize("max_disparity", [32, 36])
 @pytest.mark.parametrize("force_phases", [False, True])
-def test_fast_path_equals_reference(max_disparity: int, force_phases: bool, monkeypatch) -> None:
+@pytest.mark.parametrize("force_winograd", [False, True])
+def test_fast_path_equals_reference(max_disparity: int, force_phases: bool, force_winograd: bool,
+                                    monkeypatch) -> None:
     if force_phases:  # run the sub-pixel phase convolutions even on these small maps
         monkeypatch.setattr(fast, "_SMALL", 0)
+    if force_winograd:  # every stride-1 3x3x3 convolution by Winograd along D, small blocks of rows
+        monkeypatch.setattr(winograd, "_MIN_CHANNELS", 0)
+        monkeypatch.setattr(winograd, "_MIN_SLICE", 0)
+        monkeypatch.setattr(winograd, "_BLOCK_VOXELS", 50)
+    calls = []
+
+    def counted(*args, **kw):
+        calls.append(1)
+        return winograd.conv3d_winograd_d(*args, **kw)
+
+    monkeypatch.setattr(fast, "conv3d_winograd_d", counted)
     model = randomise_bn(tiny(max_disparity), sharpen=30.0).eval()
     left, right = torch.randn(1, 3, 45, 77), torch.randn(1, 3, 45, 77)
     with torch.inference_mode():
@@ -133,6 +147,7 @@ def test_fast_path_equals_reference(max_disparity: int, force_phases: bool, monk
     assert (disp0 - ref).abs().max() < 1e-3
     assert (conf - conf0).abs().max() < 1e-4
     assert ref.std() > 0.5  # a non-trivial output
+    assert bool(calls) == force_winograd  # tiny maps: the direct convolutions unless forced
 
 
 @pytest.mark.parametrize("kernel", [3, 5])
@@ -145,6 +160,48 @@ def test_sub_pixel_transposed_conv_is_exact(kernel: int) -> None:
     out = fast.conv_transpose3d_s2(x, w, b, kernel // 2, groups_in_batch=3)
     assert out.shape == (2, 24, 12, 32, 20)
     assert torch.allclose(out, torch.cat(list(ref.split(2)), dim=1), atol=1e-4)
+
+
+@pytest.mark.parametrize("shape,block_rows", [((2, 5, 9, 13, 7), 4), ((1, 3, 1, 1, 1), None), ((1, 4, 2, 5, 6), 2),
+                                              ((1, 6, 8, 7, 9), 3), ((2, 3, 5, 4, 33), 1), ((1, 2, 13, 11, 5), None)])
+@pytest.mark.parametrize("relu", [False, True])
+def test_winograd_depth_conv_is_exact(shape: tuple[int, ...], block_rows: int | None, relu: bool) -> None:
+    # D not a multiple of 4 (a partial last tile), D < 4, single rows/columns, blocks of rows with a
+    # partial last block, batch 2; float64 so that only the algebra is tested
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(*shape, generator=g, dtype=torch.float64)
+    w = torch.randn(4, shape[1], 3, 3, 3, generator=g, dtype=torch.float64)
+    b = torch.randn(4, generator=g, dtype=torch.float64) if relu else None
+    ref = torch.nn.functional.conv3d(x, w, b, padding=1)
+    ref = ref.relu() if relu else ref
+    out = winograd.conv3d_winograd_d(x, w, b, relu=relu, block_rows=block_rows)
+    assert out.shape == ref.shape and out.is_contiguous(memory_format=torch.channels_last_3d)
+    assert torch.allclose(out, ref, rtol=0, atol=1e-11)
+
+
+def test_winograd_depth_conv_into_channel_slice() -> None:
+    # the result written into channels 3:7 of a concatenation buffer, the other channels untouched
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 5, 6, 9, 11, generator=g, dtype=torch.float64)
+    w = torch.randn(4, 5, 3, 3, 3, generator=g, dtype=torch.float64)
+    b = torch.randn(4, generator=g, dtype=torch.float64)
+    buf = torch.full((2, 6, 9, 11, 10), 7.0, dtype=torch.float64)
+    out = winograd.conv3d_winograd_d(x, w, b, relu=True, block_rows=4, out=buf[..., 3:7])
+    ref = torch.nn.functional.conv3d(x, w, b, padding=1).relu()
+    assert torch.allclose(out, ref, rtol=0, atol=1e-11)
+    assert torch.allclose(buf[..., 3:7].permute(0, 4, 1, 2, 3), ref, rtol=0, atol=1e-11)
+    assert (buf[..., :3] == 7).all() and (buf[..., 7:] == 7).all()
+
+
+def test_winograd_depth_conv_float32_rounding() -> None:
+    # the real layer shapes' channel counts, float32: rounding stays at a few 1e-6 of the output scale
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(1, 128, 7, 12, 40, generator=g).contiguous(memory_format=torch.channels_last_3d)
+    w = torch.randn(64, 128, 3, 3, 3, generator=g) * 0.05
+    b = torch.randn(64, generator=g)
+    ref = torch.nn.functional.conv3d(x.double(), w.double(), b.double(), padding=1).relu()
+    out = winograd.conv3d_winograd_d(x, w, b, relu=True)
+    assert (out.double() - ref).abs().max() < 2e-5 * ref.abs().max()
 
 
 def test_cost_volume_matches_loop() -> None:

@@ -30,9 +30,28 @@ Every step is an exact algebraic rewrite of the plain modules (equal up to float
    (``torch.ops.mkldnn._convolution_pointwise``, falling back to conv + in-place ReLU elsewhere),
    intermediates freed early; the regression runs in float32 under any autocast.
 6. The 2D extractor runs with every BN folded (:func:`fast_features`), channels-last.
+7. **Winograd F(4, 3) along D** for the stride-1 3x3x3 convolutions, 1/4 down to 1/32 resolution
+   (CPU, float32; :mod:`cfpnet.model.winograd`): per tile of 4 output slices, 6 transformed input
+   slices (one 6x6 matrix product over the slices), 6 ordinary 2-D 3x3 convolutions with the kernels
+   ``G w`` (oneDNN, as fast per MAC as the 3-D kernel), and a 4x6 product back; 13.5 taps per output
+   voxel instead of 27. Blocks of ~10k output voxels (rows of H with a halo row each side) keep the
+   transformed data in cache. Same function up to float rounding (~1e-5 relative in float32; the
+   disparity moves by < 1e-4 px). bfloat16 / float16 (autocast), other devices and tiny maps keep the
+   direct convolutions. Measured at 384x1248, D=192, 1 thread, one layer alone (1/4 resolution,
+   48 x 96 x 312): classif 128->64 conv+ReLU 4.1 s -> 2.6 s, 64->32 1.2-1.3 s -> 1.0-1.07 s, 32->32
+   0.63 s -> 0.51 s; at 1/16 (64->64, 12 x 24 x 78, where torch falls back to its slow native kernel)
+   156 ms -> 21 ms; whole fast forward (A/B in one process) 24.4 s -> 17.5 s.
+8. The remaining direct 3D convolutions (the deconv phases, the strided encoder convolutions, the
+   small maps) call oneDNN directly on CPU (:func:`_conv3d`): for some shapes torch's dispatcher picks
+   its native ``slow_conv3d`` kernel instead. Measured, 1 thread: a (2, 1, 1) phase of ``deconv5_2``
+   (3 x 32 x 24 x 48 x 156) 287 ms -> 70 ms, ``dres4``'s stride-2 convolution at 1/16 27 ms -> 5.5 ms.
 
-Measured (``benchmarks/bench_cfpnet.py --profile``): the 3D convolutions are ~75% of the fast fp32
-forward; the two ``classif`` 128->64 convolutions alone ~35%.
+Measured (``benchmarks/bench_cfpnet.py --profile``): before 7, the 3D convolutions were ~75% of the
+fast fp32 forward and the two ``classif`` 128->64 convolutions alone ~35%; with 7, the Winograd layers'
+2-D convolutions are ~45% and their transforms ~10%. With 7 and 8 (and conv1_1/conv2_1 written by
+the Winograd output stage straight into the ``classif`` concatenation buffer), ``--sizes 384x1248
+--threads 1``: naive 52.5 s, fast fp32 18.4 s (2.86x), max |d - naive| 1.7e-4 px, forward peak
+1.70 GB (0.33x); runs on this loaded 2-core machine vary by ~+-5%.
 """
 
 from __future__ import annotations
@@ -43,11 +62,14 @@ from torch import nn
 
 from cfpnet.model.cost_volume import concat_volume
 from cfpnet.model.regression import disparity_regression
+from cfpnet.model.winograd import conv3d_winograd_d, winograd_applies
 
 _CL3D = torch.channels_last_3d
 # below this N*C*D*H, torch runs batch-1 3x3x3 convolutions on CPU with its slow native kernel, and
 # conv_transpose3d is the quicker way (same function)
 _SMALL = 20480
+# stride-1 3x3x3 convolutions by Winograd F(4, 3) along D where it is faster (CPU float32, see winograd.py)
+_WINOGRAD = True
 
 
 def _bn_affine(bn: nn.modules.batchnorm._BatchNorm) -> tuple[torch.Tensor, torch.Tensor]:
@@ -74,17 +96,38 @@ def _pointwise_op():
 _CONV_RELU = _pointwise_op()
 
 
+# direct 3D convolutions by oneDNN on CPU whatever torch would pick (see _conv3d); False: plain F.conv3d
+_DIRECT_ONEDNN = True
+
+
+def _conv3d(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, stride: int = 1,
+            padding: tuple[int, int, int] = (0, 0, 0)) -> torch.Tensor:
+    """``F.conv3d`` run by oneDNN on CPU whatever the shape (torch's own choice sends some shapes,
+    e.g. the (2, 1, 1) deconv phases and 1/16-resolution maps, to its native kernel, 4-5x slower)."""
+    if _DIRECT_ONEDNN and _CONV_RELU is not None and x.device.type == "cpu" \
+            and x.dtype in (torch.float32, torch.bfloat16) and w.dtype == x.dtype:
+        return _CONV_RELU(x, w, b, list(padding), [stride] * 3, [1] * 3, 1, "none", [], "")
+    return F.conv3d(x, w, b, stride=stride, padding=padding)
+
+
 def _conv(x: torch.Tensor, wb: tuple[torch.Tensor, torch.Tensor | None], stride: int = 1,
-          relu: bool = False) -> torch.Tensor:
+          relu: bool = False, out: torch.Tensor | None = None) -> torch.Tensor:
+    """3D conv (+ReLU), padding k // 2. ``out``: physical B x D x H x W x Cout destination (e.g. a
+    channel slice of a concatenation buffer), whose logical view is then returned."""
     w, b = wb
     k = w.shape[-1]
     w = w.to(x.dtype)
     b = None if b is None else b.to(x.dtype)
+    if _WINOGRAD and stride == 1 and winograd_applies(x, w):
+        return conv3d_winograd_d(x, w, b, relu, out=out)
+    if out is not None:
+        out.copy_(_phys(_conv(x, (w, b), stride, relu)))
+        return _logical(out)
     if relu and _CONV_RELU is not None and x.device.type == "cpu" and b is not None \
             and x.dtype in (torch.float32, torch.bfloat16) and x.shape[1] * x.shape[2] * x.shape[3] > _SMALL:
         p = k // 2
         return _CONV_RELU(x, w, b, [p] * 3, [stride] * 3, [1] * 3, 1, "relu", [], "")
-    y = F.conv3d(x, w, b, stride=stride, padding=k // 2)
+    y = _conv3d(x, w, b, stride, (k // 2,) * 3)
     return F.relu_(y) if relu else y
 
 
@@ -158,7 +201,7 @@ def conv_transpose3d_s2(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tenso
                     pads.append(max(left, right))
                     offs.append(max(left, right) - left)
                 w = wf[:, :, sl[0], sl[1], sl[2]]
-                y = F.conv3d(xc, w, b, padding=tuple(pads))
+                y = _conv3d(xc, w, b, padding=tuple(pads))
                 y = y[:, :, offs[0]: offs[0] + n_d, offs[1]: offs[1] + n_h, offs[2]: offs[2] + n_w]
                 # physical G*B' x D x H x W x C -> B' x D x H x W x G x C
                 y = _phys(y).reshape(g, bsz, n_d, n_h, n_w, c).permute(1, 2, 3, 4, 0, 5)
@@ -340,11 +383,10 @@ def fast_fuse(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torc
         t34 = _deconv_bn(torch.cat([cost3, _deconv_bn(cost4, d3)], dim=0), d4, 2)  # [d4(cost3), d4(d3(c4))]
         c_t = t34.shape[1] // 2
         t34 = torch.cat([cost2, t34[:, :c_t], t34[:, c_t:]], dim=0).contiguous(memory_format=_CL3D)
-        s1 = _conv(cost1, _fold_conv(conv[0]), relu=True)
-        c1 = s1.shape[1]
-        buf = s1.new_empty(s1.shape[0], *s1.shape[2:], c1 + 3 * c_t)  # physical concat buffer
-        buf[..., :c1].copy_(_phys(s1))
-        del s1
+        wb1 = _fold_conv(conv[0])
+        c1 = wb1[0].shape[0]
+        buf = cost1.new_empty(cost1.shape[0], *cost1.shape[2:], c1 + 3 * c_t)  # physical concat buffer
+        _conv(cost1, wb1, relu=True, out=buf[..., :c1])  # s1 written in place
         _deconv_bn(t34, d5, groups_in_batch=3, out=buf, out_offset=c1)  # [s2, s3, s4]
         del t34
         classif = getattr(model, f"classif{which}")
