@@ -6,7 +6,8 @@ training checkpoint:
     # 1. write cfpnet/weights/default.safetensors (+ .json) in float16 from a training checkpoint
     python scripts/ship_weights.py ship runs/default/checkpoints/step_0004400.safetensors
     # 2. evaluate the shipped file and SGM on the held-out scenes (MODEL_CARD.md has the commands) ...
-    stereopipe eval --method cfpnet -o eval_cfpnet $H
+    stereopipe eval --method cfpnet --no-fusion -o eval_cfpnet $H
+    stereopipe eval --method cfpnet --fusion -o eval_fusion $H
     stereopipe eval --method sgm -o eval_sgm $H
     # 3. ... and store the two tables in the weights' metadata (what `--method auto` reads)
     python scripts/ship_weights.py record --cfpnet eval_cfpnet --sgm eval_sgm [--fusion eval_fusion]
@@ -60,7 +61,7 @@ def markdown_table(docs: dict[str, dict[str, Any]]) -> str:
     """Per-scene table: for each metric one column per method (rates in %, EPE in px)."""
     names = list(docs)
     scenes = list(per_scene(next(iter(docs.values())), METRIC))
-    head = ["scene"] + [f"{m.removesuffix('_all')} {n}" for m in TABLE_METRICS for n in names]
+    head = ["scene"] + [f"{n} {m.removesuffix('_all')}" for n in names for m in TABLE_METRICS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def fmt(metric: str, v: float) -> str:
@@ -68,8 +69,8 @@ def markdown_table(docs: dict[str, dict[str, Any]]) -> str:
 
     cols = {(m, n): per_scene(docs[n], m) for m in TABLE_METRICS for n in names}
     for s in scenes:
-        lines.append("| " + " | ".join([s] + [fmt(m, cols[(m, n)][s]) for m in TABLE_METRICS for n in names]) + " |")
-    means = [fmt(m, sum(cols[(m, n)].values()) / len(scenes)) for m in TABLE_METRICS for n in names]
+        lines.append("| " + " | ".join([s] + [fmt(m, cols[(m, n)][s]) for n in names for m in TABLE_METRICS]) + " |")
+    means = [fmt(m, sum(cols[(m, n)].values()) / len(scenes)) for n in names for m in TABLE_METRICS]
     lines.append("| **mean** | " + " | ".join(f"**{v}**" for v in means) + " |")
     return "\n".join(lines)
 
@@ -116,7 +117,7 @@ def main(argv: list[str] | None = None) -> None:
     s = sub.add_parser("ship", help="write NAME.safetensors in float16 from a training checkpoint")
     s.add_argument("checkpoint", type=Path)
     r = sub.add_parser("record", help="attach the validation record from two `stereopipe eval` folders")
-    r.add_argument("--cfpnet", type=Path, required=True, help="eval folder of the shipped weights")
+    r.add_argument("--cfpnet", type=Path, required=True, help="eval folder of the shipped weights (--no-fusion)")
     r.add_argument("--sgm", type=Path, required=True, help="eval folder of SGM on the same scenes")
     r.add_argument("--fusion", type=Path, default=None, help="eval folder of --fusion (optional)")
     r.add_argument("--command", default="see MODEL_CARD.md", help="the eval command, stored in the record")

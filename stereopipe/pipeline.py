@@ -132,7 +132,7 @@ class Pipeline:
         max_disparity: int | None = None,
         depth_range: tuple[float, float] | None = None,
         weights: str | None = None,
-        fusion: bool = False,
+        fusion: bool | None = None,
     ) -> Pipeline:
         """The standard flow: rectify, disparity, depth, point cloud [, mesh]."""
         stages: list[Stage] = [

@@ -31,7 +31,7 @@ class ProcessOptions:
     calib_units: str | None = None
     square_size: float | None = None
     ascii_ply: bool = False
-    fusion: bool = False
+    fusion: bool | None = None
 
 
 def load_frame(

@@ -106,8 +106,14 @@ def test_max_disparity_bound_and_range_warning(model):
     with np.errstate(invalid="ignore"):
         assert np.all(~np.isfinite(cut) | (cut < 12))
         np.testing.assert_array_equal(np.isfinite(cut), np.isfinite(full) & (full < 12))
-    res = m.match(left, right, max_disparity=64)
-    assert any("exceeds the network's range" in w for w in res.info["warnings"])
+    # beyond the network's 32 px: matched at half size so that the whole 64 px range is searched
+    res = CFPNetMatcher(model=model, range_downscale=True).match(left, right, max_disparity=64)
+    assert res.info["scale_factor"] == 2.0 and res.info["max_disparity"] == 64
+    assert any("exceeds the network's range" in w and "down-scaled by 2.00" in w for w in res.info["warnings"])
+    assert res.disparity.shape == left.shape[:2]
+    fixed = m.match(left, right, max_disparity=64)  # default: full size, with a warning
+    assert fixed.info["scale_factor"] == 1.0
+    assert any("larger disparities cannot be found" in w for w in fixed.info["warnings"])
 
 
 def test_roi_and_vertical_geometry(model):

@@ -231,3 +231,20 @@ def test_fusion_matcher_end_to_end(weights_dir, model):
     confident = np.isfinite(sgm.disparity) & (sgm.confidence >= 0.5)
     np.testing.assert_array_equal(src == 1, confident)
     np.testing.assert_array_equal(result.disparity[confident], sgm.disparity[confident])
+
+
+def test_fusion_default_follows_the_validation_record(weights_dir, model):
+    base = record(0.2, 0.3)
+    save_checkpoint(weights_dir / "default", model, metadata={"validation": base})
+    m, reason = select_matcher("cfpnet")  # no fusion result in the record: off
+    assert isinstance(m, CFPNetMatcher) and "fused" not in reason
+    save_checkpoint(weights_dir / "default", model, metadata={"validation": {**base, "fusion_mean": 0.25}})
+    m, reason = select_matcher("cfpnet")  # fusion worse than the network alone: off
+    assert isinstance(m, CFPNetMatcher)
+    save_checkpoint(weights_dir / "default", model, metadata={"validation": {**base, "fusion_mean": 0.15}})
+    m, reason = select_matcher("cfpnet")
+    assert m.name == "fusion" and reason.endswith("fused per pixel with SGM")
+    m, reason = select_matcher("auto", sgm_options=SGM_OPTS)
+    assert m.primary.name == "fusion" and "fused per pixel" in reason
+    m, _ = select_matcher("cfpnet", fusion=False)  # an explicit choice wins
+    assert isinstance(m, CFPNetMatcher)

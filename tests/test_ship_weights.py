@@ -45,7 +45,7 @@ def test_ship_evaluate_record_and_auto(tmp_path: Path, monkeypatch: pytest.Monke
     assert reason.startswith("sgm:") and "no validation record" in reason
 
     outs = {}
-    for name, args in {"cfpnet": ["--method", "cfpnet"], "fusion": ["--method", "cfpnet", "--fusion"],
+    for name, args in {"cfpnet": ["--method", "cfpnet", "--no-fusion"], "fusion": ["--method", "cfpnet", "--fusion"],
                        "sgm": ["--method", "sgm"]}.items():
         outs[name] = tmp_path / f"eval_{name}"
         res = CliRunner().invoke(cli, ["eval", *args, "--no-error-maps", "-o", str(outs[name]), str(scene)])

@@ -44,8 +44,9 @@ import click
 @click.option(
     "--error-maps/--no-error-maps", default=True, show_default=True, help="Write per-scene error maps."
 )
-@click.option("--fusion/--no-fusion", default=False, show_default=True,
-              help="Evaluate the network fused per pixel with SGM (cfpnet/auto).")
+@click.option("--fusion/--no-fusion", default=None,
+              help="The network fused per pixel with SGM (cfpnet/auto). Default: on when the weights' "
+                   "validation record shows that it helps.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 def eval_cmd(
     dataset_paths: tuple[Path, ...],
@@ -55,7 +56,7 @@ def eval_cmd(
     max_disparity: int | None,
     invalid_as_bad: bool,
     error_maps: bool,
-    fusion: bool,
+    fusion: bool | None,
     device: str,
 ) -> None:
     """Evaluate a matcher on DATASET_PATH... (scene folders, dataset roots or list files).

@@ -32,9 +32,10 @@ import click
               help="Length unit of an OpenCV calibration's T where the file does not say (m, mm, squares).")
 @click.option("--square-size", type=float, default=None,
               help="Chessboard square side in --calib-units, for an OpenCV calibration made in squares.")
-@click.option("--fusion/--no-fusion", default=False, show_default=True,
+@click.option("--fusion/--no-fusion", default=None,
               help="Per pixel, take SGM's disparity where the network is unsure and SGM is confident and "
-                   "left-right consistent (cfpnet/auto; see MODEL_CARD.md for its measured effect).")
+                   "left-right consistent (cfpnet/auto). Default: on when the weights' validation record "
+                   "shows that it helps (MODEL_CARD.md).")
 @click.option("--ascii", "ascii_ply", is_flag=True, help="Write PLY files as ASCII instead of binary.")
 def process(
     calib_path: Path,
@@ -54,7 +55,7 @@ def process(
     calib_units: str | None,
     square_size: float | None,
     ascii_ply: bool,
-    fusion: bool,
+    fusion: bool | None,
 ) -> None:
     """Rectify LEFT/RIGHT with CALIB, compute disparity, depth, a point cloud [and a mesh], write to OUT.
 

@@ -25,7 +25,12 @@ RAM, or of the free GPU memory on CUDA). If it does not fit, ``on_memory="downsc
 shrinks both images by the smallest factor that fits (at most ``max_downscale``), with a warning,
 and scales the disparity back up (resized to H x W and multiplied by the factor);
 ``on_memory="refuse"`` raises :class:`MatcherError` instead, as does a factor beyond
-``max_downscale``.
+``max_downscale``. Range policy: by default the images are matched at full size and a requested
+``max_disparity`` beyond the network's own ``config.max_disparity`` only gives a warning (larger
+disparities cannot be found). ``range_downscale=True`` shrinks the images instead, by ``max_disparity /
+config.max_disparity``, so that the whole range can be searched. Measured on KITTI 2015 000046
+(family bound 192 px, shipped weights' range 96 px): bad-2 24.4 % at full size, 43.4 % at half size,
+because most of that scene's disparities are below 96 px and half size loses detail; hence off.
 
 Vertical rigs (``geometry.vertical``): the images are transposed so that the baseline runs along x,
 matched, and the result transposed back (disparity along y, the first image as reference).
@@ -158,6 +163,9 @@ class CFPNetMatcher:
         confidence_radius: window half-width of the peak-mass confidence, pixels.
         outside_right: ``"keep"`` (estimate kept, confidence 0) or ``"drop"`` (NaN) for pixels whose
             match falls left of the right image (``x - d < 0``).
+        range_downscale: when the requested ``max_disparity`` exceeds the network's range, match at
+            the reduced scale that makes it fit (at most ``max_downscale``, with a warning); False
+            (default): full size, and disparities beyond the network's range are not found.
 
     Raises:
         MatcherError: no trained weights (says how to get them), unusable checkpoint, bad device.
@@ -178,12 +186,14 @@ class CFPNetMatcher:
         max_downscale: float = 4.0,
         confidence_radius: int = 2,
         outside_right: str = "keep",
+        range_downscale: bool = False,
     ) -> None:
         if dtype not in _DTYPES:
             raise MatcherError(f"cfpnet: dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
         if outside_right not in ("keep", "drop"):
             raise MatcherError(f"cfpnet: outside_right must be 'keep' or 'drop', got {outside_right!r}")
         self.outside_right = outside_right
+        self.range_downscale = bool(range_downscale)
         if on_memory not in ("downscale", "refuse"):
             raise MatcherError(f"cfpnet: on_memory must be 'downscale' or 'refuse', got {on_memory!r}")
         self.device = self._check_device(device)
@@ -325,6 +335,12 @@ class CFPNetMatcher:
         h, w = left.shape[:2]
         net_max = int(self.config.max_disparity)
         factor, est, limit, warnings = self.plan_scale(h, w)
+        if (self.range_downscale and max_disparity is not None and max_disparity > net_max * factor
+                and max_disparity / net_max <= self.max_downscale):
+            factor = max_disparity / net_max
+            warnings.append(f"cfpnet: the requested max disparity {max_disparity} px exceeds the network's "
+                            f"range of {net_max} px: input down-scaled by {factor:.2f} so that it fits, "
+                            "disparity scaled back up; detail is lost")
         reach = net_max * factor  # full-resolution pixels the network's range covers
         max_d = int(math.floor(reach)) if max_disparity is None else int(max_disparity)
         if max_d > reach:

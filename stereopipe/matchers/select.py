@@ -61,6 +61,24 @@ def beats_sgm(metadata: Mapping[str, Any]) -> tuple[bool | None, str]:
     return better, text
 
 
+def fusion_helps(metadata: Mapping[str, Any]) -> tuple[bool, str]:
+    """Whether a checkpoint's validation record says fusion with SGM beats the network alone.
+
+    Reads ``fusion_mean`` next to ``cfpnet_mean`` (same metric and scenes; written by
+    scripts/ship_weights.py from ``stereopipe eval --fusion``). No such number: False.
+    """
+    v = metadata.get("validation") if isinstance(metadata, Mapping) else None
+    if not isinstance(v, Mapping) or v.get("fusion_mean") is None:
+        return False, "no fusion result in the weights' validation record"
+    try:
+        fused, alone = float(v["fusion_mean"]), float(v["cfpnet_mean"])
+    except (KeyError, TypeError, ValueError):
+        return False, "the weights' validation record has no numeric fusion_mean/cfpnet_mean"
+    lower = bool(v.get("lower_is_better", True))
+    helps = bool(np.isfinite(fused) and np.isfinite(alone) and (fused < alone if lower else fused > alone))
+    return helps, f"validation {v.get('metric', 'metric')}: fused {fused:.4g} vs network alone {alone:.4g}"
+
+
 # ------------------------------------------------------------------------------------ fallback
 
 
@@ -351,7 +369,7 @@ def select_matcher(
     memory_limit_bytes: int | None = None,
     sgm_options: Mapping[str, Any] | None = None,
     cfpnet_options: Mapping[str, Any] | None = None,
-    fusion: bool = False,
+    fusion: bool | None = None,
     fallback: bool | None = None,
 ) -> tuple[Matcher, str]:
     """``(matcher, reason)`` for a method name; ``reason`` is one sentence for the report.
@@ -364,7 +382,8 @@ def select_matcher(
             None; the :class:`FallbackMatcher` still catches a refusal at run time).
         memory_limit_bytes: memory budget for the network (default: a fraction of what is free).
         sgm_options, cfpnet_options: constructor options of :class:`SGMMatcher` / :class:`CFPNetMatcher`.
-        fusion: per-pixel fusion of the network with SGM (``auto``/``cfpnet``; off by default).
+        fusion: per-pixel fusion of the network with SGM (``auto``/``cfpnet``); None (default) = on
+            exactly when the weights' validation record shows that it helps (:func:`fusion_helps`).
         fallback: wrap CFP-Net in a :class:`FallbackMatcher`; default True for ``auto``, False for an
             explicit ``cfpnet`` (which then raises :class:`MatcherError` when it cannot run).
 
@@ -379,14 +398,17 @@ def select_matcher(
     copts: dict[str, Any] = {"device": device, "dtype": dtype, "memory_limit_bytes": memory_limit_bytes,
                              **dict(cfpnet_options or {})}
     sopts = dict(sgm_options or {})
-    if fusion:
-        sopts.setdefault("lr_check", True)
 
     def cfp(**over: Any) -> CFPNetMatcher:
         return CFPNetMatcher(weights, **{**copts, **over})
 
+    def use_fusion(net: Matcher) -> bool:
+        return fusion if fusion is not None else fusion_helps(getattr(net, "metadata", {}) or {})[0]
+
     def with_fusion(net: Matcher) -> Matcher:
-        return FusionMatcher(net, _sgm(sopts)) if fusion else net
+        if not use_fusion(net):
+            return net
+        return FusionMatcher(net, _sgm({**sopts, "lr_check": sopts.get("lr_check", True)}))
 
     if method == "sgm":
         return _sgm(sopts), "sgm: requested"
@@ -396,7 +418,8 @@ def select_matcher(
         if fallback:
             return FallbackMatcher(lambda: with_fusion(cfp()), lambda: _sgm(sopts), name="cfpnet",
                                    reason="cfpnet: requested"), "cfpnet: requested (SGM if it fails)"
-        return with_fusion(cfp()), "cfpnet: requested"
+        net = with_fusion(cfp())
+        return net, "cfpnet: requested" + _fusion_note(net)
 
     # auto
     from cfpnet.errors import CFPNetError
@@ -431,5 +454,10 @@ def select_matcher(
             return _sgm(sopts), f"sgm: {exc}"
         if est is not None:
             memory = f"memory estimate {format_bytes(est)} fits the {format_bytes(limit)} limit"
-    reason = f"cfpnet: weights {path.name} beat SGM ({evidence}); {memory}"
-    return FallbackMatcher(with_fusion(net), lambda: _sgm(sopts), name="auto", reason=reason), reason
+    net = with_fusion(net)
+    reason = f"cfpnet: weights {path.name} beat SGM ({evidence}); {memory}" + _fusion_note(net)
+    return FallbackMatcher(net, lambda: _sgm(sopts), name="auto", reason=reason), reason
+
+
+def _fusion_note(matcher: Matcher) -> str:
+    return "; fused per pixel with SGM" if isinstance(matcher, FusionMatcher) else ""

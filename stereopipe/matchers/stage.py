@@ -15,7 +15,7 @@ def build_disparity_stage(
     depth_range: tuple[float, float] | list[float] | None = None,
     weights: str | None = None,
     dtype: str = "float32",
-    fusion: bool = False,
+    fusion: bool | None = None,
     sgm: dict[str, Any] | None = None,
     cfpnet: dict[str, Any] | None = None,
     **options: Any,
