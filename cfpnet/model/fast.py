@@ -101,13 +101,14 @@ _DIRECT_ONEDNN = True
 
 
 def _conv3d(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, stride: int = 1,
-            padding: tuple[int, int, int] = (0, 0, 0)) -> torch.Tensor:
-    """``F.conv3d`` run by oneDNN on CPU whatever the shape (torch's own choice sends some shapes,
-    e.g. the (2, 1, 1) deconv phases and 1/16-resolution maps, to its native kernel, 4-5x slower)."""
+            padding: tuple[int, int, int] = (0, 0, 0), relu: bool = False) -> torch.Tensor:
+    """``F.conv3d`` (+ReLU, fused) run by oneDNN on CPU whatever the shape (torch's own choice sends some
+    shapes, e.g. the (2, 1, 1) deconv phases and 1/16-resolution maps, to its native kernel, 4-5x slower)."""
     if _DIRECT_ONEDNN and _CONV_RELU is not None and x.device.type == "cpu" \
             and x.dtype in (torch.float32, torch.bfloat16) and w.dtype == x.dtype:
-        return _CONV_RELU(x, w, b, list(padding), [stride] * 3, [1] * 3, 1, "none", [], "")
-    return F.conv3d(x, w, b, stride=stride, padding=padding)
+        return _CONV_RELU(x, w, b, list(padding), [stride] * 3, [1] * 3, 1, "relu" if relu else "none", [], "")
+    y = F.conv3d(x, w, b, stride=stride, padding=padding)
+    return F.relu_(y) if relu else y
 
 
 def _conv(x: torch.Tensor, wb: tuple[torch.Tensor, torch.Tensor | None], stride: int = 1,
@@ -123,12 +124,7 @@ def _conv(x: torch.Tensor, wb: tuple[torch.Tensor, torch.Tensor | None], stride:
     if out is not None:
         out.copy_(_phys(_conv(x, (w, b), stride, relu)))
         return _logical(out)
-    if relu and _CONV_RELU is not None and x.device.type == "cpu" and b is not None \
-            and x.dtype in (torch.float32, torch.bfloat16) and x.shape[1] * x.shape[2] * x.shape[3] > _SMALL:
-        p = k // 2
-        return _CONV_RELU(x, w, b, [p] * 3, [stride] * 3, [1] * 3, 1, "relu", [], "")
-    y = _conv3d(x, w, b, stride, (k // 2,) * 3)
-    return F.relu_(y) if relu else y
+    return _conv3d(x, w, b, stride, (k // 2,) * 3, relu)
 
 
 def _phase_taps(kernel: int, padding: int, r: int) -> tuple[list[int], int, int]:
