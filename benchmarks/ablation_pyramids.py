@@ -13,8 +13,8 @@ truth below the max disparity, invalid predictions counted as bad; this network 
 EPE, parameters (at this width, and at the paper's full size), training time (wall clock, so a busy machine
 inflates it) and forward time of one validation pair (interleaved across the variants).
 
-The paper's Table 2 (SPP 4.22M, ASPP 4.36M parameters) cannot be reproduced from the authors' files
-(../shared/CFPNET.md 1g.10); here ``spp`` / ``aspp`` drop the dilated / pooling branch of every level
+The paper's Table 2 (SPP 4.22M, ASPP 4.36M parameters) cannot be reproduced from the authors' released
+files; here ``spp`` / ``aspp`` drop the dilated / pooling branch of every level
 (and the then needless level fusion), keeping everything else, as cfpnet.config documents.
 """
 

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from stereopipe.rectify.bouguet import stereo_rectify
+from calib.rectification import stereo_rectify
 from stereopipe.rectify.maps import map_valid_mask, remap_cv2, remap_torch, to_cv2_maps, undistort_rectify_map
 
 W, H = 1280, 720
@@ -89,17 +89,18 @@ def main() -> None:
 
     image = test_image()
     K1, D1, K2, D2, R, T = rig()
-    rect = stereo_rectify(K1, D1, K2, D2, (W, H), R, T, alpha=0.0)
+    rect = stereo_rectify(*(a[0].numpy() for a in (K1, D1, K2, D2)), (W, H), R[0].numpy(), T[0].numpy(), alpha=0.0)
+    r1, p1 = (torch.from_numpy(a)[None] for a in (rect.R1, rect.P1))
 
     few = max(3, args.repeat // 5)
-    t_map64 = timeit(lambda: undistort_rectify_map(K1, D1, rect.R1, rect.P1, (W, H)), few)
+    t_map64 = timeit(lambda: undistort_rectify_map(K1, D1, r1, p1, (W, H)), few)
     t_map32 = timeit(
-        lambda: undistort_rectify_map(K1.float(), D1.float(), rect.R1.float(), rect.P1.float(), (W, H)),
+        lambda: undistort_rectify_map(K1.float(), D1.float(), r1.float(), p1.float(), (W, H)),
         few,
     )
-    maps = undistort_rectify_map(K1, D1, rect.R1, rect.P1, (W, H)).to(torch.float32)  # 1 x H x W x 2
-    k1, d1, r1, p1 = (t[0].numpy() for t in (K1, D1, rect.R1, rect.P1))
-    t_cvmap = timeit(lambda: cv2.initUndistortRectifyMap(k1, d1, r1, p1, (W, H), cv2.CV_32FC1), args.repeat)
+    maps = undistort_rectify_map(K1, D1, r1, p1, (W, H)).to(torch.float32)  # 1 x H x W x 2
+    k1, d1 = K1[0].numpy(), D1[0].numpy()
+    t_cvmap = timeit(lambda: cv2.initUndistortRectifyMap(k1, d1, rect.R1, rect.P1, (W, H), cv2.CV_32FC1), args.repeat)
     map_xy = np.ascontiguousarray(maps[0].numpy())
     map_x, map_y = np.ascontiguousarray(map_xy[..., 0]), np.ascontiguousarray(map_xy[..., 1])
     t_convert = timeit(lambda: to_cv2_maps(maps[0], fixed_point=True), args.repeat)

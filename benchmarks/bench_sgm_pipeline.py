@@ -1,6 +1,6 @@
 """Time the SGM pipeline per stage on a 1280x720 pair against bare OpenCV doing the same work, in one run.
 
-The pair: Middlebury 2014 Motorcycle (quarter size, ../shared/data) resized to 1280x720, then
+The pair: Middlebury 2014 Motorcycle (quarter size, from the shared real data) resized to 1280x720, then
 *un*-rectified through a synthetic calibration with strong distortion (k1 = -0.25) and a 2-degree
 relative rotation, so that rectification has real remapping to do. (Each raw pixel takes the
 colour of its rectified position under that calibration, computed with ``cv2.undistortPoints``.)
@@ -102,32 +102,11 @@ def interleaved_medians(a: Callable[[], object], b: Callable[[], object], repeat
     return statistics.median(ta), statistics.median(tb)
 
 
-def project_rectifier(calib: StereoCalibration) -> tuple[Callable[[StereoFrame], StereoFrame], str]:
-    """The project's rectify stage (or, while it is not written, its building blocks)."""
-    try:
-        from stereopipe.rectify import RectifyStage
+def project_rectifier() -> tuple[Callable[[StereoFrame], StereoFrame], str]:
+    """The project's rectify stage."""
+    from stereopipe.rectify import RectifyStage
 
-        return RectifyStage(), "RectifyStage"
-    except ImportError:
-        pass
-    from stereopipe.rectify.bouguet import stereo_rectify
-    from stereopipe.rectify.maps import remap_cv2, to_cv2_maps, undistort_rectify_map
-
-    t = {k: torch.from_numpy(np.asarray(getattr(calib, k)))[None] for k in ("K1", "D1", "K2", "D2", "R", "T")}
-    rect = stereo_rectify(t["K1"], t["D1"], t["K2"], t["D2"], calib.image_size, t["R"], t["T"])
-    geometry = rect.geometry(0)
-    maps = [
-        to_cv2_maps(undistort_rectify_map(t[k], t[d], r, p, calib.image_size)[0])
-        for k, d, r, p in (("K1", "D1", rect.R1, rect.P1), ("K2", "D2", rect.R2, rect.P2))
-    ]
-
-    def stage(frame: StereoFrame) -> StereoFrame:
-        frame.geometry = geometry
-        frame.rectified_left = remap_cv2(frame.left, maps[0])
-        frame.rectified_right = remap_cv2(frame.right, maps[1])
-        return frame
-
-    return stage, "stereopipe.rectify building blocks (RectifyStage not importable)"
+    return RectifyStage(), "RectifyStage"
 
 
 def main() -> None:
@@ -143,7 +122,7 @@ def main() -> None:
 
     # --- stereopipe: one pass to get every stage's input frame --------------------------------------
     t0 = time.perf_counter()
-    rectify, rectify_kind = project_rectifier(calib)
+    rectify, rectify_kind = project_rectifier()
     raw_frame = StereoFrame(left=left, right=right, calibration=calib)
     frame = rectify(copy_frame(raw_frame))  # builds and caches the maps
     ours_once = time.perf_counter() - t0

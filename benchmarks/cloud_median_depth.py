@@ -10,21 +10,20 @@ pixels only) and of its depth map on the ground-truth pixels.
 from __future__ import annotations
 
 import argparse
-import re
 from pathlib import Path
 
 import numpy as np
 
 from calib import load_calibration
+from calib.formats.middlebury import parse_values
 from cfpnet.data.disparity_io import read_pfm
 from stereopipe import Pipeline, StereoFrame, read_image
 
 
 def calib_txt(path: Path) -> dict[str, float]:
-    text = path.read_text()
-    f = float(re.search(r"cam0\s*=\s*\[\s*([0-9.eE+-]+)", text).group(1))
-    vals = {k: float(v) for k, v in re.findall(r"(\w+)\s*=\s*([0-9.eE+-]+)\s*$", text, re.M)}
-    return {"f": f, "baseline_mm": vals["baseline"], "doffs": vals["doffs"]}
+    """The raw calib.txt numbers the hand formula needs: f (px), baseline (mm), doffs (px)."""
+    vals = parse_values(path.read_text(), str(path))
+    return {"f": float(vals["cam0"][0, 0]), "baseline_mm": vals["baseline"], "doffs": vals["doffs"]}
 
 
 def main() -> None:

@@ -16,7 +16,7 @@ format name            what it is
 
 Example:
     >>> from calib.io import load_calibration
-    >>> calib = load_calibration("../shared/data/middlebury2014_q/Motorcycle/calib.txt")
+    >>> calib = load_calibration("Motorcycle/calib.txt")  # Middlebury 2014: baseline=193.001 (mm)
     >>> calib.baseline            # metres
     0.193001
 """

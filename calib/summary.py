@@ -11,11 +11,11 @@ from __future__ import annotations
 
 from typing import Any
 
-import cv2
 import numpy as np
 
 from calib.errors import CalibrationError
 from calib.model import StereoCalibration
+from calib.rectification import rectify_calibration
 from calib.units import SQUARES
 
 _DIST_NAMES = {
@@ -45,46 +45,47 @@ def _fov_deg(f: float, c: float, n: int) -> float:
     return float(np.degrees(np.arctan((c + 0.5) / f) + np.arctan((n - 0.5 - c) / f)))
 
 
-def sane_ndisp(calib: StereoCalibration) -> int | None:
-    """The file's ``ndisp`` if it is a plausible disparity bound (0 < ndisp < image width), else None."""
-    if calib.ndisp is None:
+def plausible_ndisp(ndisp: float | None, width: int) -> int | None:
+    """``ndisp`` if it is a plausible disparity bound for an image ``width`` pixels wide, else None.
+
+    A bound must satisfy ``0 < ndisp < width``; ETH3D's calib.txt, for one, writes the image width.
+    """
+    if ndisp is None:
         return None
-    n = int(calib.ndisp)
-    extent = calib.image_size[0]
-    return n if 0 < n < extent else None
+    n = int(ndisp)
+    return n if 0 < n < width else None
 
 
-def rectified_geometry(calib: StereoCalibration) -> dict[str, Any]:
+def sane_ndisp(calib: StereoCalibration) -> int | None:
+    """The file's ``ndisp`` if it is a plausible bound for the calibration's image width, else None."""
+    return plausible_ndisp(calib.ndisp, calib.image_size[0])
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """The angle of the rotation ``R`` in degrees (accurate for small angles too)."""
+    R = np.asarray(R, dtype=np.float64)
+    sin = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    cos = 0.5 * (np.trace(R) - 1)
+    return float(np.degrees(np.arctan2(sin, cos)))
+
+
+def rectified_geometry(calib: StereoCalibration, alpha: float = 0.0) -> dict[str, Any]:
     """Rectified focal length, principal points, doffs and fields of view of the rig.
 
-    Already rectified rigs use their own matrices; otherwise the file's P1/P2 if present, else
-    ``cv2.stereoRectify`` (``CALIB_ZERO_DISPARITY``, alpha = 0: every rectified pixel valid).
+    Already rectified rigs use their own matrices; others :func:`calib.rectification.rectify_calibration`
+    with ``CALIB_ZERO_DISPARITY`` and ``alpha`` (default 0, every rectified pixel valid): what the
+    rectify stage of ``stereopipe process`` computes with the same ``alpha``.
     """
     w, h = calib.image_size
-    vertical = abs(calib.T[1]) > abs(calib.T[0])
     if calib.is_rectified:
         P1 = np.hstack([calib.K1, np.zeros((3, 1))])
         P2 = np.hstack([calib.K2, np.zeros((3, 1))])
+        vertical = bool(abs(calib.T[1]) > abs(calib.T[0]))
         how = "already rectified (file intrinsics)"
-    elif calib.P1 is not None and calib.P2 is not None:
-        P1, P2 = calib.P1, calib.P2
-        how = "from the file's P1/P2"
     else:
-        try:
-            _, _, P1, P2, _, _, _ = cv2.stereoRectify(
-                calib.K1,
-                calib.D1,
-                calib.K2,
-                calib.D2,
-                (w, h),
-                calib.R,
-                calib.T.reshape(3, 1),
-                flags=cv2.CALIB_ZERO_DISPARITY,
-                alpha=0,
-            )
-        except cv2.error as exc:
-            raise CalibrationError(f"cv2.stereoRectify failed: {exc}", calib.source or None) from exc
-        how = "cv2.stereoRectify (alpha=0)"
+        rect = rectify_calibration(calib, alpha)
+        P1, P2, vertical = rect.P1, rect.P2, rect.vertical
+        how = f"Bouguet (alpha={alpha:g})"
     axis = 1 if vertical else 0
     f = float(P1[axis, axis])
     doffs = float(P2[axis, 2] - P1[axis, 2])
@@ -126,19 +127,18 @@ def depth_range(
 
 
 def rig_summary(
-    calib: StereoCalibration, disparity_range: tuple[float, float] | None = None
+    calib: StereoCalibration, disparity_range: tuple[float, float] | None = None, alpha: float = 0.0
 ) -> dict[str, Any]:
     """What a user needs to sanity-check a rig, as plain JSON-friendly values.
 
     Keys: ``image_size``, ``source``, ``source_units``, ``metric`` (False for a board calibration in
     squares), ``units`` (of baseline and depths: "m" or "squares"), ``left``/``right`` (fx fy cx cy skew
     distortion), ``baseline``, ``T``, ``rotation_deg`` (angle of R), ``is_rectified``, ``rectified``
-    (see :func:`rectified_geometry`), ``ndisp`` (file value) and ``ndisp_sane`` (None if implausible),
+    (see :func:`rectified_geometry`, with ``alpha``), ``ndisp`` (file value) and ``ndisp_sane`` (None if implausible),
     and ``depth_range`` for ``disparity_range`` (or for ``(1, ndisp)`` when the file's ndisp is sane).
     """
     metric = calib.source_units != SQUARES
-    rvec, _ = cv2.Rodrigues(calib.R)
-    rect = rectified_geometry(calib)
+    rect = rectified_geometry(calib, alpha)
     out: dict[str, Any] = {
         "source": calib.source,
         "image_size": [int(calib.image_size[0]), int(calib.image_size[1])],
@@ -149,7 +149,7 @@ def rig_summary(
         "right": _camera(calib.K2, calib.D2),
         "baseline": calib.baseline,
         "T": [float(v) for v in calib.T],
-        "rotation_deg": float(np.degrees(np.linalg.norm(rvec))),
+        "rotation_deg": rotation_angle_deg(calib.R),
         "is_rectified": calib.is_rectified,
         "rectified": rect,
         "ndisp": calib.ndisp,

@@ -3,7 +3,7 @@
     >>> import cfpnet
     >>> model = cfpnet.cfpnet_paper().eval()           # 4,532,738 parameters
     >>> disp = model(left, right)                      # B x 3 x H x W ImageNet-normalised -> B x H x W
-    >>> disp, conf = model(left, right, return_confidence=True)   # conf = softmax peak
+    >>> disp, conf = model(left, right, return_confidence=True, confidence_radius=2)  # peak mass, B x H x W
     >>> model = cfpnet.load("default")                 # shipped weights with model.metadata
 """
 

@@ -43,7 +43,7 @@ def cfpnet_aspp(max_disparity: int = 192, **overrides: Any) -> CFPNet:
 
 
 def slim_config(max_disparity: int = 96) -> CFPNetConfig:
-    """A half-width network a CPU can train, close to the slim net of TRAINING-NOTES.md: width 0.5,
+    """A half-width network a CPU can train, (the shipped weights' configuration): width 0.5,
     blocks 2/4/2, pyramid dilations 16/8/4/2 and pools 32/16/8/4, trilinear final upsampling."""
     return CFPNetConfig(max_disparity=max_disparity, width=0.5, blocks=(2, 4, 2),
                         dilations=((16, 1), (8, 1), (4, 2), (2, 1)), pool_sizes=(32, 16, 8, 4),

@@ -28,6 +28,7 @@ import json
 import os
 import platform
 import random
+import re
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -37,16 +38,13 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
-from calib.atomic import atomic_path
+from cfpnet.atomic import atomic_write_path
+from cfpnet.config import CFPNetConfig
 from cfpnet.errors import CheckpointError
+from cfpnet.normalise import IMAGENET_NORMALISATION
 
 CHECKPOINT_FORMAT = "cfpnet-checkpoint/1"
 TRAINING_STATE_FORMAT = "cfpnet-training-state/1"
-IMAGENET_NORMALISATION: dict[str, Any] = {
-    "space": "RGB, values scaled to [0, 1], then (x - mean) / std per channel",
-    "mean": [0.485, 0.456, 0.406],
-    "std": [0.229, 0.224, 0.225],
-}
 _MAX_LISTED = 12
 
 ModelFactory = Callable[[Any], torch.nn.Module]
@@ -73,12 +71,8 @@ def _config_to_dict(config: Any) -> dict[str, Any]:
     raise CheckpointError(f"config of type {type(config).__name__} has no to_dict(); cannot store it")
 
 
-def _config_from_dict(data: Mapping[str, Any]) -> Any:
-    """A :class:`cfpnet.config.CFPNetConfig` from its dict (the plain dict if that class is absent)."""
-    try:
-        from cfpnet.config import CFPNetConfig
-    except ImportError:  # the model package is not there: keep the dict
-        return dict(data)
+def _config_from_dict(data: Mapping[str, Any]) -> CFPNetConfig:
+    """A :class:`cfpnet.config.CFPNetConfig` from its dict."""
     try:
         return CFPNetConfig.from_dict(dict(data))
     except (TypeError, ValueError, KeyError) as exc:
@@ -247,10 +241,10 @@ def save_checkpoint(
         header = {"format": CHECKPOINT_FORMAT, "config": json.dumps(cfg), "metadata": json.dumps(meta)}
     except TypeError as exc:
         raise CheckpointError(f"checkpoint metadata for {st_path} is not JSON-serialisable: {exc}") from exc
-    with atomic_path(st_path) as tmp:
+    with atomic_write_path(st_path) as tmp:
         save_file(state, str(tmp), metadata=header)
     if sidecar:
-        with atomic_path(json_path) as tmp:
+        with atomic_write_path(json_path) as tmp:
             tmp.write_text(json.dumps({"format": CHECKPOINT_FORMAT, "weights": st_path.name, "config": cfg,
                                        "metadata": meta}, indent=2, sort_keys=True) + "\n")
     if optimizer_state is not None:
@@ -405,7 +399,7 @@ def save_training_state(
         payload["scheduler"] = _state_dict_of(scheduler)
     if rng:
         payload["rng"] = _rng_state()
-    with atomic_path(path) as tmp:
+    with atomic_write_path(path) as tmp:
         torch.save(payload, tmp)
     return path
 
@@ -450,6 +444,15 @@ def load_training_state(
 
 
 AUTHORS_UNUSED_PREFIXES = ("deconv6_1.", "deconv6_2.")
+_AUTHORS_DILATED = re.compile(r"^feature_extraction\.dilat(\d+)\.")
+
+
+def authors_key(key: str) -> str:
+    """The project's name of a tensor of the authors' state dict (``module.`` prefix already removed).
+
+    The authors call the dilated pyramid branches ``feature_extraction.dilat1..4``; every other name
+    is the same in both layouts."""
+    return _AUTHORS_DILATED.sub(r"feature_extraction.dilate\1.", key)
 
 
 def convert_authors_state_dict(
@@ -461,13 +464,12 @@ def convert_authors_state_dict(
     """Translate the authors' state dict into ``model``'s key names.
 
     Strips the DataParallel ``module.`` prefix, drops the unused ``deconv6_1``/``deconv6_2`` (kept when
-    ``model`` has them: ``CFPNetConfig(keep_unused=True)``), renames
-    with ``key_map`` (default: identity, since :class:`cfpnet.CFPNet` keeps the authors' module names,
-    see ``cfpnet/model/network.py``), and fills BatchNorm
-    ``num_batches_tracked`` buffers that old checkpoints lack (with 0; they only matter for
-    momentum=None BatchNorm). Raises :class:`CheckpointError` if the result does not fit ``model``.
+    ``model`` has them: ``CFPNetConfig(keep_unused=True)``), renames with ``key_map`` (default
+    :func:`authors_key`), and fills BatchNorm ``num_batches_tracked`` buffers that old checkpoints
+    lack (with 0; they only matter for momentum=None BatchNorm). :func:`load_state_into` then
+    raises :class:`CheckpointError` if the result does not fit ``model``.
     """
-    rename = key_map or (lambda k: k)
+    rename = key_map or authors_key
     ours = model.state_dict()
     keep_unused = any(k.startswith(AUTHORS_UNUSED_PREFIXES) for k in ours)
     out: dict[str, torch.Tensor] = {}
@@ -519,8 +521,6 @@ def load_authors_checkpoint(
     if not isinstance(state, Mapping) or not state:
         raise CheckpointError(f"{where}: no 'state_dict' entry holding tensors")
     if config is None:
-        from cfpnet.config import CFPNetConfig
-
         config = CFPNetConfig()
     model = (model_factory or _default_factory)(config)
     converted = convert_authors_state_dict(state, model, key_map=key_map)

@@ -1,7 +1,7 @@
 """Configuration of the CFP-Net network (a plain, serialisable dataclass).
 
 The default configuration is the network of the paper as its authors' code builds it
-(4,532,738 parameters without the two unused ``deconv6_*`` modules); see ``../shared/CFPNET.md``.
+(4,532,738 parameters without the two unused ``deconv6_*`` modules).
 """
 
 from __future__ import annotations

@@ -1,20 +1,26 @@
 """Inference memory estimate, so a caller can refuse or down-scale before running the network.
 
-The 3D part dominates: every tensor there is a multiple of the 1/4-resolution volume
+The 3D part dominates: its tensors are multiples of the 1/4-resolution volume
 ``V4 = (Dv/4) * (H/4) * (W/4)`` voxels (H, W padded to multiples of 32, Dv = max disparity rounded up
-to 32). The estimate counts the tensors alive at the two peaks of the fast eval path
-(:mod:`cfpnet.model.fast`), in "channel equivalents" of V4:
+to 32). The estimate adds what is resident at the peak of the fast eval path (:mod:`cfpnet.model.fast`):
 
-* second ``classif`` block: its 4c-channel input buffer, the 2c hidden map, cost1 (c) and the first
-  path's output (c), plus the coarser levels (about c/4): ``8.25 c`` (c = channels of the 32-wide layers);
-* soft-argmin: the 64 phase logits (float32) and their 33-channel input: ``64 + 2c + 2``;
-* feature extraction (both views, full resolution) about ``6 * c1 * H * W`` values.
+* the larger of the two 3D peaks, in "channel equivalents" of V4 (c = channels of the 32-wide layers):
+  the second ``classif`` block (its 4c-channel input buffer, the 2c hidden map, cost1 and the first
+  path's output, plus the coarser levels: ``8.25 c``), and the soft-argmin: with ``deconv``
+  upsampling the 64 phase logits (float32) and their (c + 1)-channel input twice, with ``trilinear``
+  the full-resolution float32 cost volume (64 channel equivalents, turned into probabilities in place)
+  and the fused map (c);
+* the 2-D feature extraction's memory, which the allocator still holds while the 3D part runs:
+  ``FEATURE_BYTES_PER_PIXEL_CHANNEL`` bytes per padded pixel and first-stage channel (both views);
+* the weights and their BN-folded copies, and a fixed ``RUNTIME_BYTES`` of allocator and oneDNN
+  scratch space.
 
+The two fitted constants come from the measured peaks of every builder configuration (paper, spp,
+aspp, slim, both upsamplings) at 192x624 and 384x1248; ``benchmarks/bench_memory_estimate.py`` prints
+estimate, measured peak and error, and ``tests/test_cfpnet_model_memory.py`` checks them.
 ``path="reference"`` estimates the naive/authors' execution instead (the 32-channel volume at 1/2
 resolution after deconv1 and its BN: ``16 c``, or the four full-resolution volumes of the end: 256).
-The result is the memory the forward adds on top of the loaded model (weights included), in bytes;
-``benchmarks/bench_cfpnet.py`` prints it beside the measured peak and ``tests/test_cfpnet_memory``
-checks it against a measured peak within a factor of 2.
+The result is the memory the forward adds on top of the loaded model, in bytes.
 """
 
 from __future__ import annotations
@@ -23,6 +29,11 @@ import torch
 
 from cfpnet.config import CFPNetConfig
 from cfpnet.errors import CFPNetError
+
+#: resident bytes of the 2-D feature extraction per padded pixel and first-stage channel (fitted)
+FEATURE_BYTES_PER_PIXEL_CHANNEL = 13.0
+#: allocator and oneDNN scratch space resident at the peak (fitted)
+RUNTIME_BYTES = 32 * 2**20
 
 
 def _pad32(n: int) -> int:
@@ -53,18 +64,20 @@ def estimate_memory(
     d4 = cfg.volume_disparities // 4
     v4 = batch * d4 * (h // 4) * (w // 4)
     c = cfg.channels(32)
-    c1 = cfg.channels(32)
     if path == "fast":
         classif = 8.25 * c * v4 * act
-        regression = 64 * v4 * 4 + (2 * c + 2) * v4 * act + (64 * v4 * act if act != 4 else 0)
+        if cfg.upsampling == "deconv":
+            regression = 64 * v4 * 4 + (2 * c + 2) * v4 * act + (64 * v4 * act if act != 4 else 0)
+        else:
+            regression = 64 * v4 * 4 + c * v4 * act
         peak3d = max(classif, regression)
     else:
         upsample = (16 * c + c) * v4 * 4
         ending = 256 * v4 * 4
         peak3d = max(upsample, ending, 8.25 * c * v4 * 4 + 2 * c * v4 * 4)
-    features = 6 * c1 * 2 * batch * h * w * act
+    features = FEATURE_BYTES_PER_PIXEL_CHANNEL * cfg.channels(32) * batch * h * w * act / 4
     weights = 4 * _parameter_count_estimate(cfg) * 2  # weights + folded copies
-    return int(max(peak3d, features) + weights)
+    return int(peak3d + features + weights + RUNTIME_BYTES)
 
 
 def _parameter_count_estimate(cfg: CFPNetConfig) -> int:

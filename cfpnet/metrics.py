@@ -176,12 +176,3 @@ def compute_metrics(
     out["n_pixels"] = float(n_eval)
     return out
 
-
-def compute_region_metrics(
-    pred: ArrayLike,
-    gt: ArrayLike,
-    masks: dict[str, ArrayLike | None],
-    invalid_as_bad: bool = True,
-) -> dict[str, dict[str, float]]:
-    """:func:`compute_metrics` for each named region, e.g. ``{"all": None, "noc": noc_mask}``."""
-    return {name: compute_metrics(pred, gt, m, invalid_as_bad) for name, m in masks.items()}

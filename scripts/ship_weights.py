@@ -29,8 +29,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cfpnet.checkpoint import load_checkpoint, save_checkpoint, validation_record  # noqa: E402
+from cfpnet.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from cfpnet.hub import WEIGHTS_DIR  # noqa: E402
+from stereopipe.matchers.validation_record import ValidationRecord, ValidationRecordError  # noqa: E402
 
 #: the deciding metric of ``--method auto``: bad-2 over all GT pixels, a missing prediction counted as bad
 METRIC = "bad-2_all"
@@ -93,18 +94,19 @@ def record(args: argparse.Namespace) -> None:
     if args.fusion is not None:
         docs["fusion"] = read_eval(args.fusion)
     net, sgm = per_scene(docs["CFP-Net"], METRIC), per_scene(docs["SGM"], METRIC)
-    if set(net) != set(sgm):
-        raise SystemExit(f"ship_weights: the two evaluations cover different scenes: {sorted(set(net) ^ set(sgm))}")
+    fusion = per_scene(docs["fusion"], METRIC) if "fusion" in docs else None
     tables = {name: {m: per_scene(d, m) for m in TABLE_METRICS} for name, d in docs.items()}
-    meta["validation"] = validation_record(
-        sorted(net), METRIC, net, sgm, lower_is_better=True, command=args.command, tables=tables,
-        fusion_mean=(sum(per_scene(docs["fusion"], METRIC).values()) / len(net)) if "fusion" in docs else None,
-    )
+    try:
+        v = ValidationRecord.from_scores(METRIC, net, sgm, fusion=fusion, lower_is_better=True,
+                                         command=args.command, tables=tables)
+    except ValidationRecordError as exc:
+        raise SystemExit(f"ship_weights: {exc}") from exc
+    meta["validation"] = v.to_dict()
     # the stored tensors are float16 already; writing them as float16 again is lossless
     save_checkpoint(target, model, config, meta, dtype=torch.float16)
-    v = meta["validation"]
-    print(f"{target}: validation {METRIC} over {len(net)} scenes: CFP-Net {100 * v['cfpnet_mean']:.1f} %, "
-          f"SGM {100 * v['sgm_mean']:.1f} %" + (f", fusion {100 * v['fusion_mean']:.1f} %" if "fusion" in docs else ""))
+    fused = f", fusion {100 * v.fusion_mean:.1f} %" if v.fusion_mean is not None else ""
+    print(f"{target}: validation {METRIC} over {len(v.scenes)} scenes: CFP-Net {100 * v.cfpnet_mean:.1f} %, "
+          f"SGM {100 * v.sgm_mean:.1f} %{fused}")
     print()
     print(markdown_table(docs))
 

@@ -14,7 +14,7 @@ import torch
 
 from stereopipe.errors import ConfigError, EmptyResultError, InputError
 from stereopipe.frame import StereoFrame
-from stereopipe.rectify.geometry import RectifiedGeometry
+from stereopipe.geometry import RectifiedGeometry
 from stereopipe.stage import Stage
 
 

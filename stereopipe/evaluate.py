@@ -2,7 +2,7 @@
 
 >>> from cfpnet.data.detect import open_datasets
 >>> from stereopipe.matchers import make_matcher
->>> datasets, _ = open_datasets(["../shared/data/middlebury2014_q"])      # doctest: +SKIP
+>>> datasets, _ = open_datasets(["middlebury2014_q"])                     # doctest: +SKIP
 >>> report = evaluate(make_matcher("sgm"), datasets)                        # doctest: +SKIP
 >>> print(format_table(report))                                            # doctest: +SKIP
 
@@ -16,7 +16,6 @@ overall; a scene without a region is left out of that region's mean.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 import time
@@ -30,21 +29,24 @@ import numpy as np
 from cfpnet.metrics import METRIC_KEYS, compute_metrics
 from stereopipe.errors import MatcherError
 from stereopipe.export.atomic import atomic_path
+from stereopipe.export.images import write_image
+from stereopipe.jsonsafe import to_json
 from stereopipe.matchers.base import Matcher
-from stereopipe.matchers.range import round_up
+from stereopipe.matchers.range import disparity_range
+from stereopipe.preview import colorize_disparity
 
 REGIONS = ("noc", "all")
 #: Search bounds (number of disparities) by family where the dataset states none per scene.
 FAMILY_NDISP = {"kitti2012": 192, "kitti2015": 192}
-#: Error-map colour bins: upper bound of |error| in px and BGR colour.
+#: Error-map colour bins: upper bound of |error| in px and RGB colour.
 ERROR_BINS: tuple[tuple[float, tuple[int, int, int]], ...] = (
-    (0.5, (96, 48, 0)),
-    (1.0, (180, 120, 40)),
-    (2.0, (200, 200, 80)),
-    (3.0, (80, 200, 120)),
-    (4.0, (40, 200, 230)),
-    (8.0, (30, 120, 240)),
-    (math.inf, (30, 30, 200)),
+    (0.5, (0, 48, 96)),
+    (1.0, (40, 120, 180)),
+    (2.0, (80, 200, 200)),
+    (3.0, (120, 200, 80)),
+    (4.0, (230, 200, 40)),
+    (8.0, (240, 120, 30)),
+    (math.inf, (200, 30, 30)),
 )
 INVALID_COLOUR = (255, 0, 255)  # magenta: ground truth exists but the matcher gave no disparity
 
@@ -73,23 +75,21 @@ class EvalReport:
 def choose_max_disparity(sample: dict[str, Any], requested: int | None = None) -> tuple[int, str]:
     """The search bound (number of disparities, a multiple of 16) to give the matcher, and its source.
 
-    Priority: ``requested``; the scene's stated ``ndisp`` (Middlebury calib.txt or the v2 search
-    range) when smaller than the image width (ETH3D states the width itself, which is no bound); the
-    family convention (KITTI: 192); else the ground-truth range, ``1.1 * max(gt) + 1``. Rounded up to 16.
+    The product's rule (:func:`stereopipe.matchers.range.disparity_range`: ``requested``, else the
+    scene's stated ``ndisp`` when plausible, clamped to half the width) with the benchmark's knowledge
+    in place of its width / 4 default: the family convention (KITTI: 192), else the ground-truth
+    range, ``1.1 * max(gt) + 1``.
     """
     width = int(sample["left"].shape[-1])
     meta = sample.get("meta", {})
-    if requested is not None:
-        return round_up(requested), "requested"
-    ndisp = meta.get("ndisp")
-    if ndisp is not None and 0 < int(ndisp) < width:
-        return round_up(int(ndisp)), "ndisp"
-    if meta.get("family") in FAMILY_NDISP:
-        return FAMILY_NDISP[meta["family"]], "family default"
+    fallback: tuple[float, str] | None = None
     gt = np.asarray(sample["disparity"])
-    if np.isfinite(gt).any():
-        return round_up(1.1 * float(np.nanmax(gt)) + 1), "ground-truth range"
-    return min(256, round_up(width / 4)), "width / 4"
+    if meta.get("family") in FAMILY_NDISP:
+        fallback = (FAMILY_NDISP[meta["family"]], "family default")
+    elif np.isfinite(gt).any():
+        fallback = (1.1 * float(np.nanmax(gt)) + 1, "ground-truth range")
+    rng = disparity_range(width, max_disparity=requested, ndisp=meta.get("ndisp"), fallback=fallback)
+    return rng.num_disparities, rng.source
 
 
 def iter_loaders(scenes: Iterable[Any]) -> Iterator[tuple[str, Callable[[], dict[str, Any]]]]:
@@ -106,12 +106,6 @@ def iter_loaders(scenes: Iterable[Any]) -> Iterator[tuple[str, Callable[[], dict
             family = getattr(item, "family", "?")
             for i in range(len(item)):
                 yield f"{family}/{names[i]}", (lambda d=item, j=i: d[j])
-
-
-def iter_samples(scenes: Iterable[Any]) -> Iterator[dict[str, Any]]:
-    """Samples from a dataset, a list of datasets, or a list of sample dicts."""
-    for _, load in iter_loaders(scenes):
-        yield load()
 
 
 def _as_rgb(t: Any) -> np.ndarray:
@@ -261,19 +255,8 @@ def _evaluate_one(
 # ---------------------------------------------------------------------------------------- output
 
 
-def colour_disparity(disp: np.ndarray, max_disparity: float) -> np.ndarray:
-    """``H x W`` disparity -> ``H x W x 3`` uint8 BGR (turbo colour map over 0..max), black where invalid."""
-    import cv2
-
-    d = np.nan_to_num(np.asarray(disp, dtype=np.float32), nan=0.0)
-    u8 = np.clip(d * (255.0 / max(1.0, float(max_disparity))), 0, 255).astype(np.uint8)
-    out = cv2.applyColorMap(u8, cv2.COLORMAP_TURBO)
-    out[~np.isfinite(disp)] = 0
-    return out
-
-
 def colour_error(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """``H x W x 3`` uint8 BGR error image: :data:`ERROR_BINS` colours where there is ground truth,
+    """``H x W x 3`` uint8 RGB error image: :data:`ERROR_BINS` colours where there is ground truth,
     :data:`INVALID_COLOUR` where the prediction is missing, black where there is no ground truth."""
     out = np.zeros((*gt.shape, 3), np.uint8)
     has_gt = np.isfinite(gt)
@@ -290,14 +273,11 @@ def colour_error(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
 def write_error_map(
     path: Path, left_rgb: np.ndarray, pred: np.ndarray, gt: np.ndarray, max_disparity: float
 ) -> None:
-    """Write a 2x2 panel PNG: left image, ground truth / prediction, error (see :func:`colour_error`)."""
-    import cv2
-
-    top = np.hstack([left_rgb[:, :, ::-1], colour_disparity(gt, max_disparity)])
-    bottom = np.hstack([colour_disparity(pred, max_disparity), colour_error(pred, gt)])
-    with atomic_path(path) as tmp:
-        if not cv2.imwrite(os.fspath(tmp), np.vstack([top, bottom])):
-            raise OSError(f"{path}: could not write PNG")
+    """Write a 2x2 panel PNG: left image, ground truth / prediction (colour scale 0 .. ``max_disparity``),
+    error (see :func:`colour_error`)."""
+    top = np.hstack([left_rgb, colorize_disparity(gt, max_disparity)])
+    bottom = np.hstack([colorize_disparity(pred, max_disparity), colour_error(pred, gt)])
+    write_image(np.vstack([top, bottom]), path)
 
 
 def _fmt(v: Any, pct: bool) -> str:
@@ -306,7 +286,16 @@ def _fmt(v: Any, pct: bool) -> str:
     return f"{100 * v:.1f}" if pct else f"{v:.2f}"
 
 
-TABLE_METRICS = ("epe", "bad-0.5", "bad-1", "bad-2", "bad-3", "bad-4", "d1", "density")
+def _heading(key: str) -> str:
+    """Table heading of a metric key: EPE in px, the rates in percent (``bad-2`` -> ``>2%``)."""
+    if key == "epe":
+        return "EPE"
+    if key.startswith("bad-"):
+        return f">{key.removeprefix('bad-')}%"
+    return {"d1": "D1%", "density": "dens%"}.get(key, key)
+
+
+_HEADINGS = {k: _heading(k) for k in METRIC_KEYS}
 
 
 def format_table(report: EvalReport) -> str:
@@ -314,22 +303,7 @@ def format_table(report: EvalReport) -> str:
 
     EPE in pixels (over valid predictions); bad-t, D1 and density in percent.
     """
-    head = [
-        "scene",
-        "family",
-        "size",
-        "ndisp",
-        "time s",
-        "region",
-        "EPE",
-        ">0.5%",
-        ">1%",
-        ">2%",
-        ">3%",
-        ">4%",
-        "D1%",
-        "dens%",
-    ]
+    head = ["scene", "family", "size", "ndisp", "time s", "region", *(_HEADINGS[k] for k in METRIC_KEYS)]
     lines: list[list[str]] = []
 
     def add(name: str, family: str, size: str, nd: str, t: str, row: dict[str, Any]) -> None:
@@ -338,7 +312,7 @@ def format_table(report: EvalReport) -> str:
                 float(row.get(f"density_{region}", math.nan))
             ):
                 continue
-            vals = [_fmt(row.get(f"{k}_{region}"), k != "epe") for k in TABLE_METRICS]
+            vals = [_fmt(row.get(f"{k}_{region}"), k != "epe") for k in METRIC_KEYS]
             lines.append([name, family, size, nd, t, region, *vals])
             name = family = size = nd = t = ""
 
@@ -389,18 +363,14 @@ def write_report(report: EvalReport, out_dir: str | os.PathLike) -> tuple[Path, 
             writer.writerow({**m, "scene": "mean", "family": fam})
         if report.mean:
             writer.writerow({**report.mean, "scene": "mean", "family": "all"})
-
-    def clean(v: Any) -> Any:
-        return None if isinstance(v, float) and not math.isfinite(v) else v
-
     doc = {
         "method": report.method,
         "invalid_as_bad": report.invalid_as_bad,
         "units": "epe in pixels (over valid predictions); bad-t, d1, density as fractions; time_s seconds",
-        "scenes": [{k: clean(v) for k, v in r.items()} for r in report.rows],
-        "family_means": {f: {k: clean(v) for k, v in m.items()} for f, m in report.family_means.items()},
-        "mean": {k: clean(v) for k, v in report.mean.items()},
+        "scenes": report.rows,
+        "family_means": report.family_means,
+        "mean": report.mean,
     }
     with atomic_path(json_path) as tmp:
-        tmp.write_text(json.dumps(doc, indent=2))
+        tmp.write_text(to_json(doc))
     return csv_path, json_path

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 
 from calib.model import StereoCalibration
-from stereopipe.rectify.geometry import RectifiedGeometry
+from stereopipe.geometry import RectifiedGeometry
+from stereopipe.results import Comparison
 
 
 @dataclass
@@ -23,8 +24,11 @@ class StereoFrame:
         name: a label (file stem or frame index) used in reports.
         geometry: rectified geometry (P1, P2, Q, ...), set by the rectify stage.
         rectified_left, rectified_right: H' x W' x 3 uint8 RGB rectified images.
+        rectify_valid: (left, right) H' x W' bool masks of the rectified pixels that come from inside
+            the source images (set by the rectify stage; None when no resampling was done).
         disparity: H' x W' float32 disparity in pixels of the rectified left image, NaN where invalid.
         confidence: H' x W' float32 in [0, 1], higher is more reliable (matcher-specific, documented there).
+        comparison: both matchers' results and their disagreement map (``--method compare`` only).
         depth: H' x W' float32 depth along the optical axis in metres, NaN where invalid.
         points: H' x W' x 3 float32 3-D points in metres in the rectified left camera frame, NaN invalid.
         cloud: an ``open3d.geometry.PointCloud`` (coloured, invalid points dropped).
@@ -32,7 +36,6 @@ class StereoFrame:
         timings: seconds per stage name.
         warnings: human-readable warnings collected by the stages.
         info: per-stage report entries (e.g. ``info["disparity"] = {"method": "sgm", "why": ...}``).
-        extras: anything else a stage wants to pass on (e.g. both disparities in compare mode).
     """
 
     left: np.ndarray
@@ -42,8 +45,10 @@ class StereoFrame:
     geometry: RectifiedGeometry | None = None
     rectified_left: np.ndarray | None = None
     rectified_right: np.ndarray | None = None
+    rectify_valid: tuple[np.ndarray, np.ndarray] | None = None
     disparity: np.ndarray | None = None
     confidence: np.ndarray | None = None
+    comparison: Comparison | None = None
     depth: np.ndarray | None = None
     points: np.ndarray | None = None
     cloud: Any = None
@@ -51,7 +56,6 @@ class StereoFrame:
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
-    extras: dict[str, Any] = field(default_factory=dict)
 
     def warn(self, message: str) -> None:
         """Record a warning for the report."""

@@ -17,7 +17,7 @@ import numpy as np
 
 from stereopipe.export.atomic import atomic_path
 from stereopipe.frame import StereoFrame
-from stereopipe.report import to_json
+from stereopipe.jsonsafe import to_json
 
 
 def write_json(path: Path, data: Any) -> None:
@@ -26,7 +26,7 @@ def write_json(path: Path, data: Any) -> None:
         tmp.write_text(to_json(data))
 
 
-def _write_all(frame: StereoFrame, report: dict[str, Any], d: Path, mesh: bool, ascii_ply: bool) -> None:
+def _write_all(frame: StereoFrame, report: dict[str, Any], d: Path, ascii_ply: bool) -> None:
     from stereopipe import export
 
     left = frame.rectified_left if frame.rectified_left is not None else frame.left
@@ -44,9 +44,9 @@ def _write_all(frame: StereoFrame, report: dict[str, Any], d: Path, mesh: bool, 
         export.write_depth(frame.depth, d / "depth.png")
     if frame.cloud is not None:
         export.write_cloud(frame.cloud, d / "cloud.ply", ascii=ascii_ply)
-    if mesh and frame.mesh is not None:
+    if frame.mesh is not None:
         export.write_mesh(frame.mesh, d / "mesh.ply", ascii=ascii_ply)
-    comparison = frame.extras.get("comparison")
+    comparison = frame.comparison
     if comparison is not None:
         for name, result in comparison.results.items():
             export.write_disparity(result.disparity, d / f"disparity_{name}.pfm")
@@ -60,20 +60,20 @@ def _write_all(frame: StereoFrame, report: dict[str, Any], d: Path, mesh: bool, 
 
 
 def write_frame_outputs(
-    frame: StereoFrame, report: dict[str, Any], out_dir: Path, mesh: bool = False, ascii_ply: bool = False
+    frame: StereoFrame, report: dict[str, Any], out_dir: Path, ascii_ply: bool = False
 ) -> list[Path]:
     """Write every output of ``frame`` into ``out_dir`` (created if needed); returns the paths.
 
     Files: rectified_left/right.png, disparity.pfm, disparity.png (KITTI uint16), disparity_color.png,
-    depth.npy (float32 m, NaN invalid), depth.png (uint16 mm, 0 invalid), cloud.ply, mesh.ply (with
-    ``mesh``), report.json; in compare mode also disparity_<matcher>.pfm/_color.png and agreement.png
+    depth.npy (float32 m, NaN invalid), depth.png (uint16 mm, 0 invalid), cloud.ply, mesh.ply (when
+    a mesh stage ran), report.json; in compare mode also disparity_<matcher>.pfm/_color.png and agreement.png
     (green: both agree within the threshold, red: they differ).
     """
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.staging-", dir=out_dir.parent))
     try:
-        _write_all(frame, report, staging, mesh, ascii_ply)
+        _write_all(frame, report, staging, ascii_ply)
         out_dir.mkdir(exist_ok=True)
         written = []
         for f in sorted(staging.iterdir()):

@@ -1,4 +1,4 @@
-"""`Pipeline`: an ordered list of stages over a `StereoFrame`, built in code or from YAML.
+"""`Pipeline`: an ordered list of stages over a `StereoFrame`, built in code or from a configuration.
 
 Example:
     >>> from calib import load_calibration
@@ -16,61 +16,80 @@ YAML configuration (``stereopipe process --config FILE``)::
       - pointcloud: {voxel_size: 0.005}
       - mesh: {method: poisson}
 
-Each entry names a stage type and the keyword arguments of its constructor (see ``STAGE_TYPES``).
-The ``disparity`` entry takes ``method`` (sgm | cfpnet | auto | compare), ``max_disparity`` and
-``depth_range`` and passes the remaining keys to the matcher.
+Each entry names a stage type and its options, the fields of that stage's config dataclass in
+:mod:`stereopipe.config` (``rectify``: :class:`~stereopipe.config.RectifyConfig`, ``disparity``:
+:class:`~stereopipe.config.DisparityConfig`, ...). The ``disparity`` entry takes ``method``
+(sgm | cfpnet | auto | compare), ``max_disparity``, ``depth_range``, ``weights``, ``fusion``, ... and
+the matchers' options under ``sgm:`` / ``cfpnet:`` (or flat, for the matcher ``method`` names).
+An unknown stage or option is named on load, together with the known ones.
 """
 
 from __future__ import annotations
 
-import importlib
-import inspect
-from collections.abc import Callable, Iterable
+import dataclasses
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from stereopipe.errors import ConfigError
+from stereopipe.config import (
+    DepthConfig,
+    DisparityConfig,
+    MeshConfig,
+    PipelineConfig,
+    PointCloudConfig,
+    ProcessConfig,
+    RectifyConfig,
+    StageConfig,
+    load_config,
+)
 from stereopipe.frame import StereoFrame
 from stereopipe.stage import Stage
 
-# stage type -> (module, class)
-STAGE_TYPES: dict[str, tuple[str, str]] = {
-    "rectify": ("stereopipe.rectify", "RectifyStage"),
-    "depth": ("stereopipe.depth", "DepthStage"),
-    "pointcloud": ("stereopipe.pointcloud", "PointCloudStage"),
-    "mesh": ("stereopipe.mesh", "MeshStage"),
+
+def _rectify(config: RectifyConfig) -> Stage:
+    from stereopipe.rectify.stage import RectifyStage
+
+    return RectifyStage(**dataclasses.asdict(config))
+
+
+def _disparity(config: DisparityConfig) -> Stage:
+    from stereopipe.matchers.stage import DisparityStage
+
+    return DisparityStage.from_config(config)
+
+
+def _depth(config: DepthConfig) -> Stage:
+    from stereopipe.depth import DepthStage
+
+    return DepthStage(**dataclasses.asdict(config))
+
+
+def _pointcloud(config: PointCloudConfig) -> Stage:
+    from stereopipe.pointcloud import PointCloudStage
+
+    return PointCloudStage(**dataclasses.asdict(config))
+
+
+def _mesh(config: MeshConfig) -> Stage:
+    from stereopipe.mesh import MeshStage
+
+    return MeshStage(**dataclasses.asdict(config))
+
+
+#: stage config type -> builder of the stage (stage modules are imported when first built: they load
+#: torch or Open3D, which a configuration alone does not need)
+STAGE_BUILDERS: dict[type, Callable[[Any], Stage]] = {
+    RectifyConfig: _rectify,
+    DisparityConfig: _disparity,
+    DepthConfig: _depth,
+    PointCloudConfig: _pointcloud,
+    MeshConfig: _mesh,
 }
 
 
-def _stage_class(kind: str) -> type[Stage]:
-    module, cls = STAGE_TYPES[kind]
-    return getattr(importlib.import_module(module), cls)
-
-
-def _construct(factory: Callable[..., Any], kind: str, options: dict[str, Any]) -> Any:
-    params = inspect.signature(factory).parameters
-    if not any(p.kind == p.VAR_KEYWORD for p in params.values()):
-        unknown = sorted(set(options) - set(params))
-        if unknown:
-            allowed = ", ".join(n for n in params if n != "self") or "none"
-            raise ConfigError(f"stage '{kind}': unknown option(s) {', '.join(unknown)} (allowed: {allowed})")
-    try:
-        return factory(**options)
-    except TypeError as exc:
-        raise ConfigError(f"stage '{kind}': {exc}") from exc
-
-
-def build_stage(kind: str, options: dict[str, Any] | None = None) -> Stage:
-    """Build one stage from its type name and constructor options."""
-    options = dict(options or {})
-    if kind == "disparity":
-        from stereopipe.matchers.stage import build_disparity_stage
-
-        return build_disparity_stage(**options)
-    if kind not in STAGE_TYPES:
-        known = ", ".join(sorted([*STAGE_TYPES, "disparity"]))
-        raise ConfigError(f"unknown stage type '{kind}' (known: {known})")
-    return _construct(_stage_class(kind), kind, options)
+def build_stage(config: StageConfig) -> Stage:
+    """The stage a stage config describes."""
+    return STAGE_BUILDERS[type(config)](config)
 
 
 class Pipeline:
@@ -84,7 +103,7 @@ class Pipeline:
             frame = stage(frame)
         return frame
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[Stage]:
         return iter(self.stages)
 
     def __len__(self) -> int:
@@ -102,72 +121,21 @@ class Pipeline:
         return "Pipeline([" + ", ".join(repr(s) for s in self.stages) + "])"
 
     @classmethod
-    def from_config(cls, config: dict[str, Any] | str | Path) -> Pipeline:
-        """Build from a dict or a YAML file with a ``stages`` list (see the module docstring)."""
-        if not isinstance(config, dict):
+    def from_config(
+        cls, config: PipelineConfig | ProcessConfig | Mapping[str, Any] | str | Path
+    ) -> Pipeline:
+        """Build from a :class:`~stereopipe.config.PipelineConfig`, a mapping with a ``stages`` list or
+        a YAML file (see the module docstring)."""
+        if isinstance(config, (str, Path)):
             config = load_config(config)
-        stages_cfg = config.get("stages")
-        if not isinstance(stages_cfg, list) or not stages_cfg:
-            raise ConfigError("config needs a non-empty 'stages' list")
-        stages = []
-        for i, entry in enumerate(stages_cfg):
-            if isinstance(entry, str):
-                kind, options = entry, {}
-            elif isinstance(entry, dict) and len(entry) == 1:
-                kind, options = next(iter(entry.items()))
-                options = options or {}
-            else:
-                raise ConfigError(f"stages[{i}]: expected a stage name or a one-key mapping, got {entry!r}")
-            if not isinstance(options, dict):
-                raise ConfigError(f"stages[{i}] ({kind}): options must be a mapping, got {options!r}")
-            stages.append(build_stage(kind, options))
-        return cls(stages)
+        elif isinstance(config, Mapping):
+            config = ProcessConfig.from_dict(config)
+        if isinstance(config, ProcessConfig):
+            config = config.pipeline
+        return cls(build_stage(s) for s in config.stages)
 
     @classmethod
-    def default(
-        cls,
-        method: str = "auto",
-        mesh: bool = False,
-        device: str = "cpu",
-        max_disparity: int | None = None,
-        depth_range: tuple[float, float] | None = None,
-        weights: str | None = None,
-        fusion: bool | None = None,
-    ) -> Pipeline:
-        """The standard flow: rectify, disparity, depth, point cloud [, mesh]."""
-        stages: list[Stage] = [
-            build_stage("rectify", {"device": device} if device != "cpu" else {}),
-            build_stage(
-                "disparity",
-                {
-                    "method": method,
-                    "device": device,
-                    "max_disparity": max_disparity,
-                    "depth_range": depth_range,
-                    "weights": weights,
-                    "fusion": fusion,
-                },
-            ),
-            build_stage("depth", {"z_range": depth_range} if depth_range else {}),
-            # the cloud holds measured pixels only: hole-filled or unmatched ones have confidence 0
-            build_stage("pointcloud", {"min_confidence": 0.01}),
-        ]
-        if mesh:
-            stages.append(build_stage("mesh"))
-        return cls(stages)
-
-
-def load_config(path: str | Path) -> dict[str, Any]:
-    """Read a YAML pipeline configuration, with errors that name the file."""
-    import yaml
-
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"{p}: no such config file")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML ({exc})") from exc
-    if not isinstance(data, dict):
-        raise ConfigError(f"{p}: expected a mapping at the top level")
-    return data
+    def default(cls, method: str = "auto", mesh: bool = False) -> Pipeline:
+        """The standard flow: rectify, disparity (``method``), depth, point cloud [, mesh]; for other
+        options build a :class:`~stereopipe.config.PipelineConfig` and use :meth:`from_config`."""
+        return cls.from_config(PipelineConfig.default(method=method, mesh=mesh))

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import platform
 from typing import Any
 
 import numpy as np
 
 from stereopipe.depth import depth_statistics
+from stereopipe.errors import InputError
 from stereopipe.frame import StereoFrame
 
 
@@ -59,10 +59,35 @@ def calibration_summary(frame: StereoFrame) -> dict[str, Any]:
     return out
 
 
-def frame_report(frame: StereoFrame) -> dict[str, Any]:
-    """Everything worth knowing about how a frame was processed, as JSON-ready data."""
+def ground_truth_metrics(frame: StereoFrame, gt: np.ndarray) -> dict[str, Any]:
+    """Metrics of the frame's disparity against ground truth (``cfpnet.metrics.compute_metrics``);
+    in compare mode, one entry per compared matcher.
+
+    Raises:
+        InputError: no disparity, or a ground truth of another size than the disparity.
+    """
+    from cfpnet.metrics import compute_metrics
+
+    if frame.disparity is None:
+        raise InputError("ground-truth metrics need a disparity: run a disparity stage first")
+    if gt.shape != frame.disparity.shape:
+        raise InputError(f"ground truth is {gt.shape[1]}x{gt.shape[0]} but the disparity is "
+                         f"{frame.disparity.shape[1]}x{frame.disparity.shape[0]}")
+    if frame.comparison is not None and frame.comparison.results:
+        return {name: compute_metrics(r.disparity, gt) for name, r in frame.comparison.results.items()}
+    return compute_metrics(frame.disparity, gt)
+
+
+def frame_report(frame: StereoFrame, gt: np.ndarray | None = None) -> dict[str, Any]:
+    """Everything worth knowing about how a frame was processed, as JSON-ready data.
+
+    With ``gt`` (H x W ground-truth disparity) ``report["disparity"]["metrics"]`` holds
+    :func:`ground_truth_metrics`.
+    """
     report: dict[str, Any] = {"name": frame.name}
     disp_info = dict(frame.info.get("disparity", {}))
+    if gt is not None:
+        disp_info["metrics"] = ground_truth_metrics(frame, gt)
     report["method"] = disp_info.pop("method", None)
     report["method_reason"] = disp_info.pop("reason", None)
     report["disparity"] = disp_info
@@ -85,25 +110,3 @@ def frame_report(frame: StereoFrame) -> dict[str, Any]:
     report["warnings"] = list(frame.warnings)
     report["versions"] = versions()
     return report
-
-
-def _clean(obj: Any) -> Any:
-    """Recursively convert numpy values to Python ones and non-finite floats to None (valid JSON)."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, set)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    if obj is None or isinstance(obj, (bool, int, float, str)):
-        return obj
-    return str(obj)
-
-
-def to_json(data: Any) -> str:
-    """Strict JSON text (numpy converted, NaN/inf written as null)."""
-    return json.dumps(_clean(data), indent=2, allow_nan=False) + "\n"

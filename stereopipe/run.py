@@ -3,35 +3,15 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from calib.model import StereoCalibration
+from stereopipe.config import ProcessConfig
 from stereopipe.errors import InputError
 from stereopipe.frame import StereoFrame
 from stereopipe.images import read_image
 from stereopipe.pipeline import Pipeline
-
-
-@dataclass
-class ProcessOptions:
-    """Options of ``stereopipe process`` (see its ``--help``)."""
-
-    method: str = "auto"
-    config_path: Path | None = None
-    mesh: bool = False
-    device: str = "cpu"
-    weights: Path | None = None
-    max_disparity: int | None = None
-    depth_range: tuple[float, float] | None = None
-    gt_path: Path | None = None
-    gt_scale: float | None = None
-    rescale_calibration: bool = False
-    calib_units: str | None = None
-    square_size: float | None = None
-    ascii_ply: bool = False
-    fusion: bool | None = None
 
 
 def load_frame(
@@ -68,21 +48,6 @@ def load_frame(
     return frame
 
 
-def build_pipeline(options: ProcessOptions) -> Pipeline:
-    """The pipeline ``process`` runs: from ``--config`` if given, else the default flow."""
-    if options.config_path is not None:
-        return Pipeline.from_config(options.config_path)
-    return Pipeline.default(
-        method=options.method,
-        mesh=options.mesh,
-        device=options.device,
-        max_disparity=options.max_disparity,
-        depth_range=options.depth_range,
-        weights=str(options.weights) if options.weights else None,
-        fusion=options.fusion,
-    )
-
-
 def _frame_summary(frame: StereoFrame, report: dict[str, Any]) -> dict[str, Any]:
     depth = report.get("depth_stats_m") or {}
     return {
@@ -96,39 +61,41 @@ def _frame_summary(frame: StereoFrame, report: dict[str, Any]) -> dict[str, Any]
 
 
 def process_pairs(
-    calib_path: Path, pairs: list[tuple[Path, Path]], out_dir: Path, options: ProcessOptions
+    calib_path: Path, pairs: list[tuple[Path, Path]], out_dir: Path, config: ProcessConfig | None = None
 ) -> dict[str, Any]:
-    """Process pairs with one pipeline (rectification maps are computed once and reused).
+    """Process pairs with one pipeline built from ``config`` (rectification maps are computed once).
 
     A single pair writes into ``out_dir``; a sequence writes one sub-folder per frame (named after
     the left image) plus ``out_dir/report.json`` with each frame's status. In a sequence a failing
-    frame is reported and skipped; a single pair's error propagates.
+    frame is reported and skipped; a single pair's error propagates. With ``config.gt`` (single pair
+    only) the report holds the disparity's metrics against that ground truth.
     """
     from calib.io import load_calibration
     from stereopipe.outputs import write_frame_outputs, write_json
     from stereopipe.report import frame_report
 
+    config = config if config is not None else ProcessConfig()
+    if config.gt is not None and len(pairs) > 1:
+        raise InputError("--gt applies to a single pair, not a sequence")
     first = read_image(pairs[0][0])
     calibration = load_calibration(
         calib_path,
         image_size=(first.shape[1], first.shape[0]),
-        units=options.calib_units,
-        square_size=options.square_size,
+        units=config.calib_units,
+        square_size=config.square_size,
     )
-    pipeline = build_pipeline(options)
+    pipeline = Pipeline.from_config(config.pipeline)
     gt = None
-    if options.gt_path is not None:
+    if config.gt is not None:
         from cfpnet.data.disparity_io import read_disparity
 
-        gt = read_disparity(options.gt_path, scale=options.gt_scale)
+        gt = read_disparity(config.gt, scale=config.gt_scale)
 
     if len(pairs) == 1:
-        frame = load_frame(calibration, *pairs[0], rescale=options.rescale_calibration)
-        if gt is not None:
-            frame.extras["gt_disparity"] = gt
+        frame = load_frame(calibration, *pairs[0], rescale=config.rescale_calibration)
         frame = pipeline(frame)
-        report = frame_report(frame)
-        write_frame_outputs(frame, report, out_dir, mesh=options.mesh, ascii_ply=options.ascii_ply)
+        report = frame_report(frame, gt=gt)
+        write_frame_outputs(frame, report, out_dir, ascii_ply=config.ascii_ply)
         return {"frames": [_frame_summary(frame, report)]}
 
     from tqdm import tqdm
@@ -138,10 +105,10 @@ def process_pairs(
     for left_path, right_path in tqdm(pairs, desc="stereopipe", unit="frame"):
         name = Path(left_path).stem
         try:
-            frame = load_frame(calibration, left_path, right_path, rescale=options.rescale_calibration)
+            frame = load_frame(calibration, left_path, right_path, rescale=config.rescale_calibration)
             frame = pipeline(frame)
             report = frame_report(frame)
-            write_frame_outputs(frame, report, out_dir / name, mesh=options.mesh, ascii_ply=options.ascii_ply)
+            write_frame_outputs(frame, report, out_dir / name, ascii_ply=config.ascii_ply)
             frames.append(_frame_summary(frame, report))
         except Exception as exc:  # one bad frame must not lose the sequence; reported below
             frames.append({"name": name, "status": "failed", "error": f"{type(exc).__name__}: {exc}",

@@ -1,18 +1,24 @@
-"""Shared fixtures: paths to the real data in ../shared/data (skipped with a reason when absent)."""
+"""Shared fixtures; the one way tests reach the real data (skipped with a reason when it is absent).
+
+The real data is ``../shared/data`` next to the repository, or the folder ``STEREOPIPE_DATA`` names
+(``STEREOPIPE_DATA=/nonexistent pytest`` checks that every test needing it skips cleanly).
+"""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = (REPO / ".." / "shared" / "data").resolve()
+DATA = Path(os.environ.get("STEREOPIPE_DATA") or REPO / ".." / "shared" / "data").resolve()
 EXAMPLE = REPO / "examples" / "teddy"
 
 
-def data_path(*parts: str) -> Path:
-    """A path under ../shared/data, or skip the test if that data is not on this machine."""
+def data_path(*parts: str | os.PathLike) -> Path:
+    """A path under the real data folder (or a path already under it), or skip the test if that data is not
+    on this machine."""
     p = DATA.joinpath(*parts)
     if not p.exists():
         pytest.skip(f"real data not available: {p} (expected ../shared/data next to the repository)")
@@ -21,9 +27,8 @@ def data_path(*parts: str) -> Path:
 
 @pytest.fixture
 def shared_data() -> Path:
-    if not DATA.is_dir():
-        pytest.skip(f"real data folder not available: {DATA}")
-    return DATA
+    """The real data folder (the test is skipped when it is absent)."""
+    return data_path()
 
 
 @pytest.fixture

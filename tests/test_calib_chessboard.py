@@ -1,4 +1,4 @@
-"""Stereo chessboard calibration on OpenCV's real 9x6 sample pairs (../shared/data/calibration)."""
+"""Stereo chessboard calibration on OpenCV's real 9x6 sample pairs (``calibration/`` of the real data)."""
 
 from __future__ import annotations
 
@@ -7,21 +7,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import data_path
 
 from calib.chessboard import calibrate_stereo_chessboard, find_chessboard
 from calib.errors import CalibrationError
 
-DATA = (
-    Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "calibration" / "opencv_chessboard_9x6"
-)
 PUBLISHED_T_NORM = 3.34  # squares, README of that folder (OpenCV stereo_calib output)
 
-pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"real chessboard set not found at {DATA}")
 
 
 def _pairs() -> tuple[list[Path], list[Path]]:
-    left = sorted(DATA.glob("left*.jpg"))
-    right = sorted(DATA.glob("right*.jpg"))
+    folder = data_path("calibration", "opencv_chessboard_9x6")
+    left = sorted(folder.glob("left*.jpg"))
+    right = sorted(folder.glob("right*.jpg"))
     return left, right
 
 

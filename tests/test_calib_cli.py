@@ -9,19 +9,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import DATA, data_path
 
 from calib.io import load_calibration
 from stereopipe.cli import main
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 CHESS = DATA / "calibration" / "opencv_chessboard_9x6"
 ADIRONDACK = DATA / "middlebury2014_q" / "Adirondack" / "calib.txt"
-
-
-def _need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"real data not available: {path}")
-    return path
 
 
 def run(capsys, argv: list[str]) -> tuple[int, str, str]:
@@ -36,7 +30,7 @@ def run(capsys, argv: list[str]) -> tuple[int, str, str]:
 
 
 def test_calibrate_real_chessboard_set(capsys, tmp_path: Path):
-    _need(CHESS)
+    data_path(CHESS)
     out_file = tmp_path / "rig" / "calib.yaml"
     code, out, err = run(
         capsys,
@@ -63,7 +57,7 @@ def test_calibrate_real_chessboard_set(capsys, tmp_path: Path):
 
 
 def test_calibrate_one_folder_both_sides_metric_opencv_then_info(capsys, tmp_path: Path):
-    _need(CHESS)
+    data_path(CHESS)
     out_file = tmp_path / "calib.xml"
     code, out, err = run(
         capsys,
@@ -105,7 +99,7 @@ def test_calibrate_bad_input(capsys, tmp_path: Path):
 
 
 def test_info_middlebury(capsys):
-    path = _need(ADIRONDACK)
+    path = data_path(ADIRONDACK)
     code, out, err = run(capsys, ["info", str(path), "--disparity-range", "8", "65"])
     assert code == 0, err
     assert "baseline:     0.1763 m" in out
@@ -120,7 +114,7 @@ def test_info_middlebury(capsys):
 
 
 def test_info_errors_are_one_line(capsys, tmp_path: Path):
-    _need(CHESS)
+    data_path(CHESS)
     code, _, err = run(capsys, ["info", str(CHESS)])
     assert code == 1 and "image size" in err and len(err.strip().splitlines()) == 1
     code, out, err = run(capsys, ["info", str(CHESS), "--image-size", "640x480"])

@@ -1,4 +1,4 @@
-"""Calibration readers and writers on real files (../shared/data) and on files written by the real tools."""
+"""Calibration readers and writers on real files (the real data folder) and on files written by the real tools."""
 
 from __future__ import annotations
 
@@ -8,22 +8,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import DATA, data_path
 
 from calib.errors import CalibrationError
 from calib.io import detect_format, load_calibration, save_calibration
 from calib.model import StereoCalibration
 from calib.summary import sane_ndisp
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 CHESS = DATA / "calibration" / "opencv_chessboard_9x6"
 MIDDLEBURY = sorted((DATA / "middlebury2014_q").glob("*/calib.txt"))
 CALIB_FIXTURES = Path(__file__).resolve().parent / "data" / "calib"
-
-
-def _need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"real data not available: {path}")
-    return path
 
 
 def _hand_parse_middlebury(path: Path) -> dict[str, list[float]]:
@@ -64,8 +58,8 @@ def test_middlebury_2014_real(path: Path):
 
 
 def test_middlebury_respaced_and_standard_layout_agree():
-    respaced = _need(DATA / "middlebury2014_q" / "MotorcycleE" / "calib.txt")
-    standard = _need(DATA / "middlebury2014_q" / "Motorcycle" / "calib.txt")
+    respaced = data_path("middlebury2014_q", "MotorcycleE", "calib.txt")
+    standard = data_path("middlebury2014_q", "Motorcycle", "calib.txt")
     assert "[ " in respaced.read_text() and "[ " not in standard.read_text()
     a, b = load_calibration(respaced), load_calibration(standard)
     for name in ("K1", "K2", "T", "P1", "P2", "Q"):
@@ -74,7 +68,7 @@ def test_middlebury_respaced_and_standard_layout_agree():
 
 
 def test_eth3d_real_ndisp_kept_but_flagged():
-    path = _need(DATA / "eth3d" / "playground_1l" / "calib.txt")
+    path = data_path("eth3d", "playground_1l", "calib.txt")
     calib = load_calibration(path)
     assert calib.baseline == pytest.approx(0.0595549, rel=1e-12)
     assert calib.image_size == (941, 490)
@@ -119,7 +113,7 @@ def _fs_mat(path: Path, key: str) -> np.ndarray:
 
 @pytest.mark.parametrize("which", ["folder", "intrinsics.yml", "extrinsics.yml"])
 def test_opencv_stereo_calib_pair_real(which: str):
-    path = _need(CHESS if which == "folder" else CHESS / which)
+    path = data_path(CHESS if which == "folder" else CHESS / which)
     assert detect_format(path) == "opencv"
     with pytest.raises(CalibrationError, match="image size"):
         load_calibration(path)
@@ -135,7 +129,7 @@ def test_opencv_stereo_calib_pair_real(which: str):
 
 
 def test_opencv_real_pair_with_square_size_to_metres():
-    calib_sq = load_calibration(_need(CHESS), image_size=(640, 480))
+    calib_sq = load_calibration(data_path(CHESS), image_size=(640, 480))
     calib_m = load_calibration(CHESS, image_size=(640, 480), units="mm", square_size=25.0)
     np.testing.assert_allclose(calib_m.T, calib_sq.T * 0.025, rtol=1e-15)
     assert calib_m.source_units == "mm"
@@ -191,7 +185,7 @@ def test_opencv51_single_file_yaml_and_xml_written_by_filestorage(tmp_path: Path
 
 
 def test_opencv_yaml_1_0_header_and_image_size_key(tmp_path: Path):
-    src = _need(CHESS / "intrinsics.yml").read_text()
+    src = data_path(CHESS / "intrinsics.yml").read_text()
     assert src.startswith("%YAML:1.0")
     ext = (CHESS / "extrinsics.yml").read_text().split("---\n", 1)[1]
     one = tmp_path / "all.yml"
@@ -236,7 +230,7 @@ def test_stereopipe_yaml_round_trip_lossless(tmp_path: Path):
 
 
 def test_stereopipe_yaml_round_trip_of_real_files(tmp_path: Path):
-    for src in (_need(MIDDLEBURY[0]), _need(CHESS)):
+    for src in (data_path("middlebury2014_q", "Adirondack", "calib.txt"), data_path(CHESS)):
         calib = load_calibration(src, image_size=(640, 480))
         back = load_calibration(save_calibration(calib, tmp_path / "c.yaml"))
         for k in ("K1", "D1", "K2", "D2", "R", "T", "R1", "R2", "P1", "P2", "Q"):
@@ -524,7 +518,7 @@ def test_pyyaml_fallback_reads_opencv_yaml_like_filestorage():
     from calib.formats.structured import parse_yaml, read_filestorage
 
     for name in ("intrinsics.yml", "extrinsics.yml"):
-        path = _need(CHESS / name)
+        path = data_path(CHESS / name)
         via_yaml = parse_yaml(path.read_text(), str(path))
         via_cv2 = read_filestorage(path)
         assert set(via_yaml) == set(via_cv2)
@@ -532,20 +526,20 @@ def test_pyyaml_fallback_reads_opencv_yaml_like_filestorage():
             np.testing.assert_array_equal(via_yaml[key], via_cv2[key], err_msg=f"{name} {key}")
 
 
-def test_opencv_rodrigues_r_and_missing_partner(tmp_path: Path):
-    rig = _random_rig(7, ncoef=5)
-    path = tmp_path / "stereo.yml"
+def _write_opencv_stereo(path: Path, rig: StereoCalibration, **override: np.ndarray) -> Path:
+    """An OpenCV stereo_calib-style FileStorage file of ``rig`` (M1 D1 M2 D2 R T), with fields overridden."""
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
-    for key, value in (
-        ("M1", rig.K1),
-        ("D1", rig.D1.reshape(1, -1)),
-        ("M2", rig.K2),
-        ("D2", rig.D2.reshape(1, -1)),
-        ("R", cv2.Rodrigues(rig.R)[0]),
-        ("T", rig.T.reshape(3, 1)),
-    ):
+    fields = {"M1": rig.K1, "D1": rig.D1.reshape(1, -1), "M2": rig.K2, "D2": rig.D2.reshape(1, -1), "R": rig.R,
+              "T": rig.T.reshape(3, 1)}  # fmt: skip
+    for key, value in {**fields, **override}.items():
         fs.write(key, value)
     fs.release()
+    return path
+
+
+def test_opencv_rodrigues_r_and_missing_partner(tmp_path: Path):
+    rig = _random_rig(7, ncoef=5)
+    path = _write_opencv_stereo(tmp_path / "stereo.yml", rig, R=cv2.Rodrigues(rig.R)[0])
     calib = load_calibration(path, image_size=(640, 480), units="mm")
     np.testing.assert_allclose(calib.R, rig.R, atol=1e-12)
     np.testing.assert_allclose(calib.T, rig.T * 1e-3, rtol=1e-15)
@@ -568,18 +562,7 @@ def test_negative_and_degenerate_baselines(tmp_path: Path):
     with pytest.raises(CalibrationError, match=r"baseline.*> 0"):
         load_calibration(p)
     rig = _random_rig(8, ncoef=5)
-    path = tmp_path / "zero.yml"
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
-    for key, value in (
-        ("M1", rig.K1),
-        ("D1", rig.D1.reshape(1, -1)),
-        ("M2", rig.K2),
-        ("D2", rig.D2.reshape(1, -1)),
-        ("R", rig.R),
-        ("T", np.zeros((3, 1))),
-    ):
-        fs.write(key, value)
-    fs.release()
+    path = _write_opencv_stereo(tmp_path / "zero.yml", rig, T=np.zeros((3, 1)))
     with pytest.raises(CalibrationError, match=r"zero\.yml.*field 'T'.*baseline"):
         load_calibration(path, image_size=(640, 480))
 

@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import data_path
 
 from calib.errors import CalibrationError
 from calib.io import load_calibration
 from calib.model import StereoCalibration
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
 
 
@@ -47,10 +45,7 @@ def test_validation(kw: dict, field: str):
 
 
 def test_scaled_keeps_metric_depth():
-    path = DATA / "middlebury2014_q" / "Adirondack" / "calib.txt"
-    if not path.exists():
-        pytest.skip(f"real data not available: {path}")
-    calib = load_calibration(path)
+    calib = load_calibration(data_path("middlebury2014_q", "Adirondack", "calib.txt"))
     half = calib.scaled((calib.image_size[0] // 2, calib.image_size[1] // 2))
     sx = half.image_size[0] / calib.image_size[0]
     assert half.baseline == calib.baseline and half.is_rectified

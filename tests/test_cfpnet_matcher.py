@@ -10,11 +10,12 @@ import cfpnet
 import cfpnet.hub
 from cfpnet.checkpoint import CheckpointError, save_checkpoint
 from cfpnet.config import CFPNetConfig
+from cfpnet.model.regression import peak_confidence
 from stereopipe.errors import InputError, MatcherError
 from stereopipe.frame import StereoFrame
-from stereopipe.matchers.base import DisparityStage
-from stereopipe.matchers.cfpnet import CFPNetMatcher, peak_confidence, valid_disparity_mask
-from stereopipe.rectify.geometry import RectifiedGeometry
+from stereopipe.geometry import RectifiedGeometry
+from stereopipe.matchers.cfpnet import CFPNetMatcher, valid_disparity_mask
+from stereopipe.matchers.stage import DisparityStage
 
 TINY = CFPNetConfig(max_disparity=32, width=0.25, blocks=(1, 2, 1))
 
@@ -83,6 +84,24 @@ def test_disparity_is_the_network_output_and_normalisation_is_imagenet(model):
     np.testing.assert_allclose(res.disparity[valid], expected[valid], atol=1e-4)
     # invalid pixels are exactly those outside [0, D) or matching outside the right image
     np.testing.assert_array_equal(valid, valid_disparity_mask(expected, 32))
+
+
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_matcher_runs_the_model_forward(model, dtype):
+    # one inference path: the matcher's disparity and confidence are model(l, r, return_confidence=True,
+    # confidence_radius=r) on the valid pixels, bit for bit
+    left, right = texture_pair()
+    res = CFPNetMatcher(model=model, confidence_radius=3, dtype=dtype).match(left, right)
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == "bfloat16"):
+        disp, conf = model(normalised(left), normalised(right), return_confidence=True, confidence_radius=3)
+    disp, conf = disp[0].numpy(), conf[0].numpy()
+    valid = np.isfinite(res.disparity)
+    assert valid.mean() > 0.5
+    np.testing.assert_array_equal(res.disparity[valid], disp[valid])
+    matchable = res.confidence > 0
+    assert matchable.mean() > 0.5
+    np.testing.assert_array_equal(res.confidence[matchable], conf[matchable])
+    assert "+-3 px" in res.info["confidence"]
 
 
 def test_grayscale_is_replicated_and_bad_input_raises(model):

@@ -150,6 +150,69 @@ def test_fast_path_equals_reference(max_disparity: int, force_phases: bool, forc
     assert bool(calls) == force_winograd  # tiny maps: the direct convolutions unless forced
 
 
+def spread_trilinear(model: cfpnet.CFPNet) -> cfpnet.CFPNet:
+    """With trilinear upsampling, spread and sharpen the untrained output (random biases before the
+    fusion, a large 1x1x1 classifier) so that the disparity is not a near-constant map."""
+    if model.upsampling == "trilinear":
+        g = torch.Generator().manual_seed(3)
+        with torch.no_grad():
+            model.classif1[2].bias.copy_(torch.randn(model.classif1[2].bias.shape, generator=g) * 0.5)
+            model.classify.weight.mul_(300.0)
+    return model
+
+
+def _check_fast_against_plain(model: cfpnet.CFPNet, size: tuple[int, int]) -> None:
+    """Fast path == the authors' naive execution (disparity) and == the plain modules (disparity and
+    peak-mass confidence at radius 0 and 2), on one random pair."""
+    g = torch.Generator().manual_seed(2)
+    left, right = torch.randn(1, 3, *size, generator=g), torch.randn(1, 3, *size, generator=g)
+    model.eval()
+    with torch.inference_mode():
+        ref = model.forward_reference(left, right)
+        fast_out = {r: model(left, right, return_confidence=True, confidence_radius=r) for r in (0, 2)}
+        model.fast = False
+        plain_out = {r: model(left, right, return_confidence=True, confidence_radius=r) for r in (0, 2)}
+        model.fast = True
+    assert ref.std() > 0.5  # a non-trivial output
+    for r in (0, 2):
+        (disp, conf), (disp0, conf0) = fast_out[r], plain_out[r]
+        assert disp.shape == conf.shape == ref.shape
+        assert (disp - ref).abs().max() < 1e-3
+        assert (disp0 - ref).abs().max() < 1e-3
+        err = (conf - conf0).abs()
+        # the window sits on the argmax: a near tie may move it on a few pixels, nowhere else may it differ
+        assert (err > 1e-4).float().mean() < 0.005, (r, err.max())
+        assert conf.min() >= 0 and conf.max() <= 1 + 1e-6
+    assert (fast_out[2][1] >= fast_out[0][1] - 1e-6).float().mean() > 0.995  # a wider window holds more mass
+
+
+@pytest.mark.parametrize("upsampling", ["deconv", "trilinear"])
+@pytest.mark.parametrize("pyramid", ["cfsp", "spp", "aspp"])
+def test_fast_path_every_pyramid_and_upsampling(pyramid: str, upsampling: str) -> None:
+    model = spread_trilinear(randomise_bn(tiny(32, pyramid=pyramid, upsampling=upsampling), sharpen=30.0))
+    _check_fast_against_plain(model, (45, 77))
+
+
+def test_fast_path_shipped_slim_configuration() -> None:
+    torch.manual_seed(0)
+    model = spread_trilinear(randomise_bn(cfpnet.cfpnet_slim()))  # the shipped weights' configuration, D = 96
+    _check_fast_against_plain(model, (64, 128))
+
+
+@pytest.mark.parametrize("upsampling", ["deconv", "trilinear"])
+def test_fast_path_without_onednn(upsampling: str, monkeypatch) -> None:
+    # the route of a torch without oneDNN's fused conv op (and of other devices): plain F.conv3d/conv2d
+    monkeypatch.setattr(fast, "_CONV_RELU", None)
+    monkeypatch.setattr(fast, "_SMALL", 0)  # and the sub-pixel phase convolutions
+    model = spread_trilinear(randomise_bn(tiny(32, upsampling=upsampling), sharpen=30.0))
+    _check_fast_against_plain(model, (45, 77))
+
+
+def test_negative_confidence_radius_is_refused() -> None:
+    with pytest.raises(CFPNetError, match="confidence_radius"):
+        tiny()(torch.zeros(1, 3, 32, 32), torch.zeros(1, 3, 32, 32), confidence_radius=-1)
+
+
 @pytest.mark.parametrize("kernel", [3, 5])
 def test_sub_pixel_transposed_conv_is_exact(kernel: int) -> None:
     g = torch.Generator().manual_seed(0)

@@ -1,4 +1,5 @@
-"""The inference memory estimate against the measured peak of one forward (fresh process, VmHWM reset)."""
+"""The inference memory estimate against the measured peak of one forward (fresh process, VmHWM reset),
+for every shipped/builder configuration."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import sys
 import pytest
 import torch
 
-from cfpnet import CFPNetConfig, estimate_memory
+from cfpnet import CFPNetConfig, estimate_memory, slim_config
 from cfpnet.errors import CFPNetError
 
 _CHILD = r"""
@@ -23,8 +24,9 @@ def status_kb(field):
         return next(int(line.split()[1]) for line in fh if line.startswith(field + ":"))
 
 
+torch.set_num_threads(1)
 torch.manual_seed(0)
-cfg = cfpnet.CFPNetConfig(max_disparity={d}, width={w})
+cfg = cfpnet.CFPNetConfig.from_dict({cfg!r})
 model = cfpnet.build(cfg).eval()
 with torch.inference_mode():  # library start-up (oneDNN, thread pools) is not what the estimate covers
     model(torch.randn(1, 3, 64, 64), torch.randn(1, 3, 64, 64))
@@ -37,16 +39,31 @@ with torch.inference_mode():
 print(json.dumps({{"extra": (status_kb("VmHWM") - before) * 1024}}))
 """
 
+#: every configuration a builder makes or the shipped weights use
+SHIPPED = {
+    "paper": CFPNetConfig(),
+    "paper-trilinear": CFPNetConfig(upsampling="trilinear"),
+    "spp": CFPNetConfig(pyramid="spp"),
+    "aspp": CFPNetConfig(pyramid="aspp"),
+    "slim": slim_config(),  # cfpnet/weights/default.safetensors
+    "slim-deconv": CFPNetConfig(**{**slim_config().to_dict(), "upsampling": "deconv"}),
+}
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
-def test_estimate_within_factor_two_of_measured_peak() -> None:
-    d, w, h, wd = 96, 1.0, 256, 512
-    code = _CHILD.format(d=d, w=w, h=h, wd=wd)
+@pytest.mark.parametrize("name", list(SHIPPED))
+def test_estimate_close_to_measured_peak(name: str) -> None:
+    # 192x624 keeps each child to seconds; the allocator's own slack weighs more at this size than at
+    # 384x1248 (where benchmarks/bench_memory_estimate.py shows every configuration within 15 %), hence 20 %
+    cfg = SHIPPED[name]
+    h, wd = 192, 624
+    code = _CHILD.format(cfg=cfg.to_dict(), h=h, wd=wd)
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     measured = json.loads(res.stdout.strip().splitlines()[-1])["extra"]
-    est = estimate_memory(CFPNetConfig(max_disparity=d, width=w), h, wd)
-    print(f"measured {measured / 2**20:.0f} MiB, estimate {est / 2**20:.0f} MiB, ratio {measured / est:.2f}")
-    assert 0.5 <= measured / est <= 2.0, (measured, est)
+    est = estimate_memory(cfg, h, wd)
+    print(f"{name}: measured {measured / 2**20:.0f} MiB, estimate {est / 2**20:.0f} MiB, ratio {est / measured:.2f}")
+    assert abs(est / measured - 1) <= 0.20, (measured, est)
 
 
 def test_estimate_scales_with_size_disparity_and_dtype() -> None:

@@ -4,6 +4,9 @@ and training-state resume."""
 from __future__ import annotations
 
 import json
+import math
+import re
+from pathlib import Path
 
 import pytest
 import torch
@@ -127,11 +130,17 @@ def test_unreadable_files_raise_checkpoint_error(tmp_path):
         load_checkpoint(tmp_path / "foreign.safetensors")
 
 
+def _authors_name(key: str) -> str:
+    """The authors' name of one of our tensors (their dilated branches are ``dilat1..4``)."""
+    return re.sub(r"^feature_extraction\.dilate(\d)\.", r"feature_extraction.dilat\1.", key)
+
+
 def _authors_layout(model: torch.nn.Module, config: CFPNetConfig) -> dict:
-    """Our state dict as the authors' DataParallel code saves it: ``module.`` prefix, no
-    ``num_batches_tracked``, plus the two unused ``deconv6_*`` modules with their real shapes."""
+    """Our state dict as the authors' DataParallel code saves it: their names, ``module.`` prefix, no
+    ``num_batches_tracked`` (as old checkpoints), plus the two unused ``deconv6_*`` modules with their
+    real shapes."""
     with_unused = cfpnet.build(CFPNetConfig(**{**config.to_dict(), "keep_unused": True}))
-    state = {f"module.{k}": v.clone() for k, v in model.state_dict().items()
+    state = {f"module.{_authors_name(k)}": v.clone() for k, v in model.state_dict().items()
              if not k.endswith("num_batches_tracked")}
     extra = {k: torch.randn_like(v) if v.is_floating_point() else v
              for k, v in with_unused.state_dict().items()
@@ -228,3 +237,87 @@ def test_wrapped_models_are_saved_without_prefixes(tmp_path):
     path = save_checkpoint(tmp_path / "dp", torch.nn.DataParallel(model))
     loaded, _, _ = load_checkpoint(path)
     assert set(loaded.state_dict()) == set(model.state_dict())
+
+
+# ------------------------------------------------------------------- the authors' real key list
+
+AUTHORS_KEYS = Path(__file__).resolve().parent / "data" / "cfpnet-authors-keys.txt"
+_DTYPES = {"float32": torch.float32, "int64": torch.int64}
+
+
+def authors_key_list() -> list[tuple[str, tuple[int, ...], torch.dtype]]:
+    """(key, shape, dtype) of every tensor of a checkpoint saved by the authors' training script
+    (``tests/data/cfpnet-authors-keys.txt``, derived from their code: paper network, maxdisp 192)."""
+    rows = []
+    for line in AUTHORS_KEYS.read_text().splitlines():
+        if not line.strip() or line.startswith("#"):
+            continue
+        key, shape, dtype = line.split("\t")
+        dims = tuple(int(v) for v in shape.strip("()").split(",") if v.strip())
+        rows.append((key, dims, _DTYPES[dtype]))
+    return rows
+
+
+def random_authors_state(seed: int = 0) -> dict[str, torch.Tensor]:
+    """Random tensors of the listed shapes and dtypes: conv weights with He scaling, BN statistics
+    in sane ranges (positive variances), integer counters."""
+    g = torch.Generator().manual_seed(seed)
+    state = {}
+    for key, shape, dtype in authors_key_list():
+        if dtype == torch.int64:
+            state[key] = torch.randint(0, 1000, shape, generator=g, dtype=dtype)
+        elif key.endswith("running_var") or (key.endswith("weight") and len(shape) == 1):
+            state[key] = torch.rand(shape, generator=g) + 0.5
+        elif len(shape) == 1:  # BN bias / running mean, classif bias
+            state[key] = (torch.rand(shape, generator=g) - 0.5) * 0.2
+        else:
+            fan_in = shape[1] * math.prod(shape[2:]) if not key.startswith("module.deconv") else \
+                shape[0] * math.prod(shape[2:])
+            state[key] = torch.randn(shape, generator=g) * math.sqrt(2.0 / fan_in)
+    return state
+
+
+def test_authors_key_list_is_the_paper_network_plus_unused_modules():
+    rows = authors_key_list()
+    n_params = sum(math.prod(s) for k, s, _ in rows if not k.endswith(("running_mean", "running_var",
+                                                                         "num_batches_tracked")))
+    assert len(rows) == 450 and n_params == 4_688_514
+    unused = sum(math.prod(s) for k, s, _ in rows if k.startswith("module.deconv6_")
+                 and not k.endswith(("running_mean", "running_var", "num_batches_tracked")))
+    # the authors build deconv6_1/deconv6_2 (ConvTranspose3d 32->32, k 3 and 5, + BN) but never call them
+    assert unused == 155_776 and n_params - unused == cfpnet.count_parameters(cfpnet.cfpnet_paper()) == 4_532_738
+
+
+@pytest.mark.usefixtures("one_thread")
+def test_a_real_authors_checkpoint_loads_through_cfpnet_load(tmp_path):
+    state = random_authors_state()
+    path = tmp_path / "checkpoint_10.tar"
+    torch.save({"epoch": 10, "state_dict": state, "train_loss": 0.8}, path)  # as the authors' script does
+    loaded = cfpnet.load(str(path))
+    assert loaded.config == CFPNetConfig() and loaded.metadata["epoch"] == 10
+    assert cfpnet.count_parameters(loaded) == 4_532_738
+
+    # the project's own paper network given the same tensors by name (their dilat<i> is our dilate<i>)
+    ours = cfpnet.cfpnet_paper().eval()
+    mine = {k: state[f"module.{_authors_name(k)}"] for k in ours.state_dict()}
+    ours.load_state_dict(mine, strict=True)
+    g = torch.Generator().manual_seed(5)
+    left = torch.randn(1, 3, 64, 128, generator=g)
+    right = torch.roll(left, -6, dims=-1)
+    with torch.inference_mode():
+        expected = ours(left, right)
+        got = loaded(left, right)
+    assert expected.std() > 0.1  # a non-trivial output
+    assert torch.equal(got, expected)
+    # every listed tensor is in use (deconv6_* only in the keep_unused configuration, which loads all 450)
+    full, _, _ = load_authors_checkpoint(path, CFPNetConfig(keep_unused=True))
+    assert cfpnet.count_parameters(full) == 4_688_514
+    got_state = full.state_dict()
+    assert len(got_state) == 450
+    for key, value in state.items():
+        assert torch.equal(got_state[_project_name(key)], value), key
+
+
+def _project_name(authors_key: str) -> str:
+    return re.sub(r"^feature_extraction\.dilat(\d)\.", r"feature_extraction.dilate\1.",
+                  authors_key.removeprefix("module."))

@@ -202,3 +202,26 @@ def test_sequence_skips_a_failing_frame(tmp_path, capsys):
     assert (out / "f0" / "cloud.ply").is_file() and (out / "f1" / "disparity.pfm").is_file()
     assert not (out / "f2").exists()
     assert "skipped f2" in res.stderr
+
+
+def test_config_file_and_flags_meet_in_one_config(tmp_path, capsys):
+    """A flag overrides the field of the --config file; an unknown key is named with the known ones;
+    --gt metrics are computed by the report, not by the disparity stage."""
+    calib, left, right = EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png"
+    cfg = tmp_path / "pipe.yaml"
+    cfg.write_text("stages: [rectify, {disparity: {method: sgm, max_disparity: 64}}, depth, pointcloud]\n")
+    out = tmp_path / "out"
+    res = run_main(capsys, "process", calib, left, right, "-o", out, "--config", cfg, "--max-disparity", "128",
+                   "--gt", EXAMPLE / "disp0GT.pfm")
+    assert res.returncode == 0, res.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["method"] == "sgm"
+    assert report["disparity"]["num_disparities"] == 128  # the flag, not the file's 64
+    metrics = report["disparity"]["metrics"]
+    assert 0 <= metrics["bad-2"] < 0.5 and metrics["epe"] > 0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("stages: [rectify, {disparity: {method: sgm, fuson: true}}]\n")
+    _assert_clean_failure(
+        run_main(capsys, "process", calib, left, right, "-o", tmp_path / "out2", "--config", bad),
+        tmp_path / "out2", "stage 'disparity': unknown option 'fuson' (known: method, max_disparity,",
+    )

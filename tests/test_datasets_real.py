@@ -1,4 +1,4 @@
-"""Every dataset reader on the real scenes in ../shared/data, checked against MANIFEST.md's table."""
+"""Every dataset reader on the real scenes of the real data folder, checked against its MANIFEST.md table."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import data_path
 
 from cfpnet.data.datasets import (
     ETH3DStereo,
@@ -21,7 +22,6 @@ from cfpnet.data.datasets import (
 )
 from cfpnet.data.detect import detect_layout, open_datasets
 from cfpnet.errors import DatasetError
-from tests.conftest import DATA, data_path
 
 # MANIFEST.md family label -> our family name
 FAMILY = {
@@ -49,9 +49,7 @@ def manifest_rows() -> dict[tuple[str, str], tuple[int, int, float, float, float
 
 @pytest.fixture(scope="module")
 def all_samples() -> dict[tuple[str, str], dict]:
-    if not DATA.is_dir():
-        pytest.skip(f"real data folder not available: {DATA}")
-    datasets, problems = open_datasets([DATA])
+    datasets, problems = open_datasets([data_path()])
     assert problems == []
     return {(d.family, d[i]["meta"]["name"]): d[i] for d in datasets for i in range(len(d))}
 
@@ -175,3 +173,19 @@ def test_eth3d_official_layout_with_separate_gt_tree(tmp_path: Path) -> None:
     ref = ETH3DStereo(src)[0]
     assert s["meta"]["disparity_path"].endswith("two_view_training_gt/playground_1l/disp0GT.pfm")
     assert torch.equal(s["valid"], ref["valid"])
+
+
+def test_dataset_calib_fields_come_from_the_calibration_reader(tmp_path: Path) -> None:
+    # One calib.txt parser: the dataset's fields are the calibration reader's, and its errors name the file.
+    from calib.io import load_calibration
+    from cfpnet.data.datasets.middlebury2014 import read_middlebury_calib
+
+    path = data_path("middlebury2014_q", "MotorcycleE", "calib.txt")  # the re-spaced copy
+    fields, calib = read_middlebury_calib(path), load_calibration(path)
+    np.testing.assert_array_equal(fields["cam0"], calib.K1)
+    assert fields["baseline"] / 1000 == pytest.approx(calib.baseline, rel=1e-12)
+    assert Middlebury2014(path.parent)[0]["meta"]["ndisp"] == calib.ndisp == int(fields["ndisp"])
+    bad = tmp_path / "calib.txt"
+    bad.write_text("cam0=[1 0 0; 0 1 0; 0 0 1]\nndisp=many\n")
+    with pytest.raises(DatasetError, match=r"calib.txt.*ndisp"):
+        read_middlebury_calib(bad)

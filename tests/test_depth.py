@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import re
-
 import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import data_path
 
+from calib.formats.middlebury import parse_values
+from calib.io import load_calibration
 from calib.model import StereoCalibration
 from cfpnet.data.disparity_io import read_pfm
 from stereopipe.depth import (
@@ -20,29 +21,18 @@ from stereopipe.depth import (
 )
 from stereopipe.errors import ConfigError, EmptyResultError
 from stereopipe.frame import StereoFrame
-from stereopipe.rectify.geometry import RectifiedGeometry
-from tests.conftest import data_path
+from stereopipe.geometry import RectifiedGeometry
 
 
-def parse_calib_txt(text: str) -> dict[str, np.ndarray | float]:
-    """Minimal Middlebury calib.txt parser (tolerates the extra spaces of the DDL_demo copies)."""
-    out: dict[str, np.ndarray | float] = {}
-    for line in text.splitlines():
-        if "=" not in line:
-            continue
-        key, value = (s.strip() for s in line.split("=", 1))
-        if value.startswith("["):
-            rows = value.strip("[] ").split(";")
-            out[key] = np.array([[float(v) for v in r.split()] for r in rows])
-        else:
-            out[key] = float(value)
-    return out
+def parse_calib_txt(path) -> dict[str, np.ndarray | float]:
+    """The raw numbers of a calib.txt (matrices, baseline in mm, doffs), not the calibration built from them."""
+    return parse_values(path.read_text(), str(path))
 
 
 @pytest.fixture(scope="module")
 def motorcycle():
     p = data_path("middlebury2014_q", "Motorcycle")
-    c = parse_calib_txt((p / "calib.txt").read_text())
+    c = parse_calib_txt(p / "calib.txt")
     gt = read_pfm(p / "disp0GT.pfm")
     calib = StereoCalibration(
         K1=c["cam0"],
@@ -76,12 +66,9 @@ def test_ground_truth_depth_through_the_stage_matches_calib_txt(motorcycle) -> N
     assert "depth" in frame.timings
 
 
-def test_with_the_project_calibration_reader_if_present(motorcycle) -> None:
-    calib_mod = pytest.importorskip("calib")
-    if not hasattr(calib_mod, "load_calibration"):
-        pytest.skip("calib.load_calibration is not written yet")
+def test_with_the_project_calibration_reader(motorcycle) -> None:
     p, c, gt, by_hand = motorcycle
-    g = RectifiedGeometry.from_rectified_calibration(calib_mod.load_calibration(p / "calib.txt"))
+    g = RectifiedGeometry.from_rectified_calibration(load_calibration(p / "calib.txt"))
     assert g.focal == pytest.approx(by_hand.focal) and g.doffs == pytest.approx(c["doffs"])
     assert g.baseline == pytest.approx(c["baseline"] / 1000.0)
     z = disparity_to_depth(gt, g)
@@ -136,7 +123,9 @@ def test_stage_depth_range_and_errors(motorcycle) -> None:
         DepthStage()(frame)
 
 
-def test_calib_txt_parser_handles_both_layouts() -> None:
-    text = (data_path("middlebury2014_q", "Adirondack") / "calib.txt").read_text()
-    c = parse_calib_txt(text)
-    assert c["cam0"].shape == (3, 3) and c["doffs"] == pytest.approx(53.271) and re.search("ndisp", text)
+def test_calib_txt_fields_of_a_respaced_copy() -> None:
+    # MotorcycleE's calib.txt is re-spaced (blanks around '=', brackets and ';'): the same numbers.
+    a = parse_calib_txt(data_path("middlebury2014_q", "Motorcycle", "calib.txt"))
+    b = parse_calib_txt(data_path("middlebury2014_q", "MotorcycleE", "calib.txt"))
+    np.testing.assert_array_equal(a["cam0"], b["cam0"])
+    assert a["doffs"] == b["doffs"] and a["baseline"] == b["baseline"] and a["ndisp"] == b["ndisp"]

@@ -84,7 +84,7 @@ def test_max_disparity_choice() -> None:
     eth = ETH3DStereo(data_path("eth3d"))[0]  # calib ndisp = image width: no bound
     assert choose_max_disparity(eth) == (32, "ground-truth range")  # 1.1 * 20.0 + 1 -> 32
     assert choose_max_disparity(Kitti2015(data_path("kitti2015"))[0]) == (192, "family default")
-    assert choose_max_disparity(teddy, 100) == (112, "requested")
+    assert choose_max_disparity(teddy, 100) == (112, "max_disparity")
 
 
 def test_cli_eval(tmp_path: Path) -> None:

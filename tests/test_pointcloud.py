@@ -9,8 +9,8 @@ from calib.model import StereoCalibration
 from stereopipe.depth import DepthStage
 from stereopipe.errors import EmptyResultError
 from stereopipe.frame import StereoFrame
+from stereopipe.geometry import RectifiedGeometry
 from stereopipe.pointcloud import PointCloudStage, points_to_cloud
-from stereopipe.rectify.geometry import RectifiedGeometry
 
 H, W = 60, 80
 

@@ -5,12 +5,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-import torch
 from conftest import data_path
 
 from calib.chessboard import calibrate_stereo_chessboard
+from calib.rectification import undistort_points
 from stereopipe.rectify.stage import Rectifier
-from stereopipe.rectify.undistort import undistort_rectify_points
 
 PATTERN = (9, 6)
 
@@ -24,21 +23,13 @@ def calibrated():
     return result
 
 
-def t(a) -> torch.Tensor:
-    return torch.from_numpy(np.asarray(a, dtype=np.float64))[None]
-
-
 def vertical_disparity(calib, geometry, corners_left, corners_right) -> np.ndarray:
     """|y_left - y_right| of every corner pair after rectifying the detected corners (pixels)."""
     dys = []
     for cl, cr in zip(corners_left, corners_right, strict=True):
-        yl = undistort_rectify_points(t(cl), t(calib.K1), t(calib.D1), t(geometry.R1), t(geometry.P1))[
-            0, :, 1
-        ]
-        yr = undistort_rectify_points(t(cr), t(calib.K2), t(calib.D2), t(geometry.R2), t(geometry.P2))[
-            0, :, 1
-        ]
-        dys.append((yl - yr).abs().numpy())
+        yl = undistort_points(cl, calib.K1, calib.D1, geometry.R1, geometry.P1)[:, 1]
+        yr = undistort_points(cr, calib.K2, calib.D2, geometry.R2, geometry.P2)[:, 1]
+        dys.append(np.abs(yl - yr))
     return np.concatenate(dys)
 
 

@@ -9,7 +9,7 @@ import torch
 from conftest import data_path
 from test_rectify_bouguet import N_COEFFS, rigs
 
-from stereopipe.rectify.bouguet import stereo_rectify
+from calib.rectification import stereo_rectify
 from stereopipe.rectify.maps import map_valid_mask, remap_cv2, remap_torch, to_cv2_maps, undistort_rectify_map
 
 SIZE = (200, 160)
@@ -76,15 +76,14 @@ def test_roi_is_inside_the_valid_area() -> None:
     for i, r in enumerate(rigs(12, 20, SIZE)):
         if not all(invertible_over_image(r[k], r[d], SIZE) for k, d in (("K1", "D1"), ("K2", "D2"))):
             continue
-        args = [t(r[k]) for k in ("K1", "D1", "K2", "D2")]
         for alpha in (0.0, 1.0):
-            out = stereo_rectify(*args, SIZE, t(r["R"]), t(r["T"]), alpha=alpha)
+            out = stereo_rectify(r["K1"], r["D1"], r["K2"], r["D2"], SIZE, r["R"], r["T"], alpha=alpha)
             for K, D, Rr, P, roi in (
-                (args[0], args[1], out.R1, out.P1, out.roi1),
-                (args[2], args[3], out.R2, out.P2, out.roi2),
+                (r["K1"], r["D1"], out.R1, out.P1, out.roi1),
+                (r["K2"], r["D2"], out.R2, out.P2, out.roi2),
             ):
-                maps = undistort_rectify_map(K, D, Rr, P, SIZE)
-                x, y, w, h = roi[0].tolist()
+                maps = undistort_rectify_map(t(K), t(D), t(Rr), t(P), SIZE)
+                x, y, w, h = roi
                 assert w > 0 and h > 0, f"rig {i} alpha {alpha}: empty ROI"
                 inside = map_valid_mask(maps, SIZE)[0, y : y + h, x : x + w]
                 assert inside.float().mean() > 0.99, f"rig {i} alpha {alpha}: ROI {(x, y, w, h)} is not valid"

@@ -58,7 +58,7 @@ def test_middlebury_passes_through_without_resampling() -> None:
     assert g.doffs == pytest.approx(calib.K2[0, 2] - calib.K1[0, 2])
     assert g.baseline == pytest.approx(calib.baseline)
     assert stage.rectifier.map_computations == 0
-    assert out.info["rectify"]["passthrough"] and out.extras["rectify_valid"] is None
+    assert out.info["rectify"]["passthrough"] and out.rectify_valid is None
     assert "rectify" in out.timings
 
 
@@ -99,7 +99,7 @@ def test_rectified_output_matches_opencv_chain() -> None:
         mx, my = cv2.initUndistortRectifyMap(K, D, Rr, P, SIZE, cv2.CV_32FC1)
         ref = cv2.remap(img, mx, my, cv2.INTER_LINEAR)
         assert np.abs(out.astype(int) - ref.astype(int)).max() <= 1
-    valid_left, valid_right = frame.extras["rectify_valid"]
+    valid_left, valid_right = frame.rectify_valid
     assert (
         valid_left.shape == (SIZE[1], SIZE[0]) and valid_left.mean() > 0.95
     )  # alpha = 0: (almost) all valid

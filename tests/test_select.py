@@ -9,12 +9,14 @@ import pytest
 import torch
 
 import cfpnet
-from cfpnet.checkpoint import save_checkpoint, validation_record
+from cfpnet.checkpoint import save_checkpoint
 from cfpnet.config import CFPNetConfig
+from stereopipe.config import CFPNetParams, DisparityConfig, SGMParams
 from stereopipe.errors import ConfigError, MatcherError
 from stereopipe.matchers.base import MatchResult
 from stereopipe.matchers.cfpnet import CFPNetMatcher
 from stereopipe.matchers.select import (
+    MATCHER_BUILDERS,
     CompareMatcher,
     FallbackMatcher,
     beats_sgm,
@@ -23,6 +25,7 @@ from stereopipe.matchers.select import (
     select_matcher,
 )
 from stereopipe.matchers.sgm import SGMMatcher
+from stereopipe.matchers.validation_record import ValidationRecord
 
 TINY = CFPNetConfig(max_disparity=32, width=0.25, blocks=(1, 2, 1))
 SGM_OPTS = {"block_size": 5}
@@ -42,7 +45,12 @@ def texture_pair(h: int = 48, w: int = 96, shift: int = 6, seed: int = 0) -> tup
 
 
 def record(ours: float, sgm: float) -> dict:
-    return validation_record(["a", "b"], "bad2_all", {"a": ours, "b": ours}, {"a": sgm, "b": sgm})
+    return ValidationRecord.from_scores("bad2_all", {"a": ours, "b": ours}, {"a": sgm, "b": sgm}).to_dict()
+
+
+def config(method: str, **fields) -> DisparityConfig:
+    """A disparity config with the small SGM block these tests use."""
+    return DisparityConfig(method=method, sgm=SGMParams(**SGM_OPTS), **fields)
 
 
 @pytest.fixture
@@ -58,6 +66,9 @@ class Exploding(torch.nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         raise RuntimeError("simulated failure inside the network")
 
+    def __getitem__(self, index: int) -> torch.nn.Module:  # a path that reads the layers one by one
+        raise RuntimeError("simulated failure inside the network")
+
 
 def test_beats_sgm_verdicts():
     assert beats_sgm({"validation": record(0.1, 0.2)})[0] is True
@@ -70,21 +81,22 @@ def test_beats_sgm_verdicts():
 
 
 def test_explicit_methods(weights_dir, model):
-    m, reason = select_matcher("sgm", sgm_options=SGM_OPTS)
+    m, reason = select_matcher(config("sgm"))
     assert isinstance(m, SGMMatcher) and "requested" in reason
     with pytest.raises(MatcherError, match="no trained CFP-Net weights.*stereopipe train"):
         select_matcher("cfpnet")
-    with pytest.raises(ConfigError, match="must be one of"):
+    with pytest.raises(ConfigError, match="disparity.method: expected one of sgm, cfpnet, auto, compare"):
         select_matcher("magic")
+    assert set(MATCHER_BUILDERS) == {"sgm", "cfpnet", "auto", "compare"}
     path = save_checkpoint(weights_dir / "default", model)
     m, _ = select_matcher("cfpnet")
     assert isinstance(m, CFPNetMatcher) and m.weights == str(path)
 
 
 def test_auto_reasons(weights_dir, model):
-    m, reason = select_matcher("auto", sgm_options=SGM_OPTS)
+    m, reason = select_matcher(config("auto"))
     assert isinstance(m, SGMMatcher) and reason.startswith("sgm: no trained CFP-Net weights")
-    m, reason = select_matcher("auto", str(weights_dir / "typo.safetensors"))
+    m, reason = select_matcher(config("auto", weights=str(weights_dir / "typo.safetensors")))
     assert isinstance(m, SGMMatcher) and reason == f"sgm: weights file not found: {weights_dir / 'typo.safetensors'}"
     save_checkpoint(weights_dir / "default", model)  # no validation record
     m, reason = select_matcher("auto")
@@ -98,7 +110,7 @@ def test_auto_reasons(weights_dir, model):
     assert reason.startswith("cfpnet: weights default.safetensors beat SGM")
     assert "fits" in reason
     est = cfpnet.estimate_memory(TINY, 48, 96)
-    m, reason = select_matcher("auto", image_size=(96, 48), memory_limit_bytes=est // 2)
+    m, reason = select_matcher(config("auto", cfpnet=CFPNetParams(memory_limit_bytes=est // 2)), image_size=(96, 48))
     assert isinstance(m, SGMMatcher) and "memory estimate" in reason and "over the limit" in reason
 
 
@@ -210,7 +222,7 @@ def test_disagreement_map():
 
 def test_compare_without_weights_keeps_sgm_and_records_the_error(weights_dir):
     left, right = texture_pair()
-    matcher, _ = select_matcher("compare", sgm_options=SGM_OPTS)
+    matcher, _ = select_matcher(config("compare"))
     result = matcher.match(left, right, max_disparity=16)
     assert result.info["method"] == "sgm" and "cfpnet" not in matcher.last.results
     assert "no trained CFP-Net weights" in matcher.last.errors["cfpnet"]
@@ -219,7 +231,7 @@ def test_compare_without_weights_keeps_sgm_and_records_the_error(weights_dir):
 
 def test_fusion_matcher_end_to_end(weights_dir, model):
     save_checkpoint(weights_dir / "default", model, metadata={"validation": record(0.2, 0.3)})
-    matcher, _ = select_matcher("auto", fusion=True, sgm_options=SGM_OPTS)
+    matcher, _ = select_matcher(config("auto", fusion=True))
     left, right = texture_pair()
     result = matcher.match(left, right, max_disparity=16)
     assert result.info["method"] == "fusion" and result.info["requested"] == "auto"
@@ -244,7 +256,7 @@ def test_fusion_default_follows_the_validation_record(weights_dir, model):
     save_checkpoint(weights_dir / "default", model, metadata={"validation": {**base, "fusion_mean": 0.15}})
     m, reason = select_matcher("cfpnet")
     assert m.name == "fusion" and reason.endswith("fused per pixel with SGM")
-    m, reason = select_matcher("auto", sgm_options=SGM_OPTS)
+    m, reason = select_matcher(config("auto"))
     assert m.primary.name == "fusion" and "fused per pixel" in reason
-    m, _ = select_matcher("cfpnet", fusion=False)  # an explicit choice wins
+    m, _ = select_matcher(config("cfpnet", fusion=False))  # an explicit choice wins
     assert isinstance(m, CFPNetMatcher)

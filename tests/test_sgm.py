@@ -11,12 +11,13 @@ import pytest
 from calib.model import StereoCalibration
 from cfpnet.data.disparity_io import read_disparity, read_pfm
 from cfpnet.metrics import bad_pixel_rate, density
+from stereopipe.config import SGMParams
 from stereopipe.errors import ConfigError, InputError
 from stereopipe.frame import StereoFrame
+from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers import DisparityStage, SGMMatcher, disparity_range, make_matcher
 from stereopipe.matchers.range import round_up
 from stereopipe.matchers.sgm import fill_background, local_agreement
-from stereopipe.rectify.geometry import RectifiedGeometry
 from tests.conftest import data_path
 
 
@@ -157,9 +158,9 @@ def test_disparity_stage_and_factory(venus) -> None:
     frame = DisparityStage(matcher, max_disparity=20)(StereoFrame(left=left, right=right))
     assert frame.disparity.shape == gt.shape and frame.info["disparity"]["method"] == "sgm"
     assert frame.confidence.shape == gt.shape and "disparity" in frame.timings
-    with pytest.raises(ConfigError, match="unknown matcher"):
+    with pytest.raises(ConfigError, match="method: expected one of sgm, cfpnet, auto, compare, got 'nope'"):
         make_matcher("nope")
-    with pytest.raises(ConfigError, match="no option"):
+    with pytest.raises(ConfigError, match="unknown option 'blocksize'.*or an option of sgm: mode, block_size"):
         make_matcher("sgm", blocksize=5)
     with pytest.raises(ConfigError):
         SGMMatcher(mode="fast")
@@ -172,3 +173,38 @@ def test_disparity_stage_and_factory(venus) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         SGMMatcher().match(left, right, max_disparity=20)  # a sane range warns about nothing
+
+
+def test_sgm_params_are_validated_once_and_shape_the_matcher(venus) -> None:
+    left, right, _ = venus
+    params = SGMParams(mode="HH4", block_size=7, lr_check=True)
+    assert params.mode == "hh4"  # normalised on construction
+    m = SGMMatcher(params)
+    assert m.params is params
+    # keyword fields are a shorthand for the same params (one definition: SGMParams)
+    assert SGMMatcher(mode="hh4", block_size=7, lr_check=True).params == params
+    assert SGMMatcher(params, fill_holes=False).params == SGMParams(mode="hh4", block_size=7, lr_check=True,
+                                                                     fill_holes=False)
+    a = SGMMatcher(params).match(left, right, max_disparity=20)
+    b = SGMMatcher(mode="hh4", block_size=7, lr_check=True).match(left, right, max_disparity=20)
+    np.testing.assert_array_equal(a.disparity, b.disparity)
+    assert a.info["mode"] == "hh4" and a.info["lr_check"] is True
+    bad = {
+        "block_size": (4, "sgm.block_size: expected a positive odd integer, got 4"),
+        "mode": ("fast", "sgm.mode: expected one of sgbm, hh, sgbm_3way, hh4, got 'fast'"),
+        "lr_check": ("yes", "sgm.lr_check: expected true or false, got 'yes'"),
+        "lr_tolerance": (0, "sgm.lr_tolerance: expected a number > 0, got 0"),
+        "uniqueness_ratio": (-1, "sgm.uniqueness_ratio: expected an integer >= 0, got -1"),
+    }
+    for name, (value, message) in bad.items():
+        with pytest.raises(ConfigError) as err:
+            SGMParams(**{name: value})
+        assert str(err.value) == message
+    with pytest.raises(ConfigError, match="0 < p1 < p2"):
+        SGMParams(p1=40, p2=32)
+    with pytest.raises(ConfigError, match="unknown option 'blocksize'"):
+        SGMMatcher(blocksize=5)
+    with pytest.raises(AttributeError):  # frozen: validated once, changed only through replace()
+        params.block_size = 4  # type: ignore[misc]
+    with pytest.raises(ConfigError, match="block_size"):
+        params.replace(block_size=4)

@@ -7,18 +7,17 @@ range rounded up to 16: calib.txt's ndisp for the 2014 scenes, the Middlebury v2
 
 from __future__ import annotations
 
-import re
 import time
 
 import cv2
 import numpy as np
-import pytest
+from conftest import data_path
 
+from calib.io import load_calibration
 from cfpnet.data.disparity_io import read_disparity, read_pfm
 from cfpnet.metrics import bad_pixel_rate, compute_metrics
 from stereopipe.matchers import SGMMatcher
 from stereopipe.matchers.range import round_up
-from tests.conftest import DATA
 
 OLD_SCENES = [  # (family/scene, left, right, GT, GT scale, search range)
     ("middlebury2001/tsukuba", "imL.png", "imR.png", "groundtruth.png", 16, 16),
@@ -51,17 +50,13 @@ def load_scenes() -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, int]]:
     """(name, left RGB, right RGB, GT disparity with NaN unknown, disparity range) of every scene."""
     scenes = []
     for folder, left, right, gt, scale, ndisp in OLD_SCENES:
-        p = DATA / folder
-        if not p.is_dir():
-            pytest.skip(f"real data not available: {p}")
+        p = data_path(folder)
         scenes.append(
             (folder.split("/")[1], _rgb(p / left), _rgb(p / right), read_disparity(p / gt, scale), ndisp)
         )
     for name in Q_SCENES:
-        p = DATA / "middlebury2014_q" / name
-        if not p.is_dir():
-            pytest.skip(f"real data not available: {p}")
-        ndisp = int(re.search(r"ndisp\s*=\s*(\d+)", (p / "calib.txt").read_text()).group(1))
+        p = data_path("middlebury2014_q", name)
+        ndisp = load_calibration(p / "calib.txt").ndisp
         scenes.append(
             (f"{name}-Q", _rgb(p / "im0.png"), _rgb(p / "im1.png"), read_pfm(p / "disp0GT.pfm"), ndisp)
         )

@@ -1,8 +1,9 @@
-"""The synthetic scene generator: exact ground truth, reproducibility, speed; and the augmentations."""
+"""The synthetic scene generator: exact ground truth, reproducibility; and the augmentations.
+
+Its speed is measured by ``benchmarks/bench_synthetic.py``, not asserted here.
+"""
 
 from __future__ import annotations
-
-import time
 
 import cv2
 import numpy as np
@@ -86,16 +87,6 @@ def test_photometric_changes_differ_between_views() -> None:
     s, sc = ds[0], ds.scene(0)
     clean_left = torch.from_numpy(np.rint(sc.left * 255).astype(np.uint8).transpose(2, 0, 1))
     assert (s["left"].float() - clean_left.float()).abs().mean() > 1.0
-
-
-def test_speed_256x320() -> None:
-    ds = SyntheticStereo(seed=0)
-    ds[0]  # loads the photographs once
-    t0 = time.perf_counter()
-    for i in range(1, 6):
-        ds[i]
-    per_sample = (time.perf_counter() - t0) / 5
-    assert per_sample < 0.5, f"{per_sample:.3f} s per 256x320 sample"
 
 
 def test_crop_keeps_disparity_consistent() -> None:

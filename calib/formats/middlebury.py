@@ -82,6 +82,20 @@ def _number(fields: dict[str, str], key: str, path: str, required: bool = False)
     return value
 
 
+def parse_values(text: str, path: str) -> dict[str, float | np.ndarray]:
+    """Every field of the file: ``[a b c; d e f; g h i]`` values as 3x3 float arrays, the others as floats.
+
+    Raises:
+        CalibrationError: a line is not ``key=value``, a matrix is not 3x3 numbers or a value is not a
+            finite number.
+    """
+    fields = parse_fields(text, path)
+    return {
+        key: _matrix(fields, key, path) if raw.startswith("[") else _number(fields, key, path)
+        for key, raw in fields.items()
+    }
+
+
 def read(path: str, text: str, options: ReadOptions) -> StereoCalibration:
     """Parse a Middlebury/ETH3D calib.txt; the baseline (mm) is stored in metres."""
     fields = parse_fields(text, path)

@@ -1,7 +1,7 @@
 """Recognise a stereo dataset's layout from its files and open it, without being told the family.
 
 A path may be a single scene folder (Middlebury, ETH3D), a dataset root (a folder of scene folders,
-a KITTI or SceneFlow tree), a folder of such roots (e.g. ``../shared/data``), or a list file.
+a KITTI or SceneFlow tree), a folder of such roots, or a list file.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Multi-scale 3D matching and fusion module (CFPNET.md section 1d).
+"""Multi-scale 3D matching and fusion module.
 
 Encoder on the 64-channel volume at (D/4, H/4, W/4):
 

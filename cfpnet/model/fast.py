@@ -19,7 +19,7 @@ Every step is an exact algebraic rewrite of the plain modules (equal up to float
    resolution with 64 output channels (the 4x4x4 phases). deconv1's BN bias enters through an extra
    all-ones input channel whose kernel is ``b1 * u x u x u`` with ``u = (0, 1, 1)``, which reproduces the
    constant bias on every 1/2-resolution position, boundaries included. The 32-channel 1/2-resolution
-   volume (1.5 GB at 384x1248, D=192) is never materialised.
+   volume (16 channel equivalents of the 1/4 volume) is never materialised.
 4. **Soft-argmin on the phase layout.** The softmax over D and the expectation are reductions over the
    (phase, slice) axes of the 64-channel output, so the full-resolution cost volume is never shuffled;
    only the B x H x W disparity is. The trilinear resize to (D, H, W) of the authors' code is the
@@ -37,21 +37,17 @@ Every step is an exact algebraic rewrite of the plain modules (equal up to float
    voxel instead of 27. Blocks of ~10k output voxels (rows of H with a halo row each side) keep the
    transformed data in cache. Same function up to float rounding (~1e-5 relative in float32; the
    disparity moves by < 1e-4 px). bfloat16 / float16 (autocast), other devices and tiny maps keep the
-   direct convolutions. Measured at 384x1248, D=192, 1 thread, one layer alone (1/4 resolution,
-   48 x 96 x 312): classif 128->64 conv+ReLU 4.1 s -> 2.6 s, 64->32 1.2-1.3 s -> 1.0-1.07 s, 32->32
-   0.63 s -> 0.51 s; at 1/16 (64->64, 12 x 24 x 78, where torch falls back to its slow native kernel)
-   156 ms -> 21 ms; whole fast forward (A/B in one process) 24.4 s -> 17.5 s.
+   direct convolutions.
 8. The remaining direct 3D convolutions (the deconv phases, the strided encoder convolutions, the
    small maps) call oneDNN directly on CPU (:func:`_conv3d`): for some shapes torch's dispatcher picks
-   its native ``slow_conv3d`` kernel instead. Measured, 1 thread: a (2, 1, 1) phase of ``deconv5_2``
-   (3 x 32 x 24 x 48 x 156) 287 ms -> 70 ms, ``dres4``'s stride-2 convolution at 1/16 27 ms -> 5.5 ms.
+   its native ``slow_conv3d`` kernel instead (4-5x slower for those shapes).
+9. **Confidence on the same layout.** The peak-mass confidence (probability within +-r bins of the
+   argmax, :func:`cfpnet.model.regression.peak_confidence`) is gathered from the exponentiated phase
+   logits of step 4, so the matcher's confidence costs no second pass. With ``trilinear`` upsampling
+   the full-resolution cost is turned into probabilities in place (one volume, not three).
 
-Measured (``benchmarks/bench_cfpnet.py --profile``): before 7, the 3D convolutions were ~75% of the
-fast fp32 forward and the two ``classif`` 128->64 convolutions alone ~35%; with 7, the Winograd layers'
-2-D convolutions are ~45% and their transforms ~10%. With 7 and 8 (and conv1_1/conv2_1 written by
-the Winograd output stage straight into the ``classif`` concatenation buffer), ``--sizes 384x1248
---threads 1``: naive 52.5 s, fast fp32 18.4 s (2.86x), max |d - naive| 1.7e-4 px, forward peak
-1.70 GB (0.33x); runs on this loaded 2-core machine vary by ~+-5%.
+Where the time goes and what each step gained is measured by ``benchmarks/bench_cfpnet.py`` (``--profile``
+for per-op tables); the numbers are in ``benchmarks/README.md``.
 """
 
 from __future__ import annotations
@@ -68,8 +64,6 @@ _CL3D = torch.channels_last_3d
 # below this N*C*D*H, torch runs batch-1 3x3x3 convolutions on CPU with its slow native kernel, and
 # conv_transpose3d is the quicker way (same function)
 _SMALL = 20480
-# stride-1 3x3x3 convolutions by Winograd F(4, 3) along D where it is faster (CPU float32, see winograd.py)
-_WINOGRAD = True
 
 
 def _bn_affine(bn: nn.modules.batchnorm._BatchNorm) -> tuple[torch.Tensor, torch.Tensor]:
@@ -96,15 +90,11 @@ def _pointwise_op():
 _CONV_RELU = _pointwise_op()
 
 
-# direct 3D convolutions by oneDNN on CPU whatever torch would pick (see _conv3d); False: plain F.conv3d
-_DIRECT_ONEDNN = True
-
-
 def _conv3d(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, stride: int = 1,
             padding: tuple[int, int, int] = (0, 0, 0), relu: bool = False) -> torch.Tensor:
     """``F.conv3d`` (+ReLU, fused) run by oneDNN on CPU whatever the shape (torch's own choice sends some
     shapes, e.g. the (2, 1, 1) deconv phases and 1/16-resolution maps, to its native kernel, 4-5x slower)."""
-    if _DIRECT_ONEDNN and _CONV_RELU is not None and x.device.type == "cpu" \
+    if _CONV_RELU is not None and x.device.type == "cpu" \
             and x.dtype in (torch.float32, torch.bfloat16) and w.dtype == x.dtype:
         return _CONV_RELU(x, w, b, list(padding), [stride] * 3, [1] * 3, 1, "relu" if relu else "none", [], "")
     y = F.conv3d(x, w, b, stride=stride, padding=padding)
@@ -119,7 +109,7 @@ def _conv(x: torch.Tensor, wb: tuple[torch.Tensor, torch.Tensor | None], stride:
     k = w.shape[-1]
     w = w.to(x.dtype)
     b = None if b is None else b.to(x.dtype)
-    if _WINOGRAD and stride == 1 and winograd_applies(x, w):
+    if stride == 1 and winograd_applies(x, w):
         return conv3d_winograd_d(x, w, b, relu, out=out)
     if out is not None:
         out.copy_(_phys(_conv(x, (w, b), stride, relu)))
@@ -259,22 +249,29 @@ def _upsample_phases(model: nn.Module, fused: torch.Tensor, slices: int) -> torc
     return F.conv3d(x, weight.to(x.dtype), bias.to(x.dtype))
 
 
-def _phase_regression(logits: torch.Tensor, return_confidence: bool):
+def _phase_regression(logits: torch.Tensor, return_confidence: bool, confidence_radius: int = 0):
     """B x 64 x S x H4 x W4 phase logits -> B x 4H4 x 4W4 soft-argmin over d = 4*s + r_d in 0..4S-1.
 
     Works on the channels-last layout (physically B x S x H4 x W4 x r_d x (r_h, r_w)): the maxima are
     taken over S then r_d, and the two sums over S (``sum_s e`` and ``sum_s s*e``) are one small GEMM.
+    The confidence is :func:`~cfpnet.model.regression.peak_confidence` (mass within
+    +-``confidence_radius`` bins of the argmax), gathered from the same layout.
     """
     with torch.autocast(device_type=logits.device.type, enabled=False):
         b, _, s, h4, w4 = logits.shape
         x = logits.float().permute(0, 2, 3, 4, 1).contiguous()      # B x S x H4 x W4 x 64
-        peak = x.amax(dim=1).view(b, h4, w4, 4, 16).amax(dim=3)     # B x H4 x W4 x 16
+        top_s, arg_s = x.max(dim=1)                                 # B x H4 x W4 x 64
+        peak, arg_r = top_s.view(b, h4, w4, 4, 16).max(dim=3)       # B x H4 x W4 x 16
         x = x.view(b, s, h4, w4, 4, 16)
         x -= peak.view(b, 1, h4, w4, 1, 16)
         e = x.exp_().view(b, s, h4 * w4 * 64)
         weights = torch.stack([torch.ones(s, device=e.device), torch.arange(s, device=e.device,
                                                                              dtype=torch.float32)])
         sums = torch.matmul(weights, e).view(b, 2, h4, w4, 4, 16)   # [sum_s e, sum_s s*e]
+        mass = None
+        if return_confidence:
+            arg_s = arg_s.view(b, h4, w4, 4, 16).gather(3, arg_r.unsqueeze(3)).squeeze(3)
+            mass = _phase_window_mass(e, 4 * arg_s + arg_r, confidence_radius).view(b, h4, w4, 16)
         del x, e
         r = torch.arange(4, device=sums.device, dtype=torch.float32).view(1, 1, 1, 4, 1)
         denom = sums[:, 0].sum(dim=3)                                # B x H4 x W4 x 16
@@ -285,8 +282,29 @@ def _phase_regression(logits: torch.Tensor, return_confidence: bool):
             return t.view(b, h4, w4, 4, 4).permute(0, 1, 3, 2, 4).reshape(b, 4 * h4, 4 * w4)
 
         if return_confidence:
-            return unshuffle(disp), unshuffle(1.0 / denom)
+            return unshuffle(disp), unshuffle((mass / denom).clamp(0.0, 1.0))
         return unshuffle(disp)
+
+
+def _phase_window_mass(e: torch.Tensor, peak: torch.Tensor, radius: int) -> torch.Tensor:
+    """Sum of ``e`` (B x S x (H4*W4*64), physically B x S x H4 x W4 x r_d x 16) over the disparities
+    ``peak - radius .. peak + radius`` inside 0..4S-1; ``peak``: B x H4 x W4 x 16 disparity index.
+    Returns B x (H4*W4) x 16."""
+    b, s = e.shape[:2]
+    n = e.shape[2] // 64  # H4 * W4
+    flat = e.reshape(-1)
+    lane = torch.arange(16, device=e.device).view(1, 1, 16)
+    pos = torch.arange(n, device=e.device).view(1, n, 1)
+    batch = torch.arange(b, device=e.device).view(b, 1, 1)
+    base = (batch * s * n + pos) * 64 + lane                         # B x (H4*W4) x 16
+    peak = peak.reshape(b, n, 16)
+    mass = torch.zeros(peak.shape, dtype=e.dtype, device=e.device)
+    for offset in range(-radius, radius + 1):
+        d = peak + offset
+        inside = (d >= 0) & (d < 4 * s)
+        d = d.clamp(0, 4 * s - 1)
+        mass += flat.take(base + (d // 4) * (n * 64) + (d % 4) * 16) * inside
+    return mass
 
 
 def _fold2d(seq: nn.Sequential) -> tuple[torch.Tensor, torch.Tensor, nn.Conv2d]:
@@ -396,21 +414,10 @@ def fast_fuse(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torc
     return _conv(fused, _fold_conv(model.dres5[0]), relu=True)
 
 
-def fast_aggregate(model: nn.Module, left: torch.Tensor, right: torch.Tensor,
-                   size: tuple[int, int, int]) -> torch.Tensor:
-    """Features -> B x D x H x W float32 cost logits (the full volume; used when the cost is asked for)."""
-    fused = fast_fuse(model, left, right)
-    if model.upsampling != "deconv":
-        return model.upsample(fused, size)
-    logits = _upsample_phases(model, fused, size[0] // 4)
-    b, _, s, h4, w4 = logits.shape
-    cost = logits.float().view(b, 4, 4, 4, s, h4, w4).permute(0, 4, 1, 5, 2, 6, 3)
-    cost = cost.reshape(b, 4 * s, 4 * h4, 4 * w4)
-    return cost
-
-
-def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False):
-    """Padded inputs -> B x H x W disparity (and softmax-peak confidence), eval mode."""
+def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False,
+                 confidence_radius: int = 0):
+    """Padded inputs (B x 3 x H x W, H and W multiples of 32) -> B x H x W disparity (pixels) and, with
+    ``return_confidence``, the peak-mass confidence within +-``confidence_radius`` bins (eval mode)."""
     cfg = model.config
     imgs = torch.cat([left, right], dim=0).contiguous(memory_format=torch.channels_last)
     feats = fast_features(model.feature_extraction, imgs)  # channels-last, BN folded
@@ -419,8 +426,11 @@ def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, retu
     del feats
     if model.upsampling != "deconv":
         size = (cfg.volume_disparities, int(left.shape[-2]), int(left.shape[-1]))
-        cost = model.upsample(fused, size)[:, : cfg.max_disparity]
-        return disparity_regression(cost, return_confidence)
+        cost = model.upsample(fused, size)
+        del fused
+        if cost.shape[1] != cfg.max_disparity:
+            cost = cost[:, : cfg.max_disparity].contiguous()
+        return disparity_regression(cost, return_confidence, confidence_radius, inplace=True)
     logits = _upsample_phases(model, fused, cfg.max_disparity // 4)
     del fused
-    return _phase_regression(logits, return_confidence)
+    return _phase_regression(logits, return_confidence, confidence_radius)

@@ -1,6 +1,6 @@
 """Local feature extraction (LFE) + cross-form pyramid: image -> 32-channel feature at 1/4.
 
-LFE as the authors' code builds it (see CFPNET.md section 1a):
+LFE as the authors' code builds it:
 
     x0 = layer0(img)                               3->32, full resolution
     s1 = layer1(x0) + layer1_after(x0)             3 BasicBlocks (first stride 2), 1/2

@@ -51,9 +51,10 @@ class CFPNet(MatchingAggregation):
     """CFP-Net. ``model(left, right)`` -> B x H x W disparity (pixels, float32, left reference).
 
     Inputs are B x 3 x H x W ImageNet-normalised RGB of any size: they are zero-padded top/right to
-    multiples of 32 and the output cropped back. ``model(left, right, return_confidence=True)`` returns
-    ``(disparity, confidence)`` where confidence is the softmax peak ``max_d p(d)`` (B x H x W, in
-    [1/D, 1]). In ``eval()`` mode under ``torch.no_grad()``/``torch.inference_mode()`` with
+    multiples of 32 and the output cropped back. ``model(left, right, return_confidence=True,
+    confidence_radius=r)`` returns ``(disparity, confidence)`` where confidence is the probability within
+    +-r px of the most likely disparity (B x H x W in [0, 1]; r = 0, the default: the softmax peak
+    ``max_d p(d)``). In ``eval()`` mode under ``torch.no_grad()``/``torch.inference_mode()`` with
     ``fast=True`` (default) the inference path of :mod:`cfpnet.model.fast` runs (same weights, same
     function: BN folded into convs, sub-pixel deconvolutions, the final upsampling as one sub-pixel
     convolution). In training, with autograd on, with ``fast=False``, or while tracing for ONNX export
@@ -94,30 +95,27 @@ class CFPNet(MatchingAggregation):
         feats = self.feature_extraction(torch.cat([left, right], dim=0))
         return feats[: left.shape[0]], feats[left.shape[0]:]
 
-    def cost(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        """Padded inputs (H, W multiples of 32) -> B x D x H x W float32 cost logits (D = max_disparity)."""
-        dv = self.config.volume_disparities
-        fl, fr = self.features(left, right)
-        size = (dv, int(left.shape[-2]), int(left.shape[-1]))
-        if self._use_fast():
-            from cfpnet.model.fast import fast_aggregate
-
-            cost = fast_aggregate(self, fl, fr, size)
-        else:
-            cost = self.aggregate(concat_volume(fl, fr, dv // 4), size)
-        return cost[:, : self.config.max_disparity]
-
-    def forward(self, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False):
+    def forward(self, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False,
+                confidence_radius: int = 0):
+        """B x 3 x H x W pair -> B x H x W disparity (pixels); with ``return_confidence`` also the
+        B x H x W peak-mass confidence, the probability within +-``confidence_radius`` px of the most
+        likely disparity (0: the softmax peak)."""
         self._check_inputs(left, right)
+        if confidence_radius < 0:
+            raise CFPNetError(f"CFPNet confidence_radius: expected >= 0 bins, got {confidence_radius}")
         h, w = int(left.shape[-2]), int(left.shape[-1])
         left_p, top = pad_to_multiple(left)
         right_p, _ = pad_to_multiple(right)
         if self._use_fast():
             from cfpnet.model.fast import fast_forward
 
-            out = fast_forward(self, left_p, right_p, return_confidence)
+            out = fast_forward(self, left_p, right_p, return_confidence, confidence_radius)
         else:
-            out = disparity_regression(self.cost(left_p, right_p), return_confidence)
+            fl, fr = self.features(left_p, right_p)
+            dv = self.config.volume_disparities
+            size = (dv, int(left_p.shape[-2]), int(left_p.shape[-1]))
+            cost = self.aggregate(concat_volume(fl, fr, dv // 4), size)[:, : self.config.max_disparity]
+            out = disparity_regression(cost, return_confidence, confidence_radius)
         if return_confidence:
             return out[0][:, top: top + h, :w], out[1][:, top: top + h, :w]
         return out[:, top: top + h, :w]
@@ -143,10 +141,7 @@ class CFPNet(MatchingAggregation):
             cost = self.classify(fused)
         size = (dv, int(left_p.shape[-2]), int(left_p.shape[-1]))
         cost = F.interpolate(cost, size=size, mode="trilinear", align_corners=False).squeeze(1)
-        cost = cost[:, : self.config.max_disparity]
-        prob = F.softmax(cost, dim=1)
-        values = torch.arange(cost.shape[1], dtype=prob.dtype, device=prob.device).view(1, -1, 1, 1)
-        disp = torch.sum(prob * values, dim=1)
+        disp = disparity_regression(cost[:, : self.config.max_disparity])
         return disp[:, top: top + h, :w]
 
 

@@ -11,7 +11,7 @@ A config has six sections; every field has a default, so a file only states what
       num_workers: 0
       sources:                          # mixed by weight (sampled with replacement)
         - {type: synthetic, weight: 1.0, size: [96, 128]}
-        - {type: dataset, path: ../shared/data/middlebury2005_2006, family: middlebury2005_2006, weight: 0.5}
+        - {type: dataset, path: data/middlebury2005_2006, family: middlebury2005_2006, weight: 0.5}
       augment: {}                       # options of cfpnet.data.augment (empty: its defaults)
     validation:
       every: 50                         # steps; 0 = only at the end
@@ -124,8 +124,8 @@ class ScheduleConfig:
     - ``constant``: ``lr`` after ``warmup_steps`` of linear warm-up;
     - ``step``: multiplied by ``gamma`` every ``step_size`` steps (after warm-up);
     - ``cosine``: linear warm-up, then cosine decay to ``min_lr`` at ``max_steps``;
-      ``decay_start`` (steps) keeps ``lr`` constant until then (the TRAINING-NOTES recipe: long
-      constant phase, short decay);
+      ``decay_start`` (steps) keeps ``lr`` constant until then (a long constant phase, then a
+      short decay);
     - ``onecycle``: torch's OneCycleLR (``pct_start``, ``div_factor``, ``final_div_factor``).
     """
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
+from cfpnet.checkpoint import unwrap_model
 from cfpnet.errors import CFPNetError
 
 
@@ -102,15 +103,6 @@ def all_reduce_mean(value: torch.Tensor, info: DistInfo) -> torch.Tensor:
     return out / info.world_size
 
 
-def broadcast_object(obj: object, info: DistInfo) -> object:
-    """Rank 0's ``obj`` on every rank."""
-    if not (info.enabled and dist.is_initialized()):
-        return obj
-    box = [obj]
-    dist.broadcast_object_list(box, src=0)
-    return box[0]
-
-
 def cleanup(info: DistInfo) -> None:
     """Leave the process group if this module's :func:`init_from_env` joined one."""
     if info.enabled and dist.is_initialized():
@@ -142,10 +134,6 @@ def sync_buffers(model: torch.nn.Module, info: DistInfo) -> None:
     """
     if not (info.enabled and dist.is_initialized()):
         return
-    for buf in unwrap(model).buffers():
+    for buf in unwrap_model(model).buffers():
         dist.broadcast(buf, src=0)
 
-
-def unwrap(model: torch.nn.Module) -> torch.nn.Module:
-    """The plain module inside a DDP wrapper (checkpoints hold its keys, no ``module.`` prefix)."""
-    return model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model

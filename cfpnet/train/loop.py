@@ -33,7 +33,6 @@ import numpy as np
 import torch
 
 from cfpnet.checkpoint import (
-    IMAGENET_NORMALISATION,
     checkpoint_paths,
     load_state_into,
     load_training_state,
@@ -42,6 +41,8 @@ from cfpnet.checkpoint import (
     save_training_state,
 )
 from cfpnet.errors import CFPNetError, CheckpointError
+from cfpnet.metrics import METRIC_KEYS
+from cfpnet.normalise import normalise
 from cfpnet.train import distributed as dist_utils
 from cfpnet.train.config import TrainConfig, TrainConfigError
 from cfpnet.train.logging import TrainLogger
@@ -61,7 +62,7 @@ from cfpnet.train.schedule import build_optimizer, build_scheduler
 ModelFactory = Callable[[dict[str, Any]], torch.nn.Module]
 LossFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 #: Metrics reported by validation (keys of :func:`cfpnet.metrics.compute_metrics`).
-VAL_KEYS = ("epe", "bad-0.5", "bad-1", "bad-2", "bad-3", "bad-4", "d1", "density")
+VAL_KEYS = METRIC_KEYS
 
 
 # ----------------------------------------------------------------------------------------- helpers
@@ -86,7 +87,8 @@ def resolve_device(name: str) -> torch.device:
 def resolve_amp(mode: str, device: torch.device) -> torch.dtype | None:
     """The autocast dtype for ``train.amp`` on ``device`` (None = fp32).
 
-    ``auto``: fp16 (with a GradScaler) on CUDA, bf16 on CPU (measured 1.28 vs 1.68 s/step fp32 here).
+    ``auto``: fp16 (with a GradScaler) on CUDA, bf16 on CPU (faster than fp32 there; see
+    ``benchmarks/README.md``).
     """
     if mode == "none":
         return None
@@ -97,13 +99,6 @@ def resolve_amp(mode: str, device: torch.device) -> torch.dtype | None:
     if mode == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
         raise TrainConfigError("train.amp: this CUDA device does not support bf16; use fp16 or none")
     return torch.float16 if mode == "fp16" else torch.bfloat16
-
-
-def normalise(images: torch.Tensor) -> torch.Tensor:
-    """B x 3 x H x W RGB in [0, 1] -> ImageNet-normalised (the network's input convention)."""
-    mean = torch.tensor(IMAGENET_NORMALISATION["mean"], device=images.device, dtype=images.dtype)
-    std = torch.tensor(IMAGENET_NORMALISATION["std"], device=images.device, dtype=images.dtype)
-    return (images - mean[:, None, None]) / std[:, None, None]
 
 
 def default_model_factory(model_cfg: dict[str, Any]) -> torch.nn.Module:

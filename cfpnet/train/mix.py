@@ -125,10 +125,8 @@ def synthetic_generator(size: tuple[int, int] | None, options: dict[str, Any]) -
         options: fields of :class:`cfpnet.data.synthetic.SyntheticConfig` (``max_disparity``,
             ``layers``, ``photometric``, ...).
     """
-    try:
-        from cfpnet.data.synthetic import SyntheticConfig, SyntheticStereo
-    except ImportError as exc:
-        raise DatasetError(f"synthetic data source: cfpnet.data.synthetic is not available ({exc})") from exc
+    from cfpnet.data.synthetic import SyntheticConfig, SyntheticStereo
+
     opts = dict(options)
     if size is not None:
         opts["height"], opts["width"] = int(size[0]), int(size[1])

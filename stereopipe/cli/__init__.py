@@ -12,14 +12,27 @@ import click
 
 from stereopipe.cli.app import cli
 
+#: The project's exception types whose message is shown to the user as one line: (module, class).
+_USER_ERRORS = (
+    ("stereopipe.errors", "StereopipeError"),
+    ("calib.errors", "CalibrationError"),
+    ("cfpnet.errors", "CFPNetError"),
+)
 
-def user_error_types() -> tuple[type[BaseException], ...]:
-    """Exception types whose message is shown to the user as one line."""
-    from calib.errors import CalibrationError
-    from cfpnet.errors import CFPNetError
-    from stereopipe.errors import StereopipeError
 
-    return (StereopipeError, CalibrationError, CFPNetError, FileNotFoundError, PermissionError)
+def is_user_error(exc: BaseException) -> bool:
+    """True for errors a user can cause (the project's error types, missing or unreadable files).
+
+    A project error type is looked up only if its module is loaded (an exception of it cannot exist
+    otherwise), so reporting a calibration error does not import cfpnet and torch.
+    """
+    if isinstance(exc, (FileNotFoundError, PermissionError)):
+        return True
+    for module, name in _USER_ERRORS:
+        loaded = sys.modules.get(module)
+        if loaded is not None and isinstance(exc, getattr(loaded, name)):
+            return True
+    return False
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
@@ -42,12 +55,14 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(exc.exit_code)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
-    except user_error_types() as exc:
-        click.echo(f"stereopipe: error: {exc}", err=True)
-        sys.exit(1)
     except KeyboardInterrupt:
         click.echo("stereopipe: interrupted", err=True)
         sys.exit(130)
+    except Exception as exc:
+        if not is_user_error(exc):
+            raise
+        click.echo(f"stereopipe: error: {exc}", err=True)
+        sys.exit(1)
 
 
 __all__ = ["cli", "main"]

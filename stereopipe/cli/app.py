@@ -1,10 +1,18 @@
-"""The click group; each sub-command lives in its own module and is registered here."""
+"""The click group; each sub-command lives in its own module and is registered here.
+
+The command modules import their heavy dependencies (torch, Open3D, OpenCV) inside the command bodies,
+so ``stereopipe --help`` and ``stereopipe info`` load none of them.
+"""
 
 from __future__ import annotations
 
-import importlib
-
 import click
+
+from stereopipe.cli.calibrate import calibrate
+from stereopipe.cli.eval import eval_cmd
+from stereopipe.cli.info import info
+from stereopipe.cli.process import process
+from stereopipe.cli.train import train
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -13,20 +21,5 @@ def cli() -> None:
     """Stereo vision: calibration + image pair -> rectified images, disparity, depth, point cloud, mesh."""
 
 
-# (module, command attribute). Modules import their heavy dependencies inside the command body.
-_COMMANDS = [
-    ("stereopipe.cli.process", "process"),
-    ("stereopipe.cli.calibrate", "calibrate"),
-    ("stereopipe.cli.info", "info"),
-    ("stereopipe.cli.eval", "eval_cmd"),
-    ("stereopipe.cli.train", "train"),
-]
-
-for _module, _attr in _COMMANDS:
-    try:
-        _mod = importlib.import_module(_module)
-    except ModuleNotFoundError as _exc:  # a command not written yet during development
-        if _exc.name != _module:
-            raise
-        continue
-    cli.add_command(getattr(_mod, _attr))
+for _command in (process, calibrate, info, eval_cmd, train):
+    cli.add_command(_command)

@@ -75,8 +75,10 @@ def calibrate(
     """
     from calib.chessboard import calibrate_stereo_chessboard
     from calib.io import save_calibration
+    from calib.summary import rotation_angle_deg
     from stereopipe.errors import InputError
     from stereopipe.export.atomic import atomic_path
+    from stereopipe.images import expand_sequence
 
     cols, rows = parse_pattern(pattern)
     if square is not None and units is None:
@@ -90,7 +92,6 @@ def calibrate(
     if not square > 0:
         raise click.BadParameter(f"must be > 0, got {square}", param_hint="--square")
     assert units is not None
-    from stereopipe.images import expand_sequence
 
     same_dir = Path(left).is_dir() and Path(left).resolve() == Path(right).resolve()
     lefts = expand_sequence(left, "left" if same_dir else None)
@@ -130,9 +131,7 @@ def calibrate(
         )
     else:
         click.echo(f"baseline: {calib.baseline:.6g} m (T = [{t}] m)")
-    import numpy as np
-
-    angle = float(np.degrees(np.arccos(np.clip((np.trace(calib.R) - 1) / 2, -1.0, 1.0))))
+    angle = rotation_angle_deg(calib.R)
     click.echo(
         f"rotation between the cameras: {angle:.3f} deg; focal lengths {calib.K1[0, 0]:.2f} / "
         f"{calib.K2[0, 0]:.2f} px"

@@ -67,6 +67,7 @@ def eval_cmd(
     """
     from cfpnet.data.detect import open_datasets
     from cfpnet.errors import CFPNetError
+    from stereopipe.config import DisparityConfig
     from stereopipe.errors import StereopipeError
     from stereopipe.evaluate import evaluate, format_table, write_report
     from stereopipe.matchers.select import select_matcher
@@ -79,7 +80,7 @@ def eval_cmd(
             click.echo(f"skipped: {p}", err=True)
         n = sum(len(d) for d in datasets)
         matcher, reason = select_matcher(
-            method, str(weights) if weights is not None else None, device=device, fusion=fusion
+            DisparityConfig(method=method, weights=str(weights) if weights else None, device=device, fusion=fusion)
         )
         click.echo(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}", err=True)
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -100,7 +99,14 @@ def format_summary(s: dict[str, Any]) -> str:
 )
 @click.option("--cameras", default=None, help="KITTI camera pair: 02/03 (default) or 00/01.")
 @click.option("--kitti-raw", is_flag=True, help="KITTI calib_cam_to_cam.txt: the unrectified cameras.")
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.option(
+    "--alpha",
+    type=click.FloatRange(-1.0, 1.0),
+    default=0.0,
+    show_default=True,
+    help="Rectification free scaling, as process's rectify.alpha (0: only valid pixels, 1: all, -1: OpenCV's).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON (infinities as null).")
 def info(
     calib_path: Path,
     image_size: str | None,
@@ -109,18 +115,23 @@ def info(
     square_size: float | None,
     cameras: str | None,
     kitti_raw: bool,
+    alpha: float,
     as_json: bool,
 ) -> None:
     """Summarise the stereo calibration CALIB: focal lengths, baseline in metres, principal points,
-    rectified fields of view and the depth range for a disparity range."""
+    rectified fields of view (the rectification ``process`` computes) and the depth range for a
+    disparity range."""
     from calib.io import load_calibration
     from calib.summary import rig_summary
+    from stereopipe.jsonsafe import to_json
 
     if disparity_range is not None and not disparity_range[0] < disparity_range[1]:
         raise click.BadParameter(
             f"expected DMIN < DMAX, got {disparity_range[0]:g} {disparity_range[1]:g}",
             param_hint="--disparity-range",
         )
+    if not (alpha == -1.0 or 0.0 <= alpha <= 1.0):
+        raise click.BadParameter(f"expected -1 or a value in [0, 1], got {alpha:g}", param_hint="--alpha")
     calib = load_calibration(
         calib_path,
         parse_size(image_size),
@@ -129,8 +140,8 @@ def info(
         cameras=cameras,
         kitti_raw=kitti_raw,
     )
-    summary = rig_summary(calib, disparity_range)
+    summary = rig_summary(calib, disparity_range, alpha)
     if as_json:
-        click.echo(json.dumps(summary, indent=2, default=str))
+        click.echo(to_json(summary), nl=False)
     else:
         click.echo(format_summary(summary))

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import click
+
+from stereopipe.config import MeshConfig, ProcessConfig, load_config
+from stereopipe.errors import InputError
 
 
 @click.command()
@@ -13,12 +18,13 @@ import click
 @click.argument("right", metavar="RIGHT")
 @click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path), default=Path("out"), show_default=True,
               help="Output folder (one sub-folder per frame for sequences).")
-@click.option("--method", type=click.Choice(["sgm", "cfpnet", "auto", "compare"]), default="auto",
-              show_default=True, help="Disparity matcher; auto picks CFP-Net only when its weights beat SGM.")
+@click.option("--method", type=click.Choice(["sgm", "cfpnet", "auto", "compare"]), default=None,
+              help="Disparity matcher [default: auto]; auto picks CFP-Net only when its weights beat SGM.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
-              help="YAML pipeline configuration (see stereopipe.pipeline); overrides the default stages.")
+              help="YAML configuration (see stereopipe.config) instead of the default stages; the other "
+                   "options given here override its fields.")
 @click.option("--mesh", is_flag=True, help="Also reconstruct a mesh (mesh.ply).")
-@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default=None, help="[default: cpu]")
 @click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint (.safetensors).")
 @click.option("--max-disparity", type=click.IntRange(min=1), default=None, help="Disparity search bound in pixels.")
 @click.option("--depth-range", type=(float, float), default=None, metavar="ZMIN ZMAX",
@@ -37,56 +43,19 @@ import click
                    "left-right consistent (cfpnet/auto). Default: on when the weights' validation record "
                    "shows that it helps (MODEL_CARD.md).")
 @click.option("--ascii", "ascii_ply", is_flag=True, help="Write PLY files as ASCII instead of binary.")
-def process(
-    calib_path: Path,
-    left: str,
-    right: str,
-    out_dir: Path,
-    method: str,
-    config_path: Path | None,
-    mesh: bool,
-    device: str,
-    weights: Path | None,
-    max_disparity: int | None,
-    depth_range: tuple[float, float] | None,
-    gt_path: Path | None,
-    gt_scale: float | None,
-    rescale_calibration: bool,
-    calib_units: str | None,
-    square_size: float | None,
-    ascii_ply: bool,
-    fusion: bool | None,
-) -> None:
+def process(calib_path: Path, left: str, right: str, out_dir: Path, config_path: Path | None,
+            **flags: Any) -> None:
     """Rectify LEFT/RIGHT with CALIB, compute disparity, depth, a point cloud [and a mesh], write to OUT.
 
     LEFT and RIGHT are two image files, two directories or two globs of the same length (a sequence).
     """
-    from stereopipe.errors import InputError
     from stereopipe.images import pair_sequences
-    from stereopipe.run import ProcessOptions, process_pairs
+    from stereopipe.run import process_pairs
 
-    if depth_range is not None and not (0 < depth_range[0] < depth_range[1]):
-        raise InputError(f"--depth-range: expected 0 < ZMIN < ZMAX, got {depth_range[0]} {depth_range[1]}")
+    config = load_config(config_path) if config_path is not None else ProcessConfig()
+    config = apply_flags(config, flags)
     pairs = pair_sequences(left, right)
-    if gt_path is not None and len(pairs) > 1:
-        raise InputError("--gt applies to a single pair, not a sequence")
-    options = ProcessOptions(
-        method=method,
-        config_path=config_path,
-        mesh=mesh,
-        device=device,
-        weights=weights,
-        max_disparity=max_disparity,
-        depth_range=depth_range,
-        gt_path=gt_path,
-        gt_scale=gt_scale,
-        rescale_calibration=rescale_calibration,
-        calib_units=calib_units,
-        square_size=square_size,
-        ascii_ply=ascii_ply,
-        fusion=fusion,
-    )
-    summary = process_pairs(calib_path, pairs, out_dir, options)
+    summary = process_pairs(calib_path, pairs, out_dir, config)
     failed = [f for f in summary["frames"] if f["status"] != "ok"]
     if len(pairs) == 1:
         frame = summary["frames"][0]
@@ -102,3 +71,50 @@ def process(
         click.echo(f"  skipped {f['name']}: {f['error']}", err=True)
     if len(failed) == len(pairs):
         raise click.ClickException("every frame failed")
+
+
+#: flag -> the configuration fields it sets: "stage.field" in the pipeline (every stage of that type;
+#: none there: ignored) or a field of ProcessConfig. ``--mesh`` adds a mesh stage when there is none.
+FLAG_FIELDS: dict[str, tuple[str, ...]] = {
+    "method": ("disparity.method",),
+    "device": ("disparity.device", "rectify.device"),
+    "weights": ("disparity.weights",),
+    "max_disparity": ("disparity.max_disparity",),
+    "depth_range": ("disparity.depth_range", "depth.z_range"),
+    "fusion": ("disparity.fusion",),
+    "gt_path": ("gt",),
+    "gt_scale": ("gt_scale",),
+    "rescale_calibration": ("rescale_calibration",),
+    "calib_units": ("calib_units",),
+    "square_size": ("square_size",),
+    "ascii_ply": ("ascii_ply",),
+}
+#: on/off flags whose "off" means "not given" (the configuration decides)
+SWITCHES = ("mesh", "rescale_calibration", "ascii_ply")
+
+
+def apply_flags(config: ProcessConfig, flags: Mapping[str, Any]) -> ProcessConfig:
+    """``config`` with the command-line flags that were given applied (None = not given): the one
+    place where the options of ``stereopipe process`` meet the configuration."""
+    depth_range = flags.get("depth_range")
+    if depth_range is not None and not (0 < depth_range[0] < depth_range[1]):
+        raise InputError(f"--depth-range: expected 0 < ZMIN < ZMAX, got {depth_range[0]} {depth_range[1]}")
+    pipeline = config.pipeline
+    process: dict[str, Any] = {}
+    for flag, value in flags.items():
+        if value is None or (value is False and flag in SWITCHES):
+            continue
+        if flag == "mesh":
+            pipeline = pipeline.with_stage(MeshConfig())
+            continue
+        for target in FLAG_FIELDS[flag]:
+            stage, _, name = target.rpartition(".")
+            if target == "rectify.device" and value == "cpu":
+                value_here: Any = None  # the rectify stage's CPU path is its default (no torch device)
+            else:
+                value_here = str(value) if isinstance(value, Path) else value
+            if stage:
+                pipeline = pipeline.override(stage, **{name: value_here})
+            else:
+                process[name] = value_here
+    return config.replace(pipeline=pipeline, **process)

@@ -14,9 +14,6 @@ from stereopipe.export.atomic import atomic_path
 
 DEPTH_SUFFIXES = (".png", ".npy")
 
-#: Largest depth a uint16 millimetre PNG holds, in metres.
-PNG_MAX_DEPTH_M = 65.535
-
 
 def encode_depth_png(depth: np.ndarray) -> np.ndarray:
     """uint16 ``round(Z · 1000)`` of H x W depth in metres; 0 where invalid, <= 0 or beyond 65.535 m."""

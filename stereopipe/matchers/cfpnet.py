@@ -28,9 +28,12 @@ and scales the disparity back up (resized to H x W and multiplied by the factor)
 ``max_downscale``. Range policy: by default the images are matched at full size and a requested
 ``max_disparity`` beyond the network's own ``config.max_disparity`` only gives a warning (larger
 disparities cannot be found). ``range_downscale=True`` shrinks the images instead, by ``max_disparity /
-config.max_disparity``, so that the whole range can be searched. Measured on KITTI 2015 000046
-(family bound 192 px, shipped weights' range 96 px): bad-2 24.4 % at full size, 43.4 % at half size,
-because most of that scene's disparities are below 96 px and half size loses detail; hence off.
+config.max_disparity``, so that the whole range can be searched (off by default: the lost detail
+costs more than the range gains on real scenes, see ``benchmarks/README.md``).
+
+The network runs once per pair through its own forward, ``model(left, right, return_confidence=True,
+confidence_radius=r)`` (the fast inference path of :mod:`cfpnet.model.fast` for a CFP-Net in eval
+mode), which returns the disparity and the peak-mass confidence together.
 
 Vertical rigs (``geometry.vertical``): the images are transposed so that the baseline runs along x,
 matched, and the result transposed back (disparity along y, the first image as reference).
@@ -41,21 +44,22 @@ from __future__ import annotations
 import math
 import os
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from cfpnet.errors import CFPNetError
+from cfpnet.hub import load, resolve_weights
+from cfpnet.memory import estimate_memory
+from cfpnet.normalise import IMAGENET_MEAN, IMAGENET_STD, normalise
 from stereopipe.errors import InputError, MatcherError
+from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers.base import MatchResult
-from stereopipe.rectify.geometry import RectifiedGeometry
 
 _DTYPES = {"float32": torch.float32, "fp32": torch.float32, "bfloat16": torch.bfloat16,
            "bf16": torch.bfloat16, "float16": torch.float16, "fp16": torch.float16}
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 CONFIDENCE_DEFINITION = "softmax peak mass within +-{r} px of the most likely disparity"
 
 
@@ -76,42 +80,6 @@ def as_rgb(image: np.ndarray, what: str) -> np.ndarray:
     return image
 
 
-def peak_confidence(prob: torch.Tensor, radius: int = 2) -> torch.Tensor:
-    """Probability mass within +-``radius`` bins of the argmax.
-
-    Args:
-        prob: B x D x H x W softmax over disparities (sums to 1 along D).
-        radius: half-width of the window in disparity bins (pixels at full resolution).
-
-    Returns:
-        B x H x W in [0, 1].
-    """
-    d = prob.shape[1]
-    peak = prob.max(dim=1, keepdim=True).indices  # (faster than argmax on CPU)
-    mass = torch.zeros_like(prob[:, 0])
-    for offset in range(-radius, radius + 1):  # 2r+1 gathers of B x 1 x H x W, no D-sized temporaries
-        idx = peak + offset
-        inside = (idx >= 0) & (idx < d)
-        mass += (prob.gather(1, idx.clamp(0, d - 1)) * inside)[:, 0]
-    return mass.clamp(0.0, 1.0)
-
-
-def regress_with_confidence(cost: torch.Tensor, radius: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
-    """Soft-argmin disparity and peak-mass confidence from cost logits, in float32.
-
-    Args:
-        cost: B x D x H x W logits (higher = more likely), disparities 0..D-1.
-
-    Returns:
-        (B x H x W disparity in pixels, B x H x W confidence in [0, 1]).
-    """
-    with torch.autocast(device_type=cost.device.type, enabled=False):
-        prob = torch.softmax(cost.float(), dim=1)
-        values = torch.arange(cost.shape[1], device=cost.device, dtype=torch.float32).view(1, -1, 1, 1)
-        disp = (prob * values).sum(dim=1)
-        return disp, peak_confidence(prob, radius)
-
-
 def format_bytes(n: float) -> str:
     """``n`` bytes as a short human string (GiB, MiB or KiB)."""
     for unit, size in (("GiB", 2**30), ("MiB", 2**20)):
@@ -121,31 +89,19 @@ def format_bytes(n: float) -> str:
 
 
 def available_memory(device: torch.device) -> int:
-    """Bytes free for the network: free GPU memory on CUDA, available RAM otherwise."""
+    """Bytes free for the network: free GPU memory on CUDA, available RAM otherwise (Linux
+    ``MemAvailable``; elsewhere the free physical pages)."""
     if device.type == "cuda":
         free, _total = torch.cuda.mem_get_info(device)
         return int(free)
-    import psutil
-
-    return int(psutil.virtual_memory().available)
-
-
-def _estimate_bytes(config: Any, h: int, w: int, dtype: torch.dtype) -> int | None:
-    """The model package's inference memory estimate in bytes (None if it has none)."""
     try:
-        from cfpnet.memory import estimate_memory
-    except ImportError:
-        return None
-    try:
-        est = estimate_memory(config, h, w, dtype=dtype)
-    except NotImplementedError:
-        return None
-    for attr in ("peak_bytes", "total_bytes", "bytes", "total"):
-        if hasattr(est, attr):
-            return int(getattr(est, attr))
-        if isinstance(est, dict) and attr in est:
-            return int(est[attr])
-    return int(est)
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
 
 
 class CFPNetMatcher:
@@ -230,9 +186,6 @@ class CFPNetMatcher:
 
     @staticmethod
     def _load(weights: str | os.PathLike[str] | None) -> tuple[torch.nn.Module, str]:
-        from cfpnet.errors import CFPNetError
-        from cfpnet.hub import load, resolve_weights
-
         try:
             path = resolve_weights(weights)
             return load(path), str(path)
@@ -250,15 +203,15 @@ class CFPNetMatcher:
             return int(self.memory_limit_bytes)
         return int(available_memory(self.device) * self.memory_fraction)
 
-    def plan_scale(self, h: int, w: int) -> tuple[float, int | None, int, list[str]]:
+    def plan_scale(self, h: int, w: int) -> tuple[float, int, int, list[str]]:
         """``(factor, estimate_bytes, limit_bytes, warnings)`` for an h x w input (factor 1 = full size).
 
         Raises:
             MatcherError: too large and ``on_memory="refuse"``, or no factor <= ``max_downscale`` fits.
         """
         limit = self.memory_limit()
-        est = _estimate_bytes(self.config, h, w, self.dtype)
-        if est is None or est <= limit:
+        est = estimate_memory(self.config, h, w, dtype=self.dtype)
+        if est <= limit:
             return 1.0, est, limit, []
         msg = (f"cfpnet: the memory estimate for {w}x{h} is {format_bytes(est)}, over the limit of "
                f"{format_bytes(limit)} on {self.device}")
@@ -272,8 +225,8 @@ class CFPNetMatcher:
             factor *= 1.1
         for factor in [*candidates, self.max_downscale]:
             hs, ws = max(1, round(h / factor)), max(1, round(w / factor))
-            small = _estimate_bytes(self.config, hs, ws, self.dtype)
-            if small is not None and small <= limit:
+            small = estimate_memory(self.config, hs, ws, dtype=self.dtype)
+            if small <= limit:
                 return factor, small, limit, [
                     f"{msg}: input down-scaled by {factor:.2f} (to {round(w / factor)}x{round(h / factor)}, "
                     f"estimate {format_bytes(small)}) and disparity scaled back up; detail is lost"]
@@ -287,32 +240,23 @@ class CFPNetMatcher:
         if factor > 1.0:
             size = (max(1, round(img.shape[0] / factor)), max(1, round(img.shape[1] / factor)))
             t = F.interpolate(t, size=size, mode="bilinear", align_corners=False, antialias=True)
-        mean = torch.tensor(self.mean).view(1, 3, 1, 1)
-        std = torch.tensor(self.std).view(1, 3, 1, 1)
-        return ((t - mean) / std).to(self.device)
+        return normalise(t, self.mean, self.std).to(self.device)
 
     def _forward(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """B x 3 x H x W normalised pair -> (B x H x W disparity, B x H x W confidence or None).
 
-        For a :class:`cfpnet.CFPNet` the cost logits come from ``model.cost`` on the padded pair and the
-        soft-argmin is taken here, so that the peak-mass confidence sees the whole distribution (the
-        disparity is the same function as ``model(left, right)``; a test holds them equal). Other
-        modules are called as ``model(left, right[, return_confidence=True])``.
+        The model's own forward: ``model(left, right, return_confidence=True, confidence_radius=r)`` for
+        a :class:`cfpnet.CFPNet` (any module whose forward takes ``confidence_radius``); a module
+        without it is called with ``return_confidence=True`` if it takes that, else plainly.
         """
         autocast = self.dtype != torch.float32
         with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.dtype, enabled=autocast):
-            if _is_cfpnet(self.model):
-                from cfpnet.model.network import pad_to_multiple
-
-                h, w = int(left.shape[-2]), int(left.shape[-1])
-                lp, top = pad_to_multiple(left)
-                rp, _ = pad_to_multiple(right)
-                cost = self.model.cost(lp, rp)[:, :, top: top + h, :w]
-                return regress_with_confidence(cost, self.confidence_radius)
-            if _takes_keyword(self.model, "return_confidence"):
-                disp, conf = self.model(left, right, return_confidence=True)
-                return disp.float(), conf.float()
-            out = self.model(left, right)
+            if _takes_keyword(self.model, "confidence_radius"):
+                out = self.model(left, right, return_confidence=True, confidence_radius=self.confidence_radius)
+            elif _takes_keyword(self.model, "return_confidence"):
+                out = self.model(left, right, return_confidence=True)
+            else:
+                out = self.model(left, right)
         if isinstance(out, (tuple, list)):
             return out[0].float(), out[1].float()
         return out.float(), None
@@ -419,14 +363,6 @@ def _takes_keyword(model: torch.nn.Module, name: str) -> bool:
         return False
 
 
-def _is_cfpnet(model: torch.nn.Module) -> bool:
-    try:
-        from cfpnet.model.network import CFPNet
-    except ImportError:
-        return False
-    return isinstance(model, CFPNet) and hasattr(model, "cost")
-
-
 def valid_disparity_mask(disp: np.ndarray, max_disparity: int, inside_right: bool = True) -> np.ndarray:
     """H x W bool: finite, in ``[0, max_disparity)`` and (``inside_right``) ``x - d >= 0``, the match
     inside the right image."""
@@ -449,13 +385,3 @@ def roi_mask(roi: tuple[int, int, int, int], shape: tuple[int, int], transposed:
         mask[:] = True
     return mask
 
-
-def default_weights_available() -> Path | None:
-    """The shipped default weights' file, or None."""
-    from cfpnet.errors import CFPNetError
-    from cfpnet.hub import resolve_weights
-
-    try:
-        return resolve_weights(None)
-    except CFPNetError:
-        return None

@@ -10,8 +10,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from calib.summary import plausible_ndisp
 from stereopipe.errors import ConfigError
-from stereopipe.rectify.geometry import RectifiedGeometry
+from stereopipe.geometry import RectifiedGeometry
 
 #: SGBM's ``numDisparities`` must be a multiple of this.
 DISPARITY_STEP = 16
@@ -29,7 +30,8 @@ class DisparityRange:
     Attributes:
         min_disparity: smallest disparity searched (may be negative for rigs with ``doffs > 0``).
         num_disparities: number of disparities searched, a multiple of 16.
-        source: how the range was chosen ("max_disparity", "depth_range", "ndisp", "default").
+        source: how the range was chosen ("max_disparity", "depth_range", "ndisp", "default", or the
+            label of the caller's ``fallback``).
         warnings: why a requested value was clamped or ignored (shown in the report).
     """
 
@@ -64,13 +66,16 @@ def disparity_range(
     max_disparity: int | None = None,
     depth_range: tuple[float, float | None] | None = None,
     ndisp: int | None = None,
+    fallback: tuple[float, str] | None = None,
 ) -> DisparityRange:
     """The disparity search window for an image ``width`` pixels wide (along the baseline).
 
     ``max_disparity`` and ``ndisp`` count disparities (0 .. N-1 are searched), as Middlebury's ndisp does.
     Priority: an explicit ``max_disparity``; else ``depth_range = (z_min, z_max)`` (in the units of
     the geometry's baseline, z_max may be None or inf) through ``d = f·B/z − doffs``; else the
-    calibration's ``ndisp`` (e.g. Middlebury's calib.txt); else a quarter of the width. ``num_disparities``
+    calibration's ``ndisp`` (e.g. Middlebury's calib.txt); else ``fallback = (disparities, source)``
+    if the caller knows a bound (the evaluation: a dataset convention or the ground-truth range); else
+    a quarter of the width (at most 256). ``num_disparities``
     is rounded up to a multiple of 16. Values that cannot be right (``ndisp`` >= the image width, as
     ETH3D's calib.txt gives, or a range wider than half the image) are clamped to half the width
     and a warning says so; they never raise.
@@ -101,18 +106,15 @@ def disparity_range(
                 f"(f·B = {fb:.4g}, doffs = {doffs:.4g})"
             )
         num, source = round_up(d_hi - min_d + 1), "depth_range"
-    elif ndisp is not None and ndisp > 0:
-        if ndisp >= width:
-            default = _default(width)
+    elif plausible_ndisp(ndisp, width) is not None:
+        num, source = round_up(ndisp), "ndisp"
+    else:
+        num, source = (round_up(fallback[0]), fallback[1]) if fallback is not None else (_default(width), "default")
+        if ndisp is not None and ndisp > 0:
             warnings.append(
                 f"calibration ndisp = {ndisp} is not smaller than the image width {width}: ignored, "
-                f"searching {default} disparities instead (pass a max disparity or depth range to choose)"
+                f"searching {num} disparities instead (pass a max disparity or depth range to choose)"
             )
-            num, source = default, "default"
-        else:
-            num, source = round_up(ndisp), "ndisp"
-    else:
-        num, source = _default(width), "default"
     if num > cap:
         warnings.append(
             f"disparity range of {num} px ({source}) is more than half the image width {width}: "

@@ -1,9 +1,10 @@
 """Choosing a matcher by evidence, falling back to SGM, fusing and comparing the two.
 
-- :func:`select_matcher` turns ``--method sgm | cfpnet | auto | compare`` into a matcher and the
-  reason for the report. ``auto`` takes CFP-Net only when (1) trained weights are present, (2) their
-  own validation record (``metadata["validation"]``, see :func:`cfpnet.checkpoint.validation_record`)
-  says they beat SGM on its metric, and (3) the memory estimate at ``image_size`` fits; otherwise SGM.
+- :func:`select_matcher` turns a :class:`~stereopipe.config.DisparityConfig` (``method`` sgm | cfpnet
+  | auto | compare) into a matcher and the reason for the report, through one registry,
+  :data:`MATCHER_BUILDERS`. ``auto`` takes CFP-Net only when (1) trained weights are present, (2) their
+  own validation record (:class:`~stereopipe.matchers.validation_record.ValidationRecord`) says they
+  beat SGM on its metric, and (3) the memory estimate at ``image_size`` fits; otherwise SGM.
   The CFP-Net it picks is wrapped in a :class:`FallbackMatcher`, so a failure at run time still
   gives an SGM result.
 - :class:`FallbackMatcher` runs a primary matcher and, on ANY exception (no weights, memory over
@@ -17,24 +18,37 @@
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import logging
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from stereopipe.errors import ConfigError, MatcherError
-from stereopipe.matchers.base import Matcher, MatchResult
-from stereopipe.rectify.geometry import RectifiedGeometry
+from stereopipe.config import DISPARITY_METHODS, DisparityConfig
+from stereopipe.errors import MatcherError
+from stereopipe.geometry import RectifiedGeometry
+from stereopipe.matchers.base import Matcher
+from stereopipe.matchers.sgm import SGMMatcher
+from stereopipe.matchers.validation_record import ValidationRecord, ValidationRecordError
+from stereopipe.results import Comparison, MatchResult
 
 log = logging.getLogger(__name__)
-METHODS = ("sgm", "cfpnet", "auto", "compare")
+METHODS = DISPARITY_METHODS
 MatcherSource = Matcher | Callable[[], Matcher]
 
 
 # ------------------------------------------------------------------------------------ evidence
+
+
+def _record(metadata: Mapping[str, Any]) -> tuple[ValidationRecord | None, str]:
+    try:
+        record = ValidationRecord.from_metadata(metadata)
+    except ValidationRecordError as exc:
+        return None, f"the weights' validation record is unusable ({exc})"
+    return record, "" if record is not None else "the weights carry no validation record against SGM"
 
 
 def beats_sgm(metadata: Mapping[str, Any]) -> tuple[bool | None, str]:
@@ -43,22 +57,13 @@ def beats_sgm(metadata: Mapping[str, Any]) -> tuple[bool | None, str]:
     ``verdict`` is None when there is no usable record. The record compares the mean of its
     ``metric`` over the same ``scenes`` for the weights (``cfpnet_mean``) and SGM (``sgm_mean``).
     """
-    v = metadata.get("validation") if isinstance(metadata, Mapping) else None
-    if not isinstance(v, Mapping):
-        return None, "the weights carry no validation record against SGM"
-    try:
-        ours, theirs = float(v["cfpnet_mean"]), float(v["sgm_mean"])
-    except (KeyError, TypeError, ValueError):
-        return None, "the weights' validation record has no numeric cfpnet_mean/sgm_mean"
-    if not (np.isfinite(ours) and np.isfinite(theirs)):
-        return None, "the weights' validation record holds non-finite means"
-    metric = v.get("metric", "metric")
-    lower = bool(v.get("lower_is_better", True))
-    n = len(v.get("scenes", []) or [])
-    better = ours < theirs if lower else ours > theirs
-    text = (f"validation {metric} over {n} scenes: CFP-Net {ours:.4g} vs SGM {theirs:.4g} "
-            f"({'lower' if lower else 'higher'} is better)")
-    return better, text
+    record, why = _record(metadata)
+    if record is None:
+        return None, why
+    lower = record.lower_is_better
+    text = (f"validation {record.metric} over {len(record.scenes)} scenes: CFP-Net {record.cfpnet_mean:.4g} "
+            f"vs SGM {record.sgm_mean:.4g} ({'lower' if lower else 'higher'} is better)")
+    return record.beats_sgm, text
 
 
 def fusion_helps(metadata: Mapping[str, Any]) -> tuple[bool, str]:
@@ -67,16 +72,13 @@ def fusion_helps(metadata: Mapping[str, Any]) -> tuple[bool, str]:
     Reads ``fusion_mean`` next to ``cfpnet_mean`` (same metric and scenes; written by
     scripts/ship_weights.py from ``stereopipe eval --fusion``). No such number: False.
     """
-    v = metadata.get("validation") if isinstance(metadata, Mapping) else None
-    if not isinstance(v, Mapping) or v.get("fusion_mean") is None:
+    record, why = _record(metadata)
+    if record is None:
+        return False, why
+    if record.fusion_mean is None:
         return False, "no fusion result in the weights' validation record"
-    try:
-        fused, alone = float(v["fusion_mean"]), float(v["cfpnet_mean"])
-    except (KeyError, TypeError, ValueError):
-        return False, "the weights' validation record has no numeric fusion_mean/cfpnet_mean"
-    lower = bool(v.get("lower_is_better", True))
-    helps = bool(np.isfinite(fused) and np.isfinite(alone) and (fused < alone if lower else fused > alone))
-    return helps, f"validation {v.get('metric', 'metric')}: fused {fused:.4g} vs network alone {alone:.4g}"
+    return record.fusion_helps, (f"validation {record.metric}: fused {record.fusion_mean:.4g} vs network "
+                                 f"alone {record.cfpnet_mean:.4g}")
 
 
 # ------------------------------------------------------------------------------------ fallback
@@ -253,44 +255,6 @@ class FusionMatcher:
 # ------------------------------------------------------------------------------------ comparison
 
 
-@dataclass
-class Comparison:
-    """Two matchers on one pair.
-
-    Attributes:
-        results: matcher name -> :class:`MatchResult` (absent if it failed).
-        errors: matcher name -> error message for those that failed.
-        differs: H x W bool, True where both are valid and ``|d_a - d_b| > threshold`` px.
-        both_valid: H x W bool.
-        timings: matcher name -> seconds.
-        threshold: the disagreement threshold in pixels.
-    """
-
-    results: dict[str, MatchResult]
-    errors: dict[str, str]
-    differs: np.ndarray | None
-    both_valid: np.ndarray | None
-    timings: dict[str, float]
-    threshold: float = 2.0
-    names: tuple[str, str] = ("a", "b")
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def summary(self) -> dict[str, Any]:
-        """JSON-serialisable facts for the report."""
-        out: dict[str, Any] = {"matchers": list(self.names), "timings_s": dict(self.timings),
-                               "threshold_px": self.threshold, "errors": dict(self.errors)}
-        for name, r in self.results.items():
-            out[f"{name}_valid_fraction"] = float(np.isfinite(r.disparity).mean())
-        if self.differs is not None and self.both_valid is not None:
-            nb = int(self.both_valid.sum())
-            out["both_valid_fraction"] = float(self.both_valid.mean())
-            out["differ_fraction_of_both_valid"] = float(self.differs.sum() / nb) if nb else float("nan")
-            a, b = (self.results[n].disparity for n in self.names)
-            diff = np.abs(a - b)[self.both_valid]
-            out["median_abs_difference_px"] = float(np.median(diff)) if nb else float("nan")
-        return out
-
-
 def disagreement(d_a: np.ndarray, d_b: np.ndarray, threshold: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     """``(differs, both_valid)``: H x W bool maps; differs = both valid and |d_a - d_b| > threshold."""
     both = np.isfinite(d_a) & np.isfinite(d_b)
@@ -353,111 +317,120 @@ class CompareMatcher:
 # ------------------------------------------------------------------------------------- selection
 
 
-def _sgm(options: Mapping[str, Any] | None) -> Matcher:
-    from stereopipe.matchers.sgm import SGMMatcher
+def _sgm(config: DisparityConfig, lr_check: bool | None = None) -> SGMMatcher:
+    params = config.sgm if lr_check is None else config.sgm.replace(lr_check=lr_check)
+    return SGMMatcher(params, depth_range=config.depth_range)
 
-    return SGMMatcher(**dict(options or {}))
+
+def _cfpnet(config: DisparityConfig, **override: Any) -> Matcher:
+    from stereopipe.matchers.cfpnet import CFPNetMatcher
+
+    options = {**dataclasses.asdict(config.cfpnet), **override}
+    return CFPNetMatcher(config.weights, device=config.device, dtype=config.dtype, **options)
 
 
-def select_matcher(
-    method: str = "auto",
-    weights: str | None = None,
-    *,
-    device: str = "cpu",
-    dtype: str = "float32",
-    image_size: tuple[int, int] | None = None,
-    memory_limit_bytes: int | None = None,
-    sgm_options: Mapping[str, Any] | None = None,
-    cfpnet_options: Mapping[str, Any] | None = None,
-    fusion: bool | None = None,
-    fallback: bool | None = None,
-) -> tuple[Matcher, str]:
-    """``(matcher, reason)`` for a method name; ``reason`` is one sentence for the report.
+def _with_fusion(config: DisparityConfig, net: Matcher) -> Matcher:
+    """``net`` fused per pixel with SGM (run with its left-right check) when the config or the weights'
+    validation record (:func:`fusion_helps`) says so."""
+    use = config.fusion if config.fusion is not None else fusion_helps(getattr(net, "metadata", {}) or {})[0]
+    return FusionMatcher(net, _sgm(config, lr_check=True)) if use else net
 
-    Args:
-        method: "sgm", "cfpnet", "auto" or "compare".
-        weights: CFP-Net checkpoint path or shipped name (None = the shipped default).
-        device, dtype: where and in what precision the network runs.
-        image_size: (width, height) of the rectified images, for ``auto``'s memory check (skipped when
-            None; the :class:`FallbackMatcher` still catches a refusal at run time).
-        memory_limit_bytes: memory budget for the network (default: a fraction of what is free).
-        sgm_options, cfpnet_options: constructor options of :class:`SGMMatcher` / :class:`CFPNetMatcher`.
-        fusion: per-pixel fusion of the network with SGM (``auto``/``cfpnet``); None (default) = on
-            exactly when the weights' validation record shows that it helps (:func:`fusion_helps`).
-        fallback: wrap CFP-Net in a :class:`FallbackMatcher`; default True for ``auto``, False for an
-            explicit ``cfpnet`` (which then raises :class:`MatcherError` when it cannot run).
 
-    Raises:
-        ConfigError: unknown method. MatcherError: ``cfpnet`` without fallback cannot run.
-    """
-    from stereopipe.matchers.cfpnet import CFPNetMatcher, format_bytes
-
-    method = (method or "auto").lower()
-    if method not in METHODS:
-        raise ConfigError(f"disparity method must be one of {', '.join(METHODS)}, got {method!r}")
-    copts: dict[str, Any] = {"device": device, "dtype": dtype, "memory_limit_bytes": memory_limit_bytes,
-                             **dict(cfpnet_options or {})}
-    sopts = dict(sgm_options or {})
-
-    def cfp(**over: Any) -> CFPNetMatcher:
-        return CFPNetMatcher(weights, **{**copts, **over})
-
-    def use_fusion(net: Matcher) -> bool:
-        return fusion if fusion is not None else fusion_helps(getattr(net, "metadata", {}) or {})[0]
-
-    def with_fusion(net: Matcher) -> Matcher:
-        if not use_fusion(net):
-            return net
-        return FusionMatcher(net, _sgm({**sopts, "lr_check": sopts.get("lr_check", True)}))
-
-    if method == "sgm":
-        return _sgm(sopts), "sgm: requested"
-    if method == "compare":
-        return CompareMatcher(LazyMatcher(cfp, "cfpnet"), _sgm(sopts)), "compare: runs CFP-Net and SGM"
-    if method == "cfpnet":
-        if fallback:
-            return FallbackMatcher(lambda: with_fusion(cfp()), lambda: _sgm(sopts), name="cfpnet",
-                                   reason="cfpnet: requested"), "cfpnet: requested (SGM if it fails)"
-        net = with_fusion(cfp())
-        return net, "cfpnet: requested" + _fusion_note(net)
-
-    # auto
-    from cfpnet.errors import CFPNetError
-    from cfpnet.hub import resolve_weights, weights_metadata
-
-    if fallback is False:
-        raise ConfigError("method 'auto' always falls back to SGM; fallback=False is not allowed with it")
-    try:
-        path = resolve_weights(weights)
-    except CFPNetError as exc:
-        if weights is not None:  # the user named weights that are not there: say so
-            return _sgm(sopts), f"sgm: {str(exc).split('. ')[0]}"
-        return _sgm(sopts), ("sgm: no trained CFP-Net weights are available (train them with `stereopipe "
-                             "train` and pass --weights FILE)")
-    try:
-        verdict, evidence = beats_sgm(weights_metadata(path))
-    except CFPNetError as exc:
-        return _sgm(sopts), f"sgm: the CFP-Net weights {path} cannot be read ({exc})"
-    if not verdict:
-        why = "do not beat SGM" if verdict is False else "cannot be compared with SGM"
-        return _sgm(sopts), f"sgm: the CFP-Net weights {path.name} {why}: {evidence}"
-    try:
-        net = cfp(on_memory="refuse")
-    except MatcherError as exc:
-        return _sgm(sopts), f"sgm: CFP-Net cannot run ({exc})"
-    memory = "memory checked at run time"
-    if image_size is not None:
-        w, h = image_size
-        try:
-            _, est, limit, _ = net.plan_scale(int(h), int(w))
-        except MatcherError as exc:
-            return _sgm(sopts), f"sgm: {exc}"
-        if est is not None:
-            memory = f"memory estimate {format_bytes(est)} fits the {format_bytes(limit)} limit"
-    net = with_fusion(net)
-    reason = f"cfpnet: weights {path.name} beat SGM ({evidence}); {memory}" + _fusion_note(net)
-    return FallbackMatcher(net, lambda: _sgm(sopts), name="auto", reason=reason), reason
+def _fused_cfpnet(config: DisparityConfig) -> Matcher:
+    return _with_fusion(config, _cfpnet(config))
 
 
 def _fusion_note(matcher: Matcher) -> str:
     return "; fused per pixel with SGM" if isinstance(matcher, FusionMatcher) else ""
+
+
+def build_sgm(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
+    """``method: sgm``."""
+    return _sgm(config), "sgm: requested"
+
+
+def build_compare(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
+    """``method: compare``: CFP-Net (built on first use, so missing weights are recorded) and SGM."""
+    net = LazyMatcher(functools.partial(_cfpnet, config), "cfpnet")
+    return CompareMatcher(net, _sgm(config)), "compare: runs CFP-Net and SGM"
+
+
+def build_cfpnet(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
+    """``method: cfpnet``: raises MatcherError when it cannot run, unless ``fallback`` is on."""
+    if config.fallback:
+        matcher = FallbackMatcher(functools.partial(_fused_cfpnet, config), functools.partial(_sgm, config),
+                                  name="cfpnet", reason="cfpnet: requested")
+        return matcher, "cfpnet: requested (SGM if it fails)"
+    net = _fused_cfpnet(config)
+    return net, "cfpnet: requested" + _fusion_note(net)
+
+
+def build_auto(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
+    """``method: auto``: CFP-Net when its weights beat SGM and fit in memory (SGM if it fails), else SGM."""
+    from cfpnet.errors import CFPNetError
+    from cfpnet.hub import resolve_weights, weights_metadata
+    from stereopipe.matchers.cfpnet import format_bytes
+
+    weights = config.weights
+    try:
+        path = resolve_weights(weights)
+    except CFPNetError as exc:
+        if weights is not None:  # the user named weights that are not there: say so
+            return _sgm(config), f"sgm: {str(exc).split('. ')[0]}"
+        return _sgm(config), ("sgm: no trained CFP-Net weights are available (train them with `stereopipe "
+                              "train` and pass --weights FILE)")
+    try:
+        verdict, evidence = beats_sgm(weights_metadata(path))
+    except CFPNetError as exc:
+        return _sgm(config), f"sgm: the CFP-Net weights {path} cannot be read ({exc})"
+    if not verdict:
+        why = "do not beat SGM" if verdict is False else "cannot be compared with SGM"
+        return _sgm(config), f"sgm: the CFP-Net weights {path.name} {why}: {evidence}"
+    try:
+        net = _cfpnet(config, on_memory="refuse")
+    except MatcherError as exc:
+        return _sgm(config), f"sgm: CFP-Net cannot run ({exc})"
+    memory = "memory checked at run time"
+    if image_size is not None:
+        w, h = image_size
+        try:
+            _, est, limit, _ = net.plan_scale(int(h), int(w))  # type: ignore[attr-defined]
+        except MatcherError as exc:
+            return _sgm(config), f"sgm: {exc}"
+        if est is not None:
+            memory = f"memory estimate {format_bytes(est)} fits the {format_bytes(limit)} limit"
+    net = _with_fusion(config, net)
+    reason = f"cfpnet: weights {path.name} beat SGM ({evidence}); {memory}" + _fusion_note(net)
+    return FallbackMatcher(net, functools.partial(_sgm, config), name="auto", reason=reason), reason
+
+
+MatcherBuilder = Callable[[DisparityConfig, tuple[int, int] | None], tuple[Matcher, str]]
+
+#: ``DisparityConfig.method`` -> builder of ``(matcher, reason)``: the one place methods are defined.
+MATCHER_BUILDERS: dict[str, MatcherBuilder] = {
+    "sgm": build_sgm,
+    "cfpnet": build_cfpnet,
+    "auto": build_auto,
+    "compare": build_compare,
+}
+
+
+def select_matcher(
+    config: DisparityConfig | str = "auto", *, image_size: tuple[int, int] | None = None
+) -> tuple[Matcher, str]:
+    """``(matcher, reason)`` for a disparity config (or a method name with default options).
+
+    Args:
+        config: the disparity stage's configuration; ``method`` picks the builder in
+            :data:`MATCHER_BUILDERS`, the other fields (weights, device, fusion, fallback, ``sgm`` and
+            ``cfpnet`` options) shape the matcher. ``fusion`` None = on exactly when the weights'
+            validation record shows that it helps; ``fallback`` None = on for ``auto`` only.
+        image_size: (width, height) of the rectified images, for ``auto``'s memory check (skipped when
+            None; the :class:`FallbackMatcher` still catches a refusal at run time).
+
+    Raises:
+        ConfigError: unknown method. MatcherError: ``cfpnet`` without fallback cannot run.
+    """
+    if isinstance(config, str):
+        config = DisparityConfig(method=config)
+    return MATCHER_BUILDERS[config.method](config, image_size)

@@ -35,39 +35,24 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import numpy as np
 
-from stereopipe.errors import ConfigError, InputError, MatcherError
-from stereopipe.matchers.base import MatchResult
+from stereopipe.config import SGMParams
+from stereopipe.errors import InputError, MatcherError
+from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers.range import DisparityRange, disparity_range
-from stereopipe.rectify.geometry import RectifiedGeometry
+from stereopipe.results import MatchResult
 
-#: SGBM modes by name.
+#: SGBM modes by name (the names are ``stereopipe.config.SGM_MODES``).
 MODES: dict[str, int] = {
     "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
     "hh": cv2.STEREO_SGBM_MODE_HH,
     "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     "hh4": cv2.STEREO_SGBM_MODE_HH4,
 }
-
-
-@dataclass
-class SGMParams:
-    """SGBM parameters (see ``cv2.StereoSGBM_create``); P1/P2 are factors of ``channels · block_size²``."""
-
-    mode: str = "sgbm_3way"
-    block_size: int = 5
-    p1: float = 8.0
-    p2: float = 32.0
-    uniqueness_ratio: int = 10
-    speckle_window_size: int = 100
-    speckle_range: int = 2
-    disp12_max_diff: int = 1
-    pre_filter_cap: int = 63
 
 
 def _as_image(name: str, img: np.ndarray) -> np.ndarray:
@@ -127,69 +112,41 @@ class SGMMatcher:
     """OpenCV semi-global matching with derived range, optional LR check, WLS and hole filling.
 
     Args:
-        mode: "sgbm", "hh", "sgbm_3way" (default) or "hh4".
-        block_size: odd matching block size (default 5).
-        p1, p2: smoothness penalties as factors of ``channels · block_size²`` (defaults 8 and 32).
-        uniqueness_ratio, speckle_window_size, speckle_range, disp12_max_diff, pre_filter_cap: as in
-            ``cv2.StereoSGBM_create`` (defaults 10, 100, 2, 1, 63).
-        lr_check: compute the right-view disparity and invalidate inconsistent pixels.
-        lr_tolerance: largest left-right difference (px) kept by ``lr_check``.
-        wls: apply ``cv2.ximgproc`` 's WLS disparity filter (uses the right-view disparity).
-        wls_lambda, wls_sigma: the filter's smoothness and colour sensitivity.
-        fill_holes: fill invalid pixels from the background side (default True).
+        params: the matching options, :class:`~stereopipe.config.SGMParams` (defaults: 3-way SGBM,
+            block 5, hole filling, no LR check, no WLS).
         depth_range: optional ``(z_min, z_max)`` in the geometry's baseline units (metres) that sets
             the search window when the caller gives no ``max_disparity``.
         ndisp: optional disparity count from the calibration (used after ``depth_range``).
+        **options: fields of :class:`~stereopipe.config.SGMParams` that replace those of ``params``
+            (``SGMMatcher(lr_check=True)`` is ``SGMMatcher(SGMParams(lr_check=True))``).
+
+    Raises:
+        ConfigError: an unknown option or an invalid value. MatcherError: ``wls`` without
+            opencv-contrib.
     """
 
     name = "sgm"
 
     def __init__(
         self,
-        mode: str = "sgbm_3way",
-        block_size: int = 5,
-        p1: float = 8.0,
-        p2: float = 32.0,
-        uniqueness_ratio: int = 10,
-        speckle_window_size: int = 100,
-        speckle_range: int = 2,
-        disp12_max_diff: int = 1,
-        pre_filter_cap: int = 63,
-        lr_check: bool = False,
-        lr_tolerance: float = 1.0,
-        wls: bool = False,
-        wls_lambda: float = 8000.0,
-        wls_sigma: float = 1.5,
-        fill_holes: bool = True,
+        params: SGMParams | None = None,
+        *,
         depth_range: tuple[float, float | None] | None = None,
         ndisp: int | None = None,
+        **options: Any,
     ) -> None:
-        if mode.lower() not in MODES:
-            raise ConfigError(f"SGM mode must be one of {sorted(MODES)}, got {mode!r}")
-        if block_size < 1 or block_size % 2 == 0:
-            raise ConfigError(f"SGM block_size must be a positive odd number, got {block_size}")
-        if not 0 < p1 < p2:
-            raise ConfigError(f"SGM penalties must satisfy 0 < p1 < p2, got p1={p1}, p2={p2}")
-        if wls and not hasattr(cv2, "ximgproc"):
+        params = params if params is not None else SGMParams()
+        self.params: SGMParams = params.replace(**options) if options else params
+        if self.params.wls and not hasattr(cv2, "ximgproc"):
             raise MatcherError("the WLS filter needs opencv-contrib (cv2.ximgproc), which is not installed")
-        self.params = SGMParams(
-            mode.lower(), block_size, p1, p2, uniqueness_ratio, speckle_window_size, speckle_range,
-            disp12_max_diff, pre_filter_cap,
-        )
-        self.lr_check = lr_check
-        self.lr_tolerance = float(lr_tolerance)
-        self.wls = wls
-        self.wls_lambda = float(wls_lambda)
-        self.wls_sigma = float(wls_sigma)
-        self.fill_holes = fill_holes
         self.depth_range = depth_range
         self.ndisp = ndisp
 
     def __repr__(self) -> str:
         p = self.params
         return (
-            f"SGMMatcher(mode={p.mode!r}, block_size={p.block_size}, lr_check={self.lr_check}, "
-            f"wls={self.wls}, fill_holes={self.fill_holes})"
+            f"SGMMatcher(mode={p.mode!r}, block_size={p.block_size}, lr_check={p.lr_check}, "
+            f"wls={p.wls}, fill_holes={p.fill_holes})"
         )
 
     def search_range(
@@ -259,6 +216,7 @@ class SGMMatcher:
     def _match(
         self, left: np.ndarray, right: np.ndarray, rng: DisparityRange, channels: int
     ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        p = self.params
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         sgbm = self.create(rng, channels)
@@ -275,17 +233,17 @@ class SGMMatcher:
         lr_term = None
         raw_right = None
         density_lr = density_raw
-        if self.lr_check or self.wls:
+        if p.lr_check or p.wls:
             t0 = time.perf_counter()
             right_matcher = cv2.ximgproc.createRightMatcher(sgbm)
             raw_right = right_matcher.compute(right, left)
             disp_r = -raw_right.astype(np.float32) / 16.0
             disp_r[(disp_r < lo) | (disp_r > hi)] = np.nan
             delta = _lr_difference(disp, disp_r)
-            lr_term = np.exp(-np.square(np.nan_to_num(delta, nan=np.inf) / self.lr_tolerance))
+            lr_term = np.exp(-np.square(np.nan_to_num(delta, nan=np.inf) / p.lr_tolerance))
             lr_term = lr_term.astype(np.float32)
-            if self.lr_check:
-                disp[~(delta <= self.lr_tolerance)] = np.nan
+            if p.lr_check:
+                disp[~(delta <= p.lr_tolerance)] = np.nan
                 density_lr = float(np.isfinite(disp).mean())
             timings["lr"] = time.perf_counter() - t0
 
@@ -294,11 +252,11 @@ class SGMMatcher:
         if lr_term is not None:
             conf *= lr_term
 
-        if self.wls:
+        if p.wls:
             t0 = time.perf_counter()
             wls = cv2.ximgproc.createDisparityWLSFilter(sgbm)
-            wls.setLambda(self.wls_lambda)
-            wls.setSigmaColor(self.wls_sigma)
+            wls.setLambda(p.wls_lambda)
+            wls.setSigmaColor(p.wls_sigma)
             raw_left = np.where(matched, np.round(np.nan_to_num(disp) * 16), (lo - 1) * 16).astype(np.int16)
             guide = left if left.ndim == 2 else np.ascontiguousarray(left[..., ::-1])
             filtered = wls.filter(raw_left, guide, None, raw_right).astype(np.float32) / 16.0
@@ -309,7 +267,7 @@ class SGMMatcher:
             timings["wls"] = time.perf_counter() - t0
 
         before_fill = np.isfinite(disp)
-        if self.fill_holes:
+        if p.fill_holes:
             t0 = time.perf_counter()
             filled = fill_background(disp)
             new = np.isfinite(filled) & ~before_fill
@@ -320,7 +278,6 @@ class SGMMatcher:
             timings["fill"] = time.perf_counter() - t0
         valid = np.isfinite(disp)
         conf = np.where(matched & valid, conf, 0.0).astype(np.float32)
-        p = self.params
         info: dict[str, Any] = {
             "mode": p.mode,
             "block_size": p.block_size,
@@ -329,13 +286,13 @@ class SGMMatcher:
             "uniqueness_ratio": p.uniqueness_ratio,
             "speckle": [p.speckle_window_size, p.speckle_range],
             "disp12_max_diff": p.disp12_max_diff,
-            "lr_check": self.lr_check,
-            "wls": self.wls,
-            "fill_holes": self.fill_holes,
+            "lr_check": p.lr_check,
+            "wls": p.wls,
+            "fill_holes": p.fill_holes,
             "density_raw": density_raw,
             "density_lr": density_lr,
             "density": float(valid.mean()),
-            "filled_fraction": float((valid & ~before_fill).mean()) if self.fill_holes else 0.0,
+            "filled_fraction": float((valid & ~before_fill).mean()) if p.fill_holes else 0.0,
             "timings": timings,
         }
         return disp.astype(np.float32), conf, info

@@ -12,12 +12,10 @@ Applying a map:
   device. Kornia normalises pixel maps with the ``align_corners=True`` convention, so it must be
   called with ``align_corners=True`` (with False every pixel is shifted by a fraction of a pixel).
 - :func:`remap_cv2` uses ``cv2.remap`` with the map converted once by :func:`to_cv2_maps`. By default
-  that is one CV_32FC2 float map. Measured with ``benchmarks/bench_remap.py`` (1280x720 RGB, OpenCV
-  5.1, a loaded 2-core machine, three runs): it takes 0.8-1.2x the time of the CV_16SC2 + CV_16UC1
-  fixed-point maps of ``cv2.convertMaps`` and its output equals a float64 bilinear reference, whereas
-  the fixed-point maps quantise positions to 1/32 pixel (mean error 0.035 grey levels, max 2, 3.5% of
-  pixels differ). Kornia's remap on the CPU took 3-12x the fixed-point time. ``fixed_point=True``
-  trades that small error for the remaining speed and half the map memory.
+  that is one CV_32FC2 float map, whose output equals a float64 bilinear reference; the CV_16SC2 +
+  CV_16UC1 fixed-point maps of ``cv2.convertMaps`` (``fixed_point=True``) quantise positions to 1/32
+  pixel and halve the map memory. ``benchmarks/bench_remap.py`` measures the speed and error of each
+  option (results in ``benchmarks/README.md``).
 """
 
 from __future__ import annotations

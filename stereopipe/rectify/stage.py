@@ -1,5 +1,8 @@
 """The rectification stage: Bouguet rectification with cached maps, and pass-through of rectified pairs.
 
+The geometry (R1 R2 P1 P2 Q, ROIs) comes from :func:`calib.rectification.stereo_rectify`, the same
+numpy implementation that ``stereopipe info`` reports; the undistort-rectify maps are built in torch.
+
 Which remap runs (``backend="auto"``):
 
 - numpy images and no device (or ``device="cpu"``): ``cv2.remap`` with the float32 maps built once in
@@ -11,7 +14,7 @@ Which remap runs (``backend="auto"``):
 ``alpha`` defaults to 0: every rectified pixel then comes from inside both source images, so the
 matcher never sees the black wedges that ``alpha=1`` (or OpenCV's default ``-1``) leaves at the borders
 of distorted images and that turn into spurious matches and points at the image edges. Use
-``alpha=1`` to keep every source pixel (the valid areas are then in ``frame.extras``).
+``alpha=1`` to keep every source pixel (the valid areas are then in ``frame.rectify_valid``).
 """
 
 from __future__ import annotations
@@ -23,12 +26,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from calib.errors import CalibrationError
 from calib.model import StereoCalibration
+from calib.rectification import StereoRectification, rectify_calibration
 from stereopipe.errors import ConfigError, InputError
 from stereopipe.frame import StereoFrame
-from stereopipe.rectify.bouguet import StereoRectification, stereo_rectify
-from stereopipe.rectify.geometry import RectifiedGeometry
+from stereopipe.geometry import RectifiedGeometry
 from stereopipe.rectify.maps import (
     INTERPOLATIONS,
     CvMaps,
@@ -97,7 +99,7 @@ class Rectifier:
     """Rectifies image pairs of calibrated rigs, computing the maps once per calibration and size.
 
     Args:
-        alpha: free scaling of :func:`~stereopipe.rectify.bouguet.stereo_rectify`: 0 (default) shows only
+        alpha: free scaling of :func:`~calib.rectification.stereo_rectify`: 0 (default) shows only
             valid pixels, 1 keeps all source pixels, -1 is OpenCV's default scaling.
         interpolation: "linear" (default), "cubic" or "nearest".
         zero_disparity: give both rectified cameras the same principal point (``doffs = 0``).
@@ -163,28 +165,11 @@ class Rectifier:
         return torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=torch.float64, device=self.device)[None]
 
     def rectification(self, calib: StereoCalibration) -> StereoRectification:
-        """The cached :func:`~stereopipe.rectify.bouguet.stereo_rectify` output of ``calib`` (batch of 1)."""
+        """The cached :func:`~calib.rectification.rectify_calibration` output of ``calib``."""
         key = calibration_key(calib)
         rect = self._rect_cache.get(key)
         if rect is None:
-            t = self._tensor
-            rect = stereo_rectify(
-                t(calib.K1), t(calib.D1), t(calib.K2), t(calib.D2), tuple(calib.image_size), t(calib.R),
-                t(calib.T), alpha=self.alpha, zero_disparity=self.zero_disparity,
-            )  # fmt: skip
-            f = rect.P1[0, 0, 0].item()
-            if not (
-                np.isfinite(rect.P1.cpu().numpy()).all()
-                and np.isfinite(rect.P2.cpu().numpy()).all()
-                and f > 0
-            ):
-                raise CalibrationError(
-                    f"rectification is degenerate (rectified focal length {f:.4g} px with "
-                    f"alpha={self.alpha}); the distortion model is probably not valid over the whole image: "
-                    "try alpha=0",
-                    calib.source or None,
-                    "D1/D2",
-                )
+            rect = rectify_calibration(calib, self.alpha, self.zero_disparity)
             self._rect_cache[key] = rect
             while len(self._rect_cache) > _CACHE_SIZE:
                 self._rect_cache.popitem(last=False)
@@ -201,8 +186,8 @@ class Rectifier:
         rect = self.rectification(calib)
         maps = torch.cat(
             [
-                undistort_rectify_map(t(calib.K1), t(calib.D1), rect.R1, rect.P1, rect.image_size),
-                undistort_rectify_map(t(calib.K2), t(calib.D2), rect.R2, rect.P2, rect.image_size),
+                undistort_rectify_map(t(calib.K1), t(calib.D1), t(rect.R1), t(rect.P1), rect.image_size),
+                undistort_rectify_map(t(calib.K2), t(calib.D2), t(rect.R2), t(rect.P2), rect.image_size),
             ]
         )
         valid = map_valid_mask(maps, tuple(calib.image_size)).cpu().numpy()
@@ -217,9 +202,19 @@ class Rectifier:
 
     @staticmethod
     def _geometry(calib: StereoCalibration, rect: StereoRectification) -> RectifiedGeometry:
-        geometry = rect.geometry(0)
-        geometry.ndisp = calib.ndisp  # the calibration's disparity bound, at the (unchanged) image scale
-        return geometry
+        return RectifiedGeometry(
+            R1=rect.R1,
+            R2=rect.R2,
+            P1=rect.P1,
+            P2=rect.P2,
+            Q=rect.Q,
+            image_size=rect.image_size,
+            roi1=rect.roi1,
+            roi2=rect.roi2,
+            vertical=rect.vertical,
+            passthrough=False,
+            ndisp=calib.ndisp,  # the calibration's disparity bound, at the (unchanged) image scale
+        )
 
     def geometry(self, calib: StereoCalibration) -> RectifiedGeometry:
         """The rectified geometry of ``calib`` (pass-through geometry for already rectified rigs).
@@ -308,7 +303,7 @@ class RectifyStage(Stage):
 
     Already rectified rigs (``calibration.is_rectified``: Middlebury, KITTI) pass through without
     resampling. Frames without a calibration pass through too, with a warning and no geometry.
-    ``frame.extras["rectify_valid"]`` holds the (left, right) H x W bool masks of pixels that come from
+    ``frame.rectify_valid`` holds the (left, right) H x W bool masks of pixels that come from
     inside the source images (None when nothing was resampled). Arguments as :class:`Rectifier`.
     """
 
@@ -340,7 +335,7 @@ class RectifyStage(Stage):
             frame.rectified_left, frame.rectified_right = frame.left, frame.right
             frame.warn(f"{what}no calibration: images used as they are, no metric geometry")
             frame.info[self.name] = {"passthrough": True, "calibrated": False}
-            frame.extras["rectify_valid"] = None
+            frame.rectify_valid = None
             return frame
         computed_before = self.rectifier.map_computations
         try:
@@ -348,7 +343,7 @@ class RectifyStage(Stage):
         except InputError as exc:
             raise InputError(f"{what}{exc}") from exc
         frame.rectified_left, frame.rectified_right, frame.geometry = left, right, geometry
-        frame.extras["rectify_valid"] = self.rectifier.valid_masks(calib)
+        frame.rectify_valid = self.rectifier.valid_masks(calib)
         r = self.rectifier
         frame.info[self.name] = {
             "passthrough": geometry.passthrough,

@@ -238,15 +238,6 @@ def stereo_collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def require_files(folder: Path, names: Sequence[str], layout: str) -> None:
-    """Raise a :class:`DatasetError` naming every missing file of ``names`` in ``folder``."""
-    missing = [n for n in names if not (folder / n).is_file()]
-    if missing:
-        raise DatasetError(
-            f"{folder}: not a {layout} scene: missing {', '.join(missing)} (expected {', '.join(names)})"
-        )
-
-
 def scene_folders(root: Path, is_scene: Callable[[Path], bool], layout: str, expected: str) -> list[Path]:
     """``[root]`` if ``root`` is a scene folder, else its sorted sub-folders that are; raises if none."""
     if not root.is_dir():

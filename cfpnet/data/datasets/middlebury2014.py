@@ -24,34 +24,22 @@ GT_NAMES = ("disp0GT.pfm", "disp0.pfm")
 
 
 def read_middlebury_calib(path: Path) -> dict[str, float | np.ndarray]:
-    """Parse a Middlebury/ETH3D ``calib.txt`` (``key=value`` lines, matrices as ``[a b c; d e f; g h i]``).
+    """The fields of a Middlebury/ETH3D ``calib.txt``: matrices as 3x3 float arrays, the rest as floats.
 
-    Tolerates extra white space around ``=``, brackets and semicolons. Matrices become 3x3 float
-    arrays, other values floats.
+    Parsed by :func:`calib.formats.middlebury.parse_values`, the reader ``load_calibration`` uses (imported
+    here, not at module level: ``import cfpnet`` loads no ``calib``).
     """
-    out: dict[str, float | np.ndarray] = {}
+    from calib.errors import CalibrationError
+    from calib.formats.middlebury import parse_values
+
     try:
-        lines = path.read_text().splitlines()
+        text = path.read_text()
     except OSError as exc:
         raise DatasetError(f"{path}: cannot read calibration ({exc.strerror})") from exc
-    for n, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        key, sep, value = line.partition("=")
-        if not sep:
-            raise DatasetError(f"{path}:{n}: expected 'key=value', got {line.strip()[:40]!r}")
-        key, value = key.strip(), value.strip()
-        try:
-            if value.startswith("["):
-                rows = [r.split() for r in value.strip("[] ").split(";")]
-                out[key] = np.array(rows, dtype=np.float64)
-            else:
-                out[key] = float(value)
-        except ValueError as exc:
-            raise DatasetError(
-                f"{path}:{n}: field '{key}': cannot parse {value[:40]!r} as a number or matrix"
-            ) from exc
-    return out
+    try:
+        return parse_values(text, str(path))
+    except CalibrationError as exc:
+        raise DatasetError(str(exc)) from exc
 
 
 def _gt_file(folder: Path, gt_folder: Path | None) -> Path | None:

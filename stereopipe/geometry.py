@@ -1,4 +1,8 @@
-"""The geometry of a rectified stereo pair: what disparity-to-depth needs."""
+"""The geometry of a rectified stereo pair: what disparity-to-depth needs.
+
+A plain record (numpy only) beside :class:`~stereopipe.frame.StereoFrame`, which carries it; the
+rectify stage computes it, the matchers and the depth stage read it.
+"""
 
 from __future__ import annotations
 

@@ -1,0 +1,561 @@
+"""Typed configuration of the pipeline: one dataclass per stage, validated once, loaded from YAML.
+
+The same objects serve the library, the ``--config`` YAML file and the CLI flags (which replace
+fields of the loaded configuration, in ``stereopipe.cli.process``)::
+
+    stages:
+      - rectify: {alpha: 0}
+      - disparity: {method: sgm, mode: sgbm_3way}     # = {method: sgm, sgm: {mode: sgbm_3way}}
+      - depth
+      - pointcloud: {voxel_size: 0.005}
+      - mesh: {method: poisson}
+    ascii_ply: false                                  # ProcessConfig's own keys, all optional
+
+Every config is a frozen dataclass whose ``__post_init__`` checks each field and raises
+:class:`~stereopipe.errors.ConfigError` naming the field and what was expected; ``from_dict``
+names an unknown key together with the known ones. This module imports neither torch nor cv2.
+
+Example: ``DisparityConfig.from_dict({"method": "sgm", "fuson": True})`` raises
+``ConfigError: stage 'disparity': unknown option 'fuson' (known: method, max_disparity, ...)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+from stereopipe.errors import ConfigError
+
+# Choices of the stages' string options (tests/test_config.py checks them against the stages).
+RECTIFY_INTERPOLATIONS = ("linear", "cubic", "nearest")
+RECTIFY_BACKENDS = ("auto", "cv2", "kornia")
+DISPARITY_METHODS = ("sgm", "cfpnet", "auto", "compare")
+SGM_MODES = ("sgbm", "hh", "sgbm_3way", "hh4")
+CFPNET_DTYPES = ("float32", "fp32", "float16", "fp16", "bfloat16", "bf16")
+MESH_METHODS = ("poisson", "ball_pivoting")
+
+
+# ------------------------------------------------------------------------------------ checks
+
+
+def _fail(where: str, name: str, expected: str, value: Any) -> ConfigError:
+    return ConfigError(f"{where}.{name}: expected {expected}, got {value!r}")
+
+
+def _check_keys(cls: type, data: Mapping[str, Any], where: str, hint: str = "") -> None:
+    """Raise ConfigError naming every key of ``data`` that is not a field of ``cls`` (and the fields)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where}: options must be a mapping, got {data!r}")
+    known = [f.name for f in dataclasses.fields(cls)]
+    unknown = [k for k in data if k not in known]
+    if unknown:
+        noun = "option" if len(unknown) == 1 else "options"
+        names = ", ".join(repr(str(k)) for k in unknown)
+        raise ConfigError(f"{where}: unknown {noun} {names} (known: {', '.join(known)}){hint}")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _bool(where: str, name: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise _fail(where, name, "true or false", v)
+    return v
+
+
+def _choice(where: str, name: str, v: Any, choices: Sequence[str]) -> str:
+    if not isinstance(v, str) or v.lower() not in choices:
+        raise _fail(where, name, f"one of {', '.join(choices)}", v)
+    return v.lower()
+
+
+def _range(where: str, name: str, v: Any, open_ends: bool) -> tuple[Any, Any] | None:
+    """``None`` or a ``(low, high)`` pair of positive numbers with low < high (None ends if ``open_ends``)."""
+    if v is None:
+        return None
+    what = "[z_min, z_max] in metres with 0 < z_min < z_max" + (" (either may be null)" if open_ends else "")
+    if isinstance(v, (str, bytes)) or not isinstance(v, Sequence) or len(v) != 2:
+        raise _fail(where, name, what, v)
+    lo, hi = v
+    for end in (lo, hi):
+        if not ((end is None and open_ends) or (_is_number(end) and end >= 0)):
+            raise _fail(where, name, what, v)
+    if lo is not None and hi is not None and not lo < hi:
+        raise _fail(where, name, what, v)
+    return (None if lo is None else float(lo), None if hi is None else float(hi))
+
+
+def _set(obj: Any, name: str, value: Any) -> None:
+    object.__setattr__(obj, name, value)  # normalising a field of a frozen dataclass in __post_init__
+
+
+class _Config:
+    """Shared loading of the stage configs: ``from_dict`` and ``replace``."""
+
+    #: the stage type's name in the YAML ``stages`` list
+    stage: ClassVar[str] = ""
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None, where: str | None = None) -> Any:
+        """Build from a mapping (a YAML entry); unknown keys are named with the known ones."""
+        data = dict(data or {})
+        _check_keys(cls, data, where or f"stage '{cls.stage}'")
+        return cls(**data)
+
+    def replace(self, **changes: Any) -> Any:
+        """A copy with ``changes`` applied (validated again)."""
+        _check_keys(type(self), changes, f"stage '{self.stage}'")
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (nested configs as mappings), as the YAML file would hold it."""
+        return dataclasses.asdict(self)  # type: ignore[call-overload]
+
+
+# ------------------------------------------------------------------------------------ stages
+
+
+@dataclass(frozen=True)
+class RectifyConfig(_Config):
+    """Options of :class:`~stereopipe.rectify.stage.RectifyStage` (documented there)."""
+
+    stage: ClassVar[str] = "rectify"
+
+    alpha: float = 0.0
+    interpolation: str = "linear"
+    zero_disparity: bool = True
+    device: str | None = None
+    backend: str = "auto"
+    fixed_point: bool = False
+
+    def __post_init__(self) -> None:
+        w = "rectify"
+        if not (_is_number(self.alpha) and (self.alpha == -1 or 0 <= self.alpha <= 1)):
+            raise _fail(w, "alpha", "-1 or a value in [0, 1]", self.alpha)
+        _set(self, "alpha", float(self.alpha))
+        _set(self, "interpolation", _choice(w, "interpolation", self.interpolation, RECTIFY_INTERPOLATIONS))
+        _bool(w, "zero_disparity", self.zero_disparity)
+        if self.device is not None and not isinstance(self.device, str):
+            raise _fail(w, "device", "a torch device name (cpu, cuda, cuda:1) or null", self.device)
+        _set(self, "backend", _choice(w, "backend", self.backend, RECTIFY_BACKENDS))
+        _bool(w, "fixed_point", self.fixed_point)
+
+
+@dataclass(frozen=True)
+class SGMParams(_Config):
+    """Options of :class:`~stereopipe.matchers.sgm.SGMMatcher` (OpenCV's SGBM plus post-processing).
+
+    Attributes:
+        mode: "sgbm", "hh", "sgbm_3way" (default) or "hh4".
+        block_size: odd matching block size.
+        p1, p2: smoothness penalties as factors of ``channels · block_size²`` (0 < p1 < p2).
+        uniqueness_ratio, speckle_window_size, speckle_range, disp12_max_diff, pre_filter_cap: as in
+            ``cv2.StereoSGBM_create``.
+        lr_check: compute the right-view disparity and invalidate inconsistent pixels.
+        lr_tolerance: largest left-right difference (px) kept by ``lr_check``.
+        wls: apply ``cv2.ximgproc`` 's WLS disparity filter (uses the right-view disparity).
+        wls_lambda, wls_sigma: the filter's smoothness and colour sensitivity.
+        fill_holes: fill invalid pixels from the background side.
+    """
+
+    stage: ClassVar[str] = "disparity"
+
+    mode: str = "sgbm_3way"
+    block_size: int = 5
+    p1: float = 8.0
+    p2: float = 32.0
+    uniqueness_ratio: int = 10
+    speckle_window_size: int = 100
+    speckle_range: int = 2
+    disp12_max_diff: int = 1
+    pre_filter_cap: int = 63
+    lr_check: bool = False
+    lr_tolerance: float = 1.0
+    wls: bool = False
+    wls_lambda: float = 8000.0
+    wls_sigma: float = 1.5
+    fill_holes: bool = True
+
+    def __post_init__(self) -> None:
+        w = "sgm"
+        _set(self, "mode", _choice(w, "mode", self.mode, SGM_MODES))
+        if not (_is_int(self.block_size) and self.block_size >= 1 and self.block_size % 2 == 1):
+            raise _fail(w, "block_size", "a positive odd integer", self.block_size)
+        if not (_is_number(self.p1) and _is_number(self.p2) and 0 < self.p1 < self.p2):
+            raise ConfigError(f"{w}.p1, {w}.p2: expected 0 < p1 < p2, got p1={self.p1!r}, p2={self.p2!r}")
+        for name in ("uniqueness_ratio", "speckle_window_size", "speckle_range", "pre_filter_cap"):
+            if not (_is_int(getattr(self, name)) and getattr(self, name) >= 0):
+                raise _fail(w, name, "an integer >= 0", getattr(self, name))
+        if not _is_int(self.disp12_max_diff):
+            raise _fail(w, "disp12_max_diff", "an integer (negative: off)", self.disp12_max_diff)
+        for name in ("lr_check", "wls", "fill_holes"):
+            _bool(w, name, getattr(self, name))
+        for name in ("lr_tolerance", "wls_lambda", "wls_sigma"):
+            if not (_is_number(getattr(self, name)) and getattr(self, name) > 0):
+                raise _fail(w, name, "a number > 0", getattr(self, name))
+            _set(self, name, float(getattr(self, name)))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None, where: str | None = None) -> SGMParams:
+        return super().from_dict(data, where or "stage 'disparity', sgm")
+
+
+@dataclass(frozen=True)
+class CFPNetParams(_Config):
+    """Options of :class:`~stereopipe.matchers.cfpnet.CFPNetMatcher` besides weights, device and dtype.
+
+    Attributes:
+        memory_limit_bytes: memory budget of the network (None: ``memory_fraction`` of what is free).
+        memory_fraction: share of the free memory the network may use.
+        on_memory: "downscale" (run at a lower resolution) or "refuse" when over the budget.
+        max_downscale: the largest down-scaling factor ``downscale`` may use.
+        confidence_radius: half-width (disparity bins) of the probability mass that is the confidence.
+        outside_right: "keep" or "drop" disparities that point outside the right image.
+        range_downscale: down-scale when the search range exceeds the network's.
+    """
+
+    stage: ClassVar[str] = "disparity"
+
+    memory_limit_bytes: int | None = None
+    memory_fraction: float = 0.8
+    on_memory: str = "downscale"
+    max_downscale: float = 4.0
+    confidence_radius: int = 2
+    outside_right: str = "keep"
+    range_downscale: bool = False
+
+    def __post_init__(self) -> None:
+        w = "cfpnet"
+        if self.memory_limit_bytes is not None and not (_is_int(self.memory_limit_bytes)
+                                                        and self.memory_limit_bytes > 0):
+            raise _fail(w, "memory_limit_bytes", "a positive integer or null", self.memory_limit_bytes)
+        if not (_is_number(self.memory_fraction) and 0 < self.memory_fraction <= 1):
+            raise _fail(w, "memory_fraction", "a number in (0, 1]", self.memory_fraction)
+        _set(self, "on_memory", _choice(w, "on_memory", self.on_memory, ("downscale", "refuse")))
+        if not (_is_number(self.max_downscale) and self.max_downscale >= 1):
+            raise _fail(w, "max_downscale", "a number >= 1", self.max_downscale)
+        if not (_is_int(self.confidence_radius) and self.confidence_radius >= 0):
+            raise _fail(w, "confidence_radius", "an integer >= 0", self.confidence_radius)
+        _set(self, "outside_right", _choice(w, "outside_right", self.outside_right, ("keep", "drop")))
+        _bool(w, "range_downscale", self.range_downscale)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None, where: str | None = None) -> CFPNetParams:
+        return super().from_dict(data, where or "stage 'disparity', cfpnet")
+
+
+@dataclass(frozen=True)
+class DisparityConfig(_Config):
+    """The disparity stage: which matcher (see :func:`stereopipe.matchers.select.select_matcher`) and how.
+
+    Attributes:
+        method: "sgm", "cfpnet", "auto" (CFP-Net only when its weights beat SGM) or "compare".
+        max_disparity: search bound in pixels (None: derived from the rig, ``depth_range`` or width).
+        depth_range: ``(z_min, z_max)`` in metres that sets the search range.
+        weights: CFP-Net checkpoint path or shipped name (None: the shipped default).
+        device, dtype: where and in what precision the network runs.
+        fusion: per-pixel fusion of the network with SGM (None: on exactly when the weights'
+            validation record shows that it helps).
+        fallback: fall back to SGM when CFP-Net fails (None: yes for ``auto``, no for ``cfpnet``).
+        sgm, cfpnet: the matchers' own options. In YAML, options of the matcher that ``method``
+            names may also be given flat (``{method: sgm, mode: hh}``).
+    """
+
+    stage: ClassVar[str] = "disparity"
+
+    method: str = "auto"
+    max_disparity: int | None = None
+    depth_range: tuple[float, float] | None = None
+    weights: str | None = None
+    device: str = "cpu"
+    dtype: str = "float32"
+    fusion: bool | None = None
+    fallback: bool | None = None
+    sgm: SGMParams = field(default_factory=SGMParams)
+    cfpnet: CFPNetParams = field(default_factory=CFPNetParams)
+
+    def __post_init__(self) -> None:
+        w = "disparity"
+        _set(self, "method", _choice(w, "method", self.method, DISPARITY_METHODS))
+        if self.max_disparity is not None and not (_is_int(self.max_disparity) and self.max_disparity >= 1):
+            raise _fail(w, "max_disparity", "a positive integer (pixels) or null", self.max_disparity)
+        _set(self, "depth_range", _range(w, "depth_range", self.depth_range, open_ends=False))
+        if self.depth_range is not None and self.depth_range[0] <= 0:
+            raise _fail(w, "depth_range", "[z_min, z_max] in metres with 0 < z_min < z_max", self.depth_range)
+        if isinstance(self.weights, Path):
+            _set(self, "weights", str(self.weights))
+        if self.weights is not None and not isinstance(self.weights, str):
+            raise _fail(w, "weights", "a checkpoint path or shipped name, or null", self.weights)
+        if not isinstance(self.device, str) or not self.device:
+            raise _fail(w, "device", "a torch device name (cpu, cuda, cuda:1)", self.device)
+        _set(self, "dtype", _choice(w, "dtype", self.dtype, CFPNET_DTYPES))
+        for name in ("fusion", "fallback"):
+            if getattr(self, name) is not None:
+                _bool(w, name, getattr(self, name))
+        if self.method == "auto" and self.fallback is False:
+            raise _fail(w, "fallback", "true or null with method 'auto' (it always falls back to SGM)", False)
+        if isinstance(self.sgm, Mapping):
+            _set(self, "sgm", SGMParams.from_dict(self.sgm))
+        if isinstance(self.cfpnet, Mapping):
+            _set(self, "cfpnet", CFPNetParams.from_dict(self.cfpnet))
+        if not isinstance(self.sgm, SGMParams):
+            raise _fail(w, "sgm", "SGM options (a mapping)", self.sgm)
+        if not isinstance(self.cfpnet, CFPNetParams):
+            raise _fail(w, "cfpnet", "CFP-Net options (a mapping)", self.cfpnet)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None, where: str | None = None) -> DisparityConfig:
+        """Build from a mapping; keys of the matcher that ``method`` names may be given flat."""
+        where = where or "stage 'disparity'"
+        data = dict(data or {})
+        own = {f.name for f in dataclasses.fields(cls)}
+        flat = {k: v for k, v in data.items() if k not in own}
+        method = str(data.get("method", "auto")).lower()
+        params: type[_Config] | None = {"sgm": SGMParams, "cfpnet": CFPNetParams}.get(method)
+        params_fields = [f.name for f in dataclasses.fields(params)] if params else []
+        params_known = set(params_fields)
+        if flat and (params is None or not set(flat) <= params_known):
+            hint = (f"; or an option of {method}: {', '.join(params_fields)}" if params is not None
+                    else "; matcher options go under 'sgm:' or 'cfpnet:'")
+            _check_keys(cls, {k: v for k, v in flat.items() if k not in params_known}, where, hint)
+        for key in flat:
+            data.pop(key)
+        if flat:
+            nested = data.get(method) or {}
+            if not isinstance(nested, Mapping):
+                raise ConfigError(f"{where}, {method}: options must be a mapping, got {nested!r}")
+            data[method] = {**nested, **flat}
+        data["sgm"] = SGMParams.from_dict(data.get("sgm"), f"{where}, sgm")
+        data["cfpnet"] = CFPNetParams.from_dict(data.get("cfpnet"), f"{where}, cfpnet")
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class DepthConfig(_Config):
+    """Options of :class:`~stereopipe.depth.DepthStage`: a depth range that drops pixels outside it."""
+
+    stage: ClassVar[str] = "depth"
+
+    z_range: tuple[float | None, float | None] | None = None
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        _set(self, "z_range", _range("depth", "z_range", self.z_range, open_ends=True))
+        if not isinstance(self.device, str) or not self.device:
+            raise _fail("depth", "device", "a torch device name (cpu, cuda)", self.device)
+
+
+@dataclass(frozen=True)
+class PointCloudConfig(_Config):
+    """Options of :class:`~stereopipe.pointcloud.PointCloudStage` (documented there)."""
+
+    stage: ClassVar[str] = "pointcloud"
+
+    z_range: tuple[float | None, float | None] | None = None
+    min_confidence: float | None = None
+    voxel_size: float | None = None
+    outlier_neighbors: int = 20
+    outlier_std: float = 2.0
+    normals: bool = True
+    normal_neighbors: int = 30
+
+    def __post_init__(self) -> None:
+        w = "pointcloud"
+        _set(self, "z_range", _range(w, "z_range", self.z_range, open_ends=True))
+        if self.min_confidence is not None and not (_is_number(self.min_confidence)
+                                                    and 0 <= self.min_confidence <= 1):
+            raise _fail(w, "min_confidence", "a number in [0, 1] or null", self.min_confidence)
+        if self.voxel_size is not None and not (_is_number(self.voxel_size) and self.voxel_size >= 0):
+            raise _fail(w, "voxel_size", "a size in metres >= 0 or null", self.voxel_size)
+        for name in ("outlier_neighbors", "normal_neighbors"):
+            if not (_is_int(getattr(self, name)) and getattr(self, name) >= 0):
+                raise _fail(w, name, "an integer >= 0", getattr(self, name))
+        if not (_is_number(self.outlier_std) and self.outlier_std > 0):
+            raise _fail(w, "outlier_std", "a number > 0", self.outlier_std)
+        _bool(w, "normals", self.normals)
+
+
+@dataclass(frozen=True)
+class MeshConfig(_Config):
+    """Options of :class:`~stereopipe.mesh.MeshStage` (documented there)."""
+
+    stage: ClassVar[str] = "mesh"
+
+    method: str = "poisson"
+    poisson_depth: int = 9
+    density_quantile: float = 0.05
+    radii: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        w = "mesh"
+        _set(self, "method", _choice(w, "method", self.method, MESH_METHODS))
+        if not (_is_int(self.poisson_depth) and self.poisson_depth >= 1):
+            raise _fail(w, "poisson_depth", "an integer >= 1", self.poisson_depth)
+        if not (_is_number(self.density_quantile) and 0 <= self.density_quantile < 1):
+            raise _fail(w, "density_quantile", "a number in [0, 1)", self.density_quantile)
+        if self.radii is not None:
+            if (isinstance(self.radii, (str, bytes)) or not isinstance(self.radii, Sequence)
+                    or not self.radii or not all(_is_number(r) and r > 0 for r in self.radii)):
+                raise _fail(w, "radii", "a list of ball radii in metres > 0, or null", self.radii)
+            _set(self, "radii", tuple(float(r) for r in self.radii))
+
+
+StageConfig = RectifyConfig | DisparityConfig | DepthConfig | PointCloudConfig | MeshConfig
+
+#: stage type name (in YAML) -> its config class
+STAGE_CONFIGS: dict[str, type[_Config]] = {
+    c.stage: c for c in (RectifyConfig, DisparityConfig, DepthConfig, PointCloudConfig, MeshConfig)
+}
+
+
+# ---------------------------------------------------------------------------------- pipeline
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """An ordered list of stage configs (what :meth:`stereopipe.pipeline.Pipeline.from_config` builds)."""
+
+    stages: tuple[StageConfig, ...]
+
+    def __post_init__(self) -> None:
+        _set(self, "stages", tuple(self.stages))
+        if not self.stages:
+            raise ConfigError("config needs a non-empty 'stages' list")
+        for i, s in enumerate(self.stages):
+            if type(s) not in STAGE_CONFIGS.values():
+                raise ConfigError(f"stages[{i}]: expected a stage config, got {s!r}")
+
+    @classmethod
+    def default(cls, method: str = "auto", mesh: bool = False) -> PipelineConfig:
+        """The standard flow: rectify, disparity, depth, point cloud [, mesh]."""
+        stages: list[StageConfig] = [
+            RectifyConfig(),
+            DisparityConfig(method=method),
+            DepthConfig(),
+            # the cloud holds measured pixels only: hole-filled or unmatched ones have confidence 0
+            PointCloudConfig(min_confidence=0.01),
+        ]
+        if mesh:
+            stages.append(MeshConfig())
+        return cls(tuple(stages))
+
+    @classmethod
+    def from_list(cls, entries: Any) -> PipelineConfig:
+        """From the YAML ``stages`` list: stage names or one-key mappings ``{name: {options}}``."""
+        if not isinstance(entries, list) or not entries:
+            raise ConfigError("config needs a non-empty 'stages' list")
+        stages = []
+        for i, entry in enumerate(entries):
+            if isinstance(entry, str):
+                kind, options = entry, {}
+            elif isinstance(entry, dict) and len(entry) == 1:
+                kind, options = next(iter(entry.items()))
+                options = options or {}
+            else:
+                raise ConfigError(f"stages[{i}]: expected a stage name or a one-key mapping, got {entry!r}")
+            if kind not in STAGE_CONFIGS:
+                raise ConfigError(f"unknown stage type '{kind}' (known: {', '.join(sorted(STAGE_CONFIGS))})")
+            if not isinstance(options, dict):
+                raise ConfigError(f"stages[{i}] ({kind}): options must be a mapping, got {options!r}")
+            stages.append(STAGE_CONFIGS[kind].from_dict(options))
+        return cls(tuple(stages))
+
+    def get(self, stage: str) -> StageConfig | None:
+        """The first stage config of type ``stage`` ("disparity", ...), or None."""
+        return next((s for s in self.stages if s.stage == stage), None)
+
+    def override(self, stage: str, **changes: Any) -> PipelineConfig:
+        """A copy in which every ``stage`` config has ``changes`` applied (no such stage: unchanged)."""
+        if not changes:
+            return self
+        return PipelineConfig(tuple(s.replace(**changes) if s.stage == stage else s for s in self.stages))
+
+    def with_stage(self, config: StageConfig) -> PipelineConfig:
+        """A copy with ``config`` appended unless a stage of its type is already there."""
+        if self.get(config.stage) is not None:
+            return self
+        return PipelineConfig((*self.stages, config))
+
+
+@dataclass(frozen=True)
+class ProcessConfig:
+    """What ``stereopipe process`` runs: the pipeline plus how inputs are read and outputs written.
+
+    Attributes:
+        pipeline: the stages (YAML key ``stages``).
+        rescale_calibration: scale the calibration's intrinsics to the images' size when they differ.
+        calib_units: length unit of an OpenCV calibration's T where the file does not say.
+        square_size: chessboard square side in ``calib_units`` for a calibration made in squares.
+        gt: ground-truth disparity file (single pair) for metrics in the report.
+        gt_scale: scale of an 8-bit Middlebury ground-truth image.
+        ascii_ply: write PLY files as ASCII.
+    """
+
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig.default)
+    rescale_calibration: bool = False
+    calib_units: str | None = None
+    square_size: float | None = None
+    gt: str | None = None
+    gt_scale: float | None = None
+    ascii_ply: bool = False
+
+    def __post_init__(self) -> None:
+        w = "process"
+        if not isinstance(self.pipeline, PipelineConfig):
+            raise _fail(w, "pipeline", "a PipelineConfig", self.pipeline)
+        _bool(w, "rescale_calibration", self.rescale_calibration)
+        _bool(w, "ascii_ply", self.ascii_ply)
+        if self.calib_units is not None and not isinstance(self.calib_units, str):
+            raise _fail(w, "calib_units", "a unit name (m, mm, squares) or null", self.calib_units)
+        for name in ("square_size", "gt_scale"):
+            v = getattr(self, name)
+            if v is not None and not (_is_number(v) and v > 0):
+                raise _fail(w, name, "a number > 0 or null", v)
+        if isinstance(self.gt, Path):
+            _set(self, "gt", str(self.gt))
+        if self.gt is not None and not isinstance(self.gt, str):
+            raise _fail(w, "gt", "a disparity file path or null", self.gt)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "config") -> ProcessConfig:
+        """From the YAML document: ``stages`` plus, optionally, the other fields by name."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where}: expected a mapping at the top level")
+        known = ["stages", *(f.name for f in dataclasses.fields(cls) if f.name != "pipeline")]
+        unknown = [k for k in data if k not in known]
+        if unknown:
+            noun = "key" if len(unknown) == 1 else "keys"
+            raise ConfigError(f"{where}: unknown {noun} {', '.join(map(repr, unknown))} (known: {', '.join(known)})")
+        rest = {k: v for k, v in data.items() if k != "stages"}
+        return cls(pipeline=PipelineConfig.from_list(data.get("stages")), **rest)
+
+    def replace(self, **changes: Any) -> ProcessConfig:
+        """A copy with ``changes`` applied (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+def load_config(path: str | Path) -> ProcessConfig:
+    """Read a YAML configuration file (see the module docstring), with errors that name the file."""
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: no such config file")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{p}: not valid YAML ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a mapping at the top level")
+    try:
+        return ProcessConfig.from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from exc
