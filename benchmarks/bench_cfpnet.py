@@ -61,7 +61,7 @@ def make_model(max_disparity: int, seed: int = 0) -> cfpnet.CFPNet:
                 mod.running_var.uniform_(0.5, 2.0)
                 mod.weight.uniform_(0.5, 1.5)
                 mod.bias.uniform_(-0.2, 0.2)
-        model.deconv2[1].weight.fill_(40.0)
+        model.aggregation.upsample.to_full[1].weight.fill_(40.0)
     return model.eval()
 
 

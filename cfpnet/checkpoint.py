@@ -18,7 +18,15 @@ Training resume (optimizer, scheduler, RNG state) is a separate file written by
 :func:`save_training_state` and read back with ``torch.load(weights_only=True)``.
 
 The authors' checkpoints (``{'epoch', 'state_dict', 'train_loss'}``, keys prefixed ``module.``)
-load with :func:`load_authors_checkpoint`.
+load with :func:`load_authors_checkpoint`. State dicts in a foreign layout (the authors', or the
+project's own flat layout from before the network was built from named parts, as in the first shipped
+weights) are renamed when loaded (:mod:`cfpnet.model.names`); saving always writes the current layout.
+
+A checkpoint is untrusted input. Before anything is allocated, :func:`load_checkpoint` validates every
+field of the header's config (:meth:`CFPNetConfig.validate`), computes the network's size from the config
+by arithmetic and refuses more than :data:`MAX_PARAMETERS`, and checks the names, shapes and dtypes of
+the file's tensors (from the safetensors header, no data read) against the network the config
+describes. Every failure is a :class:`CheckpointError` naming the file and the field.
 """
 
 from __future__ import annotations
@@ -28,8 +36,7 @@ import json
 import os
 import platform
 import random
-import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -40,12 +47,17 @@ from safetensors.torch import save_file
 
 from cfpnet.atomic import atomic_write_path
 from cfpnet.config import CFPNetConfig
-from cfpnet.errors import CheckpointError
+from cfpnet.errors import CFPNetError, CheckpointError
+from cfpnet.model.names import KEY_MAPS, detect_layout
+from cfpnet.model.size import parameter_count
 from cfpnet.normalise import IMAGENET_NORMALISATION
 
 CHECKPOINT_FORMAT = "cfpnet-checkpoint/1"
 TRAINING_STATE_FORMAT = "cfpnet-training-state/1"
 _MAX_LISTED = 12
+#: The largest network a checkpoint may describe (2 GB of float32 weights; the paper's network has 4.5 M
+#: parameters, width 8 about 290 M). A larger one is refused before anything is allocated.
+MAX_PARAMETERS = 500_000_000
 
 ModelFactory = Callable[[Any], torch.nn.Module]
 
@@ -71,12 +83,27 @@ def _config_to_dict(config: Any) -> dict[str, Any]:
     raise CheckpointError(f"config of type {type(config).__name__} has no to_dict(); cannot store it")
 
 
-def _config_from_dict(data: Mapping[str, Any]) -> CFPNetConfig:
-    """A :class:`cfpnet.config.CFPNetConfig` from its dict."""
+def _config_from_dict(data: Mapping[str, Any], source: str = "checkpoint") -> CFPNetConfig:
+    """A validated :class:`cfpnet.config.CFPNetConfig` from a header's config dict; any bad field is a
+    :class:`CheckpointError` naming ``source`` and the field."""
     try:
         return CFPNetConfig.from_dict(dict(data))
-    except (TypeError, ValueError, KeyError) as exc:
-        raise CheckpointError(f"checkpoint config {dict(data)} is not a valid CFPNetConfig: {exc}") from exc
+    except (CFPNetError, TypeError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"{source}: header field 'config' is not a valid CFPNetConfig: {exc}") from None
+
+
+def check_network_size(config: CFPNetConfig, source: str = "checkpoint",
+                       limit: int = MAX_PARAMETERS) -> int:
+    """The parameter count of ``CFPNet(config)``, computed without building it; :class:`CheckpointError`
+    naming ``source`` and the size-driving fields if it is above ``limit``."""
+    n = parameter_count(config)
+    if n > limit:
+        raise CheckpointError(
+            f"{source}: header field 'config' describes a network of {n / 1e6:,.0f} M parameters "
+            f"({4 * n / 1e9:,.1f} GB of float32 weights), above the limit of {limit / 1e6:,.0f} M "
+            f"(cfpnet.checkpoint.MAX_PARAMETERS): width {config.width:g}, blocks {list(config.blocks)}, "
+            f"{len(config.pool_sizes)} pyramid levels; nothing was allocated")
+    return n
 
 
 def _default_factory(config: Any) -> torch.nn.Module:
@@ -125,6 +152,35 @@ def _listed(keys: list[str]) -> str:
     return shown + (f", ... ({len(keys) - _MAX_LISTED} more)" if len(keys) > _MAX_LISTED else "")
 
 
+def _report_mismatch(
+    expected: Mapping[str, tuple[int, ...]],
+    got: Mapping[str, tuple[int, ...]],
+    *,
+    source: str,
+    checkpoint_config: Mapping[str, Any] | None,
+    model_config: Any,
+    ignore_missing: Callable[[str], bool] = lambda k: False,
+) -> None:
+    """Raise :class:`CheckpointError` unless ``got`` has exactly the ``expected`` names and shapes."""
+    missing = sorted(k for k in expected if k not in got and not ignore_missing(k))
+    unexpected = sorted(k for k in got if k not in expected)
+    misshaped = sorted(f"{k} (checkpoint {got[k]}, model {expected[k]})"
+                       for k in expected if k in got and got[k] != expected[k])
+    if not (missing or unexpected or misshaped):
+        return
+    parts = [f"{source} does not fit this model configuration:"]
+    if missing:
+        parts.append(f"  {len(missing)} missing keys: {_listed(missing)}")
+    if unexpected:
+        parts.append(f"  {len(unexpected)} unexpected keys: {_listed(unexpected)}")
+    if misshaped:
+        parts.append(f"  {len(misshaped)} mis-shaped keys: {_listed(misshaped)}")
+    if checkpoint_config is not None:
+        parts.append(_describe_configs(checkpoint_config, _config_to_dict(model_config)))
+    parts.append("  build the model with the checkpoint's own config (load_checkpoint does this by default)")
+    raise CheckpointError("\n".join(parts))
+
+
 def check_state_dict(
     model: torch.nn.Module,
     state: Mapping[str, torch.Tensor],
@@ -136,27 +192,41 @@ def check_state_dict(
 
     The message lists missing, unexpected and mis-shaped keys and, when given, both configurations.
     """
-    expected = model.state_dict()
-    missing = sorted(k for k in expected if k not in state)
-    unexpected = sorted(k for k in state if k not in expected)
-    misshaped = sorted(
-        f"{k} (checkpoint {tuple(state[k].shape)}, model {tuple(expected[k].shape)})"
-        for k in expected
-        if k in state and tuple(state[k].shape) != tuple(expected[k].shape)
-    )
-    if not (missing or unexpected or misshaped):
-        return
-    parts = [f"{source} does not fit this model configuration:"]
-    if missing:
-        parts.append(f"  {len(missing)} missing keys: {_listed(missing)}")
-    if unexpected:
-        parts.append(f"  {len(unexpected)} unexpected keys: {_listed(unexpected)}")
-    if misshaped:
-        parts.append(f"  {len(misshaped)} mis-shaped keys: {_listed(misshaped)}")
-    if checkpoint_config is not None:
-        parts.append(_describe_configs(checkpoint_config, _config_to_dict(_model_config(model))))
-    parts.append("  build the model with the checkpoint's own config (load_checkpoint does this by default)")
-    raise CheckpointError("\n".join(parts))
+    _report_mismatch({k: tuple(v.shape) for k, v in model.state_dict().items()},
+                     {k: tuple(v.shape) for k, v in state.items()}, source=source,
+                     checkpoint_config=checkpoint_config, model_config=_model_config(model))
+
+
+def to_current_layout(
+    state: Mapping[str, Any],
+    model_keys: Iterable[str],
+    *,
+    key_map: Callable[[str], str] | None = None,
+    layout: str | None = None,
+) -> tuple[dict[str, Any], str]:
+    """``(state renamed to the current module tree, the layout it was in)``.
+
+    The layout ("current", "previous" or "authors") is detected from the names unless given
+    (:func:`cfpnet.model.names.detect_layout`) and each name translated by that layout's mapping function
+    (or ``key_map``; for the authors' layout it gets the name without the ``module.`` prefix). From the
+    authors' layout the two modules their code builds but never uses are dropped unless the model has
+    them (``keep_unused``). Values are passed through (tensors, shapes...).
+    """
+    layout = layout or detect_layout(state)
+    rename = key_map or KEY_MAPS[layout]
+    keep_unused = any(".unused." in k for k in model_keys)
+    out: dict[str, Any] = {}
+    for key, value in state.items():
+        if layout == "authors":
+            key = str(key).removeprefix("module.")
+            if not keep_unused and key.startswith(AUTHORS_UNUSED_PREFIXES):
+                continue
+        name = rename(key)
+        if name in out:
+            raise CheckpointError(f"state dict in the {layout} layout: two tensors are named {name!r} "
+                                  f"once renamed (one of them is {key!r})")
+        out[name] = value
+    return out, layout
 
 
 # ------------------------------------------------------------------------------------- save / load
@@ -268,16 +338,72 @@ def read_checkpoint_header(path: str | os.PathLike[str]) -> tuple[dict[str, Any]
             f"{st_path}: header field 'format' is {header.get('format')!r}, expected {CHECKPOINT_FORMAT!r} "
             "(not saved by cfpnet.checkpoint.save_checkpoint; for the authors' .tar checkpoints use "
             "load_authors_checkpoint)")
-    try:
-        return json.loads(header.get("config", "{}")), json.loads(header.get("metadata", "{}"))
-    except json.JSONDecodeError as exc:
-        raise CheckpointError(
-            f"{st_path}: header field 'config' or 'metadata' is not valid JSON: {exc}") from exc
+    parsed = []
+    for name in ("config", "metadata"):
+        try:
+            value = json.loads(header.get(name, "{}"))
+        except (json.JSONDecodeError, RecursionError) as exc:
+            raise CheckpointError(f"{st_path}: header field {name!r} is not valid JSON: {exc}") from None
+        if not isinstance(value, dict):
+            raise CheckpointError(
+                f"{st_path}: header field {name!r}: expected a JSON object, got {type(value).__name__}")
+        parsed.append(value)
+    return parsed[0], parsed[1]
 
 
 def read_checkpoint_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
     """The metadata of a checkpoint (no tensors read)."""
     return read_checkpoint_header(path)[1]
+
+
+_FLOAT_DTYPES = {"F16", "BF16", "F32", "F64"}
+
+
+def read_tensor_specs(path: str | os.PathLike[str]) -> dict[str, tuple[tuple[int, ...], str]]:
+    """``{name: (shape, safetensors dtype)}`` of a checkpoint's tensors, from its header (no data read)."""
+    st_path, _ = checkpoint_paths(path)
+    try:
+        with safe_open(str(st_path), framework="pt", device="cpu") as f:
+            specs = {}
+            for k in f.keys():
+                sl = f.get_slice(k)
+                specs[k] = (tuple(int(d) for d in sl.get_shape()), str(sl.get_dtype()))
+    except (SafetensorError, OSError) as exc:
+        raise CheckpointError(f"{st_path}: cannot read the tensor header: {exc}") from exc
+    return specs
+
+
+def _expected_specs(factory: ModelFactory, cfg: Any, source: str) -> dict[str, tuple[tuple[int, ...], bool]]:
+    """``{name: (shape, is floating)}`` of the model ``factory(cfg)`` would build, built on the meta
+    device (no memory)."""
+    try:
+        with torch.device("meta"):
+            model = factory(cfg)
+    except (CFPNetError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{source}: cannot build a model from its config: {exc}") from None
+    return {k: (tuple(v.shape), v.is_floating_point()) for k, v in model.state_dict().items()}
+
+
+def check_tensor_specs(
+    specs: Mapping[str, tuple[tuple[int, ...], str]],
+    expected: Mapping[str, tuple[tuple[int, ...], bool]],
+    *,
+    source: str,
+    checkpoint_config: Mapping[str, Any] | None = None,
+    model_config: Any = None,
+) -> str:
+    """Check a file's tensor names, shapes and dtypes (:func:`read_tensor_specs`) against the model's
+    (``{name: (shape, is floating)}``) before any tensor is read; return the file's layout."""
+    renamed, layout = to_current_layout(specs, expected)
+    _report_mismatch({k: v[0] for k, v in expected.items()}, {k: v[0] for k, v in renamed.items()},
+                     source=source, checkpoint_config=checkpoint_config, model_config=model_config,
+                     ignore_missing=lambda k: layout == "authors" and k.endswith("num_batches_tracked"))
+    wrong = sorted(f"{k} ({renamed[k][1]})" for k, (_, floating) in expected.items()
+                   if k in renamed and (renamed[k][1] in _FLOAT_DTYPES) != floating)
+    if wrong:
+        raise CheckpointError(f"{source}: {len(wrong)} tensors have a dtype of the wrong kind (floating "
+                              f"where an integer is expected or the reverse): {_listed(wrong)}")
+    return layout
 
 
 def _read_state(st_path: Path, map_location: str | torch.device) -> dict[str, torch.Tensor]:
@@ -296,9 +422,17 @@ def load_state_into(
     source: str = "checkpoint",
     checkpoint_config: Mapping[str, Any] | None = None,
 ) -> None:
-    """Copy ``state`` into ``model`` after :func:`check_state_dict`; dtypes are cast to the model's."""
+    """Copy ``state`` into ``model`` after :func:`check_state_dict`; dtypes are cast to the model's.
+
+    A state dict in a foreign layout (the project's previous flat one, the authors') is renamed first
+    (:func:`to_current_layout`); from the authors' layout missing BatchNorm counters are filled with 0.
+    """
+    ours = model.state_dict()
+    state, layout = to_current_layout(state, ours)
+    if layout == "authors":
+        _fill_bn_counters(state, ours)
     check_state_dict(model, state, source=source, checkpoint_config=checkpoint_config)
-    model.load_state_dict(dict(state), strict=True)
+    model.load_state_dict(state, strict=True)
 
 
 def load_checkpoint(
@@ -312,21 +446,27 @@ def load_checkpoint(
 
     The model is built from the checkpoint's own config (or from ``config`` when given: then a
     mismatch raises :class:`CheckpointError` listing keys and both configs), on ``map_location``,
-    in eval mode, float32.
+    in eval mode, float32. Before anything is allocated the config is validated, the network's size
+    computed (at most :data:`MAX_PARAMETERS`) and the file's tensor shapes checked against it.
 
     Args:
         model_factory: builds the model from the config; default :func:`cfpnet.builder.build`.
     """
     st_path, _ = checkpoint_paths(path)
+    source = f"checkpoint {st_path}"
     cfg_dict, meta = read_checkpoint_header(st_path)
-    cfg = config if config is not None else _config_from_dict(cfg_dict)
+    cfg = config if config is not None else _config_from_dict(cfg_dict, source)
+    if isinstance(cfg, CFPNetConfig):
+        check_network_size(cfg, source)
     factory = model_factory or _default_factory
+    check_tensor_specs(read_tensor_specs(st_path), _expected_specs(factory, cfg, source), source=source,
+                       checkpoint_config=cfg_dict, model_config=cfg)
     try:
         model = factory(cfg)
-    except (TypeError, ValueError) as exc:
-        raise CheckpointError(f"{st_path}: cannot build a model from config {cfg_dict}: {exc}") from exc
+    except (CFPNetError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{source}: cannot build a model from its config: {exc}") from None
     state = _read_state(st_path, "cpu")
-    load_state_into(model, state, source=f"checkpoint {st_path}", checkpoint_config=cfg_dict)
+    load_state_into(model, state, source=source, checkpoint_config=cfg_dict)
     model.to(map_location).float().eval()
     return model, cfg, meta
 
@@ -444,15 +584,6 @@ def load_training_state(
 
 
 AUTHORS_UNUSED_PREFIXES = ("deconv6_1.", "deconv6_2.")
-_AUTHORS_DILATED = re.compile(r"^feature_extraction\.dilat(\d+)\.")
-
-
-def authors_key(key: str) -> str:
-    """The project's name of a tensor of the authors' state dict (``module.`` prefix already removed).
-
-    The authors call the dilated pyramid branches ``feature_extraction.dilat1..4``; every other name
-    is the same in both layouts."""
-    return _AUTHORS_DILATED.sub(r"feature_extraction.dilate\1.", key)
 
 
 def convert_authors_state_dict(
@@ -463,28 +594,28 @@ def convert_authors_state_dict(
 ) -> dict[str, torch.Tensor]:
     """Translate the authors' state dict into ``model``'s key names.
 
-    Strips the DataParallel ``module.`` prefix, drops the unused ``deconv6_1``/``deconv6_2`` (kept when
-    ``model`` has them: ``CFPNetConfig(keep_unused=True)``), renames with ``key_map`` (default
-    :func:`authors_key`), and fills BatchNorm ``num_batches_tracked`` buffers that old checkpoints
-    lack (with 0; they only matter for momentum=None BatchNorm). :func:`load_state_into` then
-    raises :class:`CheckpointError` if the result does not fit ``model``.
+    Strips the DataParallel ``module.`` prefix, renames (:func:`cfpnet.model.names.from_authors_key`, or
+    ``key_map`` applied to the name without the prefix), drops the unused ``deconv6_1``/``deconv6_2``
+    (kept when ``model`` has them: ``CFPNetConfig(keep_unused=True)``), and fills BatchNorm
+    ``num_batches_tracked`` buffers that old checkpoints lack (with 0; they only matter for
+    momentum=None BatchNorm).
+    :func:`load_state_into` then raises :class:`CheckpointError` if the result does not fit ``model``.
     """
-    rename = key_map or authors_key
-    ours = model.state_dict()
-    keep_unused = any(k.startswith(AUTHORS_UNUSED_PREFIXES) for k in ours)
-    out: dict[str, torch.Tensor] = {}
     for key, value in state.items():
-        k = key.removeprefix("module.")
-        if k.startswith(AUTHORS_UNUSED_PREFIXES) and not keep_unused:
-            continue
         if not isinstance(value, torch.Tensor):
             raise CheckpointError(
                 f"authors' checkpoint: entry {key!r} is a {type(value).__name__}, not a tensor")
-        out[rename(k)] = value
-    for k, v in ours.items():
-        if k.endswith("num_batches_tracked") and k not in out:
-            out[k] = torch.zeros_like(v)
+    ours = model.state_dict()
+    out, _ = to_current_layout(state, ours, key_map=key_map, layout="authors")
+    _fill_bn_counters(out, ours)
     return out
+
+
+def _fill_bn_counters(state: dict[str, torch.Tensor], ours: Mapping[str, torch.Tensor]) -> None:
+    """Add the BatchNorm ``num_batches_tracked`` counters old checkpoints lack (0), in place."""
+    for k, v in ours.items():
+        if k.endswith("num_batches_tracked") and k not in state:
+            state[k] = torch.zeros_like(v)
 
 
 def load_authors_checkpoint(

@@ -6,7 +6,10 @@ The default configuration is the network of the paper as its authors' code build
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
+from numbers import Integral, Real
 from typing import Any
 
 from cfpnet.errors import CFPNetError
@@ -14,9 +17,40 @@ from cfpnet.errors import CFPNetError
 PYRAMIDS = ("cfsp", "spp", "aspp")
 UPSAMPLINGS = ("deconv", "trilinear")
 
+#: Ranges every field is checked against (a configuration read from a file is untrusted): wide enough for
+#: any network worth training, narrow enough that no field alone asks for an absurd network.
+LIMITS: dict[str, tuple[float, float]] = {
+    "max_disparity": (4, 4096),
+    "width": (0.0, 8.0),          # exclusive lower bound
+    "blocks": (1, 128),           # per stage
+    "levels": (1, 16),            # pyramid levels (entries of dilations / pool_sizes)
+    "dilations": (1, 1024),
+    "pool_sizes": (1, 4096),
+}
+
 
 def _default_dilations() -> tuple[tuple[int, int], ...]:
     return ((32, 1), (16, 1), (8, 4), (6, 1))
+
+
+def _fail(name: str, expected: str, value: Any) -> CFPNetError:
+    shown = repr(value)
+    if len(shown) > 80:
+        shown = shown[:77] + "..."
+    return CFPNetError(f"CFPNetConfig.{name}: expected {expected}, got {shown}")
+
+
+def _int_in(name: str, value: Any, key: str) -> int:
+    lo, hi = LIMITS[key]
+    if isinstance(value, bool) or not isinstance(value, Integral) or not lo <= int(value) <= hi:
+        raise _fail(name, f"an integer in [{lo}, {hi}]", value)
+    return int(value)
+
+
+def _sequence(name: str, value: Any, expected: str) -> Sequence[Any]:
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+        raise _fail(name, expected, value)
+    return value
 
 
 @dataclass(frozen=True)
@@ -41,7 +75,14 @@ class CFPNetConfig:
         upsampling: "deconv" (the paper: two transposed 3D convolutions 32->32->1) or "trilinear"
             (a 1x1x1 conv 32->1 at 1/4 and trilinear upsampling of the cost; cheaper to train).
         keep_unused: also build the two modules the authors' code builds but never uses
-            (``deconv6_1``, ``deconv6_2``; 155,776 parameters) so that their state dict loads strictly.
+            (``deconv6_1``, ``deconv6_2``, here ``aggregation.path_{a,b}.unused``; 155,776 parameters)
+            so that their state dict loads strictly.
+
+    Every field is type- and range-checked on construction (:data:`LIMITS`; integers must be integers,
+    not floats, strings or bools), so a configuration read from an untrusted file fails here with a
+    :class:`CFPNetError` naming the field. The size of the network a configuration describes is
+    :func:`cfpnet.model.size.parameter_count` (checkpoints refuse more than
+    ``cfpnet.checkpoint.MAX_PARAMETERS``).
     """
 
     max_disparity: int = 192
@@ -54,34 +95,50 @@ class CFPNetConfig:
     keep_unused: bool = False
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
-        object.__setattr__(self, "dilations", tuple((int(a), int(b)) for a, b in self.dilations))
-        object.__setattr__(self, "pool_sizes", tuple(int(p) for p in self.pool_sizes))
         self.validate()
 
     def validate(self) -> None:
-        """Raise :class:`CFPNetError` naming the field when a value is out of range."""
-        if not isinstance(self.max_disparity, int) or self.max_disparity < 4 or self.max_disparity % 4:
-            raise CFPNetError(
-                f"CFPNetConfig.max_disparity: expected a positive multiple of 4, got {self.max_disparity!r}"
-            )
-        if self.pyramid not in PYRAMIDS:
-            raise CFPNetError(f"CFPNetConfig.pyramid: expected one of {PYRAMIDS}, got {self.pyramid!r}")
-        if not (0.0 < float(self.width) <= 8.0):
-            raise CFPNetError(f"CFPNetConfig.width: expected a multiplier in (0, 8], got {self.width!r}")
-        if len(self.blocks) != 3 or min(self.blocks) < 1:
-            raise CFPNetError(f"CFPNetConfig.blocks: expected three counts >= 1, got {self.blocks!r}")
-        if len(self.dilations) != len(self.pool_sizes) or not self.pool_sizes:
-            raise CFPNetError(
-                "CFPNetConfig.dilations/pool_sizes: expected one entry per pyramid level each, got "
-                f"{len(self.dilations)} and {len(self.pool_sizes)}"
-            )
-        if min(min(d) for d in self.dilations) < 1 or min(self.pool_sizes) < 1:
-            raise CFPNetError("CFPNetConfig.dilations/pool_sizes: expected positive integers")
-        if self.upsampling not in UPSAMPLINGS:
-            raise CFPNetError(
-                f"CFPNetConfig.upsampling: expected one of {UPSAMPLINGS}, got {self.upsampling!r}"
-            )
+        """Check every field's type and range (:data:`LIMITS`) and normalise sequences to tuples of
+        ints; raise :class:`CFPNetError` naming the field and what was expected."""
+        lo_d, hi_d = LIMITS["max_disparity"]
+        d = self.max_disparity
+        if isinstance(d, bool) or not isinstance(d, Integral) or not lo_d <= int(d) <= hi_d or int(d) % 4:
+            raise _fail("max_disparity", f"a multiple of 4 in [{lo_d}, {hi_d}]", d)
+        if not isinstance(self.pyramid, str) or self.pyramid not in PYRAMIDS:
+            raise _fail("pyramid", f"one of {PYRAMIDS}", self.pyramid)
+        w = self.width
+        _, hi_w = LIMITS["width"]
+        if isinstance(w, bool) or not isinstance(w, Real) or not math.isfinite(float(w)) \
+                or not 0.0 < float(w) <= hi_w:
+            raise _fail("width", f"a channel multiplier in (0, {hi_w:g}]", w)
+        blocks = _sequence("blocks", self.blocks, "three block counts")
+        if len(blocks) != 3:
+            raise _fail("blocks", "three block counts", blocks)
+        blocks = tuple(_int_in("blocks", b, "blocks") for b in blocks)
+        lo_l, hi_l = LIMITS["levels"]
+        dilations = _sequence("dilations", self.dilations, "a list of (d1, d2) pairs, one per pyramid level")
+        pools = _sequence("pool_sizes", self.pool_sizes, "a list of pool sizes, one per pyramid level")
+        if not lo_l <= len(pools) <= hi_l:
+            raise _fail("pool_sizes", f"{lo_l} to {hi_l} pyramid levels", pools)
+        if len(dilations) != len(pools):
+            raise CFPNetError("CFPNetConfig.dilations/pool_sizes: expected one entry per pyramid level each, "
+                              f"got {len(dilations)} and {len(pools)}")
+        pairs = []
+        for pair in dilations:
+            pair = _sequence("dilations", pair, "(d1, d2) pairs of integers")
+            if len(pair) != 2:
+                raise _fail("dilations", "(d1, d2) pairs of integers", pair)
+            pairs.append((_int_in("dilations", pair[0], "dilations"), _int_in("dilations", pair[1], "dilations")))
+        pools = tuple(_int_in("pool_sizes", k, "pool_sizes") for k in pools)
+        if not isinstance(self.upsampling, str) or self.upsampling not in UPSAMPLINGS:
+            raise _fail("upsampling", f"one of {UPSAMPLINGS}", self.upsampling)
+        if not isinstance(self.keep_unused, bool):
+            raise _fail("keep_unused", "true or false", self.keep_unused)
+        object.__setattr__(self, "max_disparity", int(d))
+        object.__setattr__(self, "width", float(w))
+        object.__setattr__(self, "blocks", blocks)
+        object.__setattr__(self, "dilations", tuple(pairs))
+        object.__setattr__(self, "pool_sizes", pools)
 
     def channels(self, c: int) -> int:
         """Channel count of a layer that has ``c`` channels in the paper's network."""
@@ -108,16 +165,7 @@ class CFPNetConfig:
         if not isinstance(d, dict):
             raise CFPNetError(f"CFPNetConfig.from_dict: expected a dict, got {type(d).__name__}")
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
+        unknown = sorted(str(k) for k in d if k not in known)
         if unknown:
             raise CFPNetError(f"CFPNetConfig: unknown field(s) {unknown}; known fields are {sorted(known)}")
-        kw = dict(d)
-        for key in ("blocks", "pool_sizes"):
-            if key in kw:
-                kw[key] = tuple(kw[key])
-        if "dilations" in kw:
-            kw["dilations"] = tuple(tuple(x) for x in kw["dilations"])
-        try:
-            return cls(**kw)
-        except TypeError as exc:  # wrong value types
-            raise CFPNetError(f"CFPNetConfig: {exc}") from exc
+        return cls(**d)

@@ -19,7 +19,8 @@ The two fitted constants come from the measured peaks of every builder configura
 aspp, slim, both upsamplings) at 192x624 and 384x1248; ``benchmarks/bench_memory_estimate.py`` prints
 estimate, measured peak and error, and ``tests/test_cfpnet_model_memory.py`` checks them.
 ``path="reference"`` estimates the naive/authors' execution instead (the 32-channel volume at 1/2
-resolution after deconv1 and its BN: ``16 c``, or the four full-resolution volumes of the end: 256).
+resolution after the first transposed convbn, ``upsample.to_half``: ``16 c``, or the four full-resolution
+volumes of the end: 256).
 The result is the memory the forward adds on top of the loaded model, in bytes.
 """
 
@@ -29,6 +30,7 @@ import torch
 
 from cfpnet.config import CFPNetConfig
 from cfpnet.errors import CFPNetError
+from cfpnet.model.size import parameter_count
 
 #: resident bytes of the 2-D feature extraction per padded pixel and first-stage channel (fitted)
 FEATURE_BYTES_PER_PIXEL_CHANNEL = 13.0
@@ -76,10 +78,6 @@ def estimate_memory(
         ending = 256 * v4 * 4
         peak3d = max(upsample, ending, 8.25 * c * v4 * 4 + 2 * c * v4 * 4)
     features = FEATURE_BYTES_PER_PIXEL_CHANNEL * cfg.channels(32) * batch * h * w * act / 4
-    weights = 4 * _parameter_count_estimate(cfg) * 2  # weights + folded copies
+    weights = 4 * parameter_count(cfg) * 2  # weights + folded copies
     return int(peak3d + features + weights + RUNTIME_BYTES)
 
-
-def _parameter_count_estimate(cfg: CFPNetConfig) -> int:
-    # parameters scale with width**2 (4.53M at width 1); exactness is not needed here
-    return int(4.6e6 * float(cfg.width) ** 2) + 1

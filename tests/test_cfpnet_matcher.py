@@ -25,7 +25,7 @@ def model() -> torch.nn.Module:
     torch.manual_seed(0)
     m = cfpnet.build(TINY).eval()
     with torch.no_grad():  # spread the (untrained) output so that it is not a constant map
-        m.classif1[2].bias.normal_(0, 0.5)
+        m.aggregation.path_a.classif[2].bias.normal_(0, 0.5)
     return m
 
 

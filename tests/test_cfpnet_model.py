@@ -37,8 +37,8 @@ def randomise_bn(model: torch.nn.Module, sharpen: float = 1.0) -> torch.nn.Modul
                 mod.running_var.copy_(torch.rand(n, generator=g) + 0.5)
                 mod.weight.copy_(torch.rand(n, generator=g) + 0.5)
                 mod.bias.copy_(torch.rand(n, generator=g) - 0.5)
-        if hasattr(model, "deconv2"):
-            model.deconv2[1].weight.mul_(sharpen)
+        if model.config.upsampling == "deconv":
+            model.aggregation.upsample.to_full[1].weight.mul_(sharpen)
     return model
 
 
@@ -66,19 +66,46 @@ def test_width_multiplier_scales_parameters() -> None:
     assert 0.2 * 4_532_738 < half < 0.3 * 4_532_738
 
 
-def test_state_dict_layout() -> None:
-    keys = set(cfpnet.cfpnet_paper().state_dict())
-    for k in ["feature_extraction.layer0.0.0.weight", "feature_extraction.layer1.0.downsample.0.weight",
-              "feature_extraction.layer2.7.conv2.1.running_var", "feature_extraction.layer3_after.0.0.weight",
-              "feature_extraction.layer1_final.0.1.weight", "feature_extraction.dilate3.2.0.weight",
-              "feature_extraction.branch1.1.0.weight", "feature_extraction.concat_dilate_pool.2.weight",
-              "feature_extraction.lastconv.0.0.weight", "dres0.0.0.weight", "dres1.2.1.bias",
-              "conv1_1.0.0.weight", "deconv3_2.0.weight", "deconv5_1.1.running_mean", "classif1.2.bias",
-              "classif2.0.0.weight", "dres5.0.1.weight", "deconv1.0.weight", "deconv2.1.weight"]:
+def test_named_parts_and_state_dict_layout() -> None:
+    model = cfpnet.cfpnet_paper()
+    fe, agg = model.feature_extraction, model.aggregation
+    assert [n for n, _ in model.named_children()] == ["feature_extraction", "aggregation"]
+    assert [n for n, _ in fe.named_children()] == ["backbone", "pyramid", "head"]
+    assert [n for n, _ in agg.named_children()] == ["encoder", "path_a", "path_b", "fusion", "upsample"]
+    assert isinstance(fe.pyramid.levels, torch.nn.ModuleList) and len(fe.pyramid.levels) == 4
+    assert agg.path_a.up4[0].kernel_size == (3, 3, 3) and agg.path_b.up4[0].kernel_size == (5, 5, 5)
+    keys = set(model.state_dict())
+    for k in ["feature_extraction.backbone.stem.0.0.weight",
+              "feature_extraction.backbone.stage1.blocks.0.downsample.0.weight",
+              "feature_extraction.backbone.stage2.blocks.7.conv2.1.running_var",
+              "feature_extraction.backbone.stage3.shortcut.0.0.weight",
+              "feature_extraction.backbone.skip.0.1.weight", "feature_extraction.pyramid.levels.2.dilated.2.0.weight",
+              "feature_extraction.pyramid.levels.0.pooled.1.0.weight", "feature_extraction.pyramid.fuse.2.weight",
+              "feature_extraction.head.0.0.weight", "aggregation.encoder.stem.0.0.weight",
+              "aggregation.encoder.refine.2.1.bias", "aggregation.path_a.lateral.0.0.weight",
+              "aggregation.path_b.up16.0.weight", "aggregation.path_a.up4.1.running_mean",
+              "aggregation.path_a.classif.2.bias", "aggregation.path_b.classif.0.0.weight",
+              "aggregation.fusion.0.1.weight", "aggregation.upsample.to_half.0.weight",
+              "aggregation.upsample.to_full.1.weight"]:
         assert k in keys, k
-    assert not any(k.startswith("deconv6") for k in keys)
-    assert "feature_extraction.layer2.8.conv1.0.0.weight" not in keys  # 8 blocks in stage 2
-    assert cfpnet.cfpnet_paper().state_dict()["feature_extraction.lastconv.0.0.weight"].shape[1] == 352
+    assert not any(".unused." in k for k in keys)
+    assert "feature_extraction.backbone.stage2.blocks.8.conv1.0.0.weight" not in keys  # 8 blocks in stage 2
+    assert model.state_dict()["feature_extraction.head.0.0.weight"].shape[1] == 352
+    assert any(".unused." in k for k in build(keep_unused=True).state_dict())
+    trilinear = build(upsampling="trilinear", pyramid="spp").state_dict()
+    assert "aggregation.upsample.classify.weight" in trilinear and not any(".dilated." in k for k in trilinear)
+
+
+@pytest.mark.parametrize("cfg", [
+    CFPNetConfig(), CFPNetConfig(pyramid="spp", upsampling="trilinear"), CFPNetConfig(pyramid="aspp", keep_unused=True),
+    cfpnet.slim_config(), CFPNetConfig(width=0.3, blocks=(1, 5, 2), dilations=((2, 1),), pool_sizes=(4,)),
+])
+def test_parameter_count_from_the_config_alone(cfg: CFPNetConfig) -> None:
+    from cfpnet.model.size import feature_parameters, parameter_count
+
+    model = build(cfg)
+    assert parameter_count(cfg) == count_parameters(model)
+    assert feature_parameters(cfg) == count_parameters(model.feature_extraction)
 
 
 def test_config_roundtrip_and_errors() -> None:
@@ -91,6 +118,16 @@ def test_config_roundtrip_and_errors() -> None:
         CFPNetConfig(pyramid="fpn")
     with pytest.raises(CFPNetError, match="unknown"):
         CFPNetConfig.from_dict({"maxdisp": 192})
+    with pytest.raises(CFPNetError, match="unknown"):
+        CFPNetConfig.from_dict({1: 2, "a": 3})
+    for field, value in [("width", "1.0"), ("width", float("nan")), ("width", True), ("width", 9.0),
+                         ("max_disparity", -4), ("max_disparity", 192.0), ("max_disparity", 10**9),
+                         ("blocks", "383"), ("blocks", [3, 8]), ("blocks", [3, "8", 3]), ("blocks", [3, 10**6, 3]),
+                         ("dilations", [[1, 1], [2]]), ("dilations", [{"a": 1}] * 4), ("dilations", [[1, 1.5]] * 4),
+                         ("pool_sizes", [0, 1, 2, 3]), ("pool_sizes", [[[[]]]] * 4), ("pool_sizes", list(range(1, 40))),
+                         ("pyramid", ["cfsp"]), ("upsampling", None), ("keep_unused", "yes")]:
+        with pytest.raises(CFPNetError, match=f"CFPNetConfig.{field}"):
+            CFPNetConfig.from_dict({field: value})
     with pytest.raises(CFPNetError, match="B x 3 x H x W"):
         tiny()(torch.zeros(1, 1, 32, 32), torch.zeros(1, 1, 32, 32))
 
@@ -153,11 +190,12 @@ def test_fast_path_equals_reference(max_disparity: int, force_phases: bool, forc
 def spread_trilinear(model: cfpnet.CFPNet) -> cfpnet.CFPNet:
     """With trilinear upsampling, spread and sharpen the untrained output (random biases before the
     fusion, a large 1x1x1 classifier) so that the disparity is not a near-constant map."""
-    if model.upsampling == "trilinear":
+    if model.config.upsampling == "trilinear":
         g = torch.Generator().manual_seed(3)
+        agg = model.aggregation
         with torch.no_grad():
-            model.classif1[2].bias.copy_(torch.randn(model.classif1[2].bias.shape, generator=g) * 0.5)
-            model.classify.weight.mul_(300.0)
+            agg.path_a.classif[2].bias.copy_(torch.randn(agg.path_a.classif[2].bias.shape, generator=g) * 0.5)
+            agg.upsample.classify.weight.mul_(300.0)
     return model
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from pathlib import Path
 
 import pytest
@@ -24,6 +23,7 @@ from cfpnet.checkpoint import (
 )
 from cfpnet.config import CFPNetConfig
 from cfpnet.errors import CheckpointError
+from cfpnet.model.names import from_authors_key
 
 TINY = CFPNetConfig(max_disparity=32, width=0.25, blocks=(1, 2, 1))
 
@@ -105,14 +105,14 @@ def test_wrong_configuration_fails_with_keys_and_both_configs(tmp_path):
     with pytest.raises(CheckpointError) as err:
         load_checkpoint(path, config=wider)
     msg = str(err.value)
-    assert "mis-shaped keys: classif1.0.0.weight (checkpoint (16, 32, 3, 3, 3), model (32, 64, 3, 3, 3))" \
-        in msg
+    assert "mis-shaped keys: aggregation.encoder.down16.0.0.weight (checkpoint (16, 8, 3, 3, 3), model " \
+        "(32, 16, 3, 3, 3))" in msg
     assert "differing fields: width (checkpoint 0.25, model 0.5)" in msg
     deeper = CFPNetConfig(max_disparity=32, width=0.25, blocks=(1, 3, 1))
-    with pytest.raises(CheckpointError, match=r"missing keys: feature_extraction\.layer2\.2\."):
+    with pytest.raises(CheckpointError, match=r"missing keys: feature_extraction\.backbone\.stage2\.blocks\.2\."):
         load_checkpoint(path, config=deeper)
     spp = CFPNetConfig(max_disparity=32, width=0.25, blocks=(1, 2, 1), pyramid="spp")
-    with pytest.raises(CheckpointError, match="unexpected keys: .*dilate"):
+    with pytest.raises(CheckpointError, match=r"unexpected keys: .*\.dilated\."):
         load_checkpoint(path, config=spp)
 
 
@@ -130,9 +130,14 @@ def test_unreadable_files_raise_checkpoint_error(tmp_path):
         load_checkpoint(tmp_path / "foreign.safetensors")
 
 
-def _authors_name(key: str) -> str:
-    """The authors' name of one of our tensors (their dilated branches are ``dilat1..4``)."""
-    return re.sub(r"^feature_extraction\.dilate(\d)\.", r"feature_extraction.dilat\1.", key)
+def _authors_names(model: torch.nn.Module) -> dict[str, str]:
+    """Our tensor name -> the authors' name of it, taken from their real key list (a model with fewer
+    blocks than the paper's has a subset of those names)."""
+    ours = set(model.state_dict())
+    names = {from_authors_key(k): k for k, _, _ in authors_key_list()}
+    names = {k: v for k, v in names.items() if k in ours}
+    assert set(names) == ours, sorted(ours - set(names))[:5]
+    return names
 
 
 def _authors_layout(model: torch.nn.Module, config: CFPNetConfig) -> dict:
@@ -140,13 +145,13 @@ def _authors_layout(model: torch.nn.Module, config: CFPNetConfig) -> dict:
     ``num_batches_tracked`` (as old checkpoints), plus the two unused ``deconv6_*`` modules with their
     real shapes."""
     with_unused = cfpnet.build(CFPNetConfig(**{**config.to_dict(), "keep_unused": True}))
-    state = {f"module.{_authors_name(k)}": v.clone() for k, v in model.state_dict().items()
-             if not k.endswith("num_batches_tracked")}
-    extra = {k: torch.randn_like(v) if v.is_floating_point() else v
+    names = _authors_names(with_unused)
+    state = {names[k]: v.clone() for k, v in model.state_dict().items() if not k.endswith("num_batches_tracked")}
+    extra = {names[k]: torch.randn_like(v) if v.is_floating_point() else v
              for k, v in with_unused.state_dict().items()
-             if k.startswith("deconv6_") and not k.endswith("num_batches_tracked")}
-    assert extra, "the keep_unused model should have deconv6_* tensors"
-    state.update({f"module.{k}": v for k, v in extra.items()})
+             if ".unused." in k and not k.endswith("num_batches_tracked")}
+    assert extra and all(k.startswith("module.deconv6_") for k in extra)
+    state.update(extra)
     return {"epoch": 910, "state_dict": state, "train_loss": torch.tensor(0.42)}
 
 
@@ -161,7 +166,7 @@ def test_authors_layout_loads_and_gives_identical_output(tmp_path):
     torch.save(blob, path)
     loaded, cfg, meta = load_authors_checkpoint(path, config)
     assert cfg == config and meta["epoch"] == 910 and meta["train_loss"] == pytest.approx(0.42)
-    assert not any(k.startswith("deconv6") for k in loaded.state_dict())
+    assert not any(".unused." in k for k in loaded.state_dict())
     with torch.no_grad():
         assert torch.equal(loaded(left, right), expected)
     # and into a configuration that keeps the unused modules, strict loading still works
@@ -297,9 +302,10 @@ def test_a_real_authors_checkpoint_loads_through_cfpnet_load(tmp_path):
     assert loaded.config == CFPNetConfig() and loaded.metadata["epoch"] == 10
     assert cfpnet.count_parameters(loaded) == 4_532_738
 
-    # the project's own paper network given the same tensors by name (their dilat<i> is our dilate<i>)
+    # the project's own paper network given the same tensors by name
     ours = cfpnet.cfpnet_paper().eval()
-    mine = {k: state[f"module.{_authors_name(k)}"] for k in ours.state_dict()}
+    names = _authors_names(ours)
+    mine = {k: state[names[k]] for k in ours.state_dict()}
     ours.load_state_dict(mine, strict=True)
     g = torch.Generator().manual_seed(5)
     left = torch.randn(1, 3, 64, 128, generator=g)
@@ -315,9 +321,222 @@ def test_a_real_authors_checkpoint_loads_through_cfpnet_load(tmp_path):
     got_state = full.state_dict()
     assert len(got_state) == 450
     for key, value in state.items():
-        assert torch.equal(got_state[_project_name(key)], value), key
+        assert torch.equal(got_state[from_authors_key(key)], value), key
 
 
-def _project_name(authors_key: str) -> str:
-    return re.sub(r"^feature_extraction\.dilat(\d)\.", r"feature_extraction.dilate\1.",
-                  authors_key.removeprefix("module."))
+# ------------------------------------------------------------------- the project's previous layout
+
+DATA = Path(__file__).resolve().parent / "data"
+PREVIOUS = DATA / "cfpnet-previous-layout.safetensors"  # saved by the flat module tree, before named parts
+
+
+def test_mapping_functions_name_each_part() -> None:
+    from cfpnet.model.names import detect_layout, from_previous_key
+
+    expected = {
+        "feature_extraction.layer0.0.1.running_var": "feature_extraction.backbone.stem.0.1.running_var",
+        "feature_extraction.layer2.7.conv1.0.0.weight": "feature_extraction.backbone.stage2.blocks.7.conv1.0.0.weight",
+        "feature_extraction.layer3_after.0.0.weight": "feature_extraction.backbone.stage3.shortcut.0.0.weight",
+        "feature_extraction.layer1_final.0.1.bias": "feature_extraction.backbone.skip.0.1.bias",
+        "feature_extraction.dilate4.2.0.weight": "feature_extraction.pyramid.levels.3.dilated.2.0.weight",
+        "feature_extraction.branch1.1.0.weight": "feature_extraction.pyramid.levels.0.pooled.1.0.weight",
+        "feature_extraction.concat_dilate_pool.2.weight": "feature_extraction.pyramid.fuse.2.weight",
+        "feature_extraction.lastconv.0.0.weight": "feature_extraction.head.0.0.weight",
+        "dres0.0.0.weight": "aggregation.encoder.stem.0.0.weight",
+        "dres1.2.1.bias": "aggregation.encoder.refine.2.1.bias",
+        "dres2.0.0.weight": "aggregation.encoder.down8.0.0.weight",
+        "dres3.2.0.weight": "aggregation.encoder.down16.2.0.weight",
+        "dres4.0.1.weight": "aggregation.encoder.down32.0.1.weight",
+        "conv2_1.0.0.weight": "aggregation.path_b.lateral.0.0.weight",
+        "deconv3_1.0.weight": "aggregation.path_a.up16.0.weight",
+        "deconv4_2.1.bias": "aggregation.path_b.up8.1.bias",
+        "deconv5_1.0.weight": "aggregation.path_a.up4.0.weight",
+        "deconv6_2.0.weight": "aggregation.path_b.unused.0.weight",
+        "classif1.2.bias": "aggregation.path_a.classif.2.bias",
+        "dres5.0.0.weight": "aggregation.fusion.0.0.weight",
+        "deconv1.0.weight": "aggregation.upsample.to_half.0.weight",
+        "deconv2.1.weight": "aggregation.upsample.to_full.1.weight",
+        "classify.weight": "aggregation.upsample.classify.weight",
+    }
+    for old, new in expected.items():
+        assert from_previous_key(old) == new, old
+        assert from_authors_key("module." + old.replace(".dilate4.", ".dilat4.")) == new, old
+    assert from_previous_key(new) == new  # a current name is left alone
+    assert detect_layout(expected) == "previous"
+    assert detect_layout(expected.values()) == "current"
+    assert detect_layout(["module.dres0.0.0.weight"]) == detect_layout(["feature_extraction.dilat1.0.0.weight"]) \
+        == "authors"
+
+
+def test_previous_layout_names_map_onto_every_configuration() -> None:
+    # names and shapes of state dicts saved by the previous module tree for three configurations
+    from cfpnet.model.names import from_previous_key
+
+    saved = json.loads((DATA / "cfpnet-previous-layout-keys.json").read_text())
+    for name, entry in saved.items():
+        model = cfpnet.build(entry["config"])
+        ours = {k: list(v.shape) for k, v in model.state_dict().items()}
+        mapped = {from_previous_key(k): shape for k, shape in entry["tensors"].items()}
+        assert len(mapped) == len(entry["tensors"]) and mapped == ours, name
+
+
+def test_previous_layout_checkpoint_loads_and_gives_the_same_output(tmp_path) -> None:
+    from safetensors.torch import load_file
+
+    from cfpnet.checkpoint import read_tensor_specs
+
+    assert "dres0.0.0.weight" in read_tensor_specs(PREVIOUS)  # really the old layout
+    ref = load_file(str(DATA / "cfpnet-previous-layout-output.safetensors"))  # outputs of the old code
+    for model in (load_checkpoint(PREVIOUS)[0], cfpnet.load(str(PREVIOUS))):
+        with torch.inference_mode():
+            model.fast = False  # the plain modules: the same operations as the old code ran
+            disp, conf = model(ref["left"], ref["right"], return_confidence=True)
+            model.fast = True
+            fast = model(ref["left"], ref["right"])
+        assert ref["disparity"].std() > 0.3
+        assert torch.allclose(disp, ref["disparity"], atol=1e-5) and torch.allclose(conf, ref["confidence"], atol=1e-6)
+        assert (fast - ref["disparity"]).abs().max() < 1e-3
+    # saving writes the current layout, which loads to the same network
+    resaved = save_checkpoint(tmp_path / "again", model, metadata={"note": "re-saved"})
+    assert not any(k.startswith(("dres", "feature_extraction.layer")) for k in read_tensor_specs(resaved))
+    again, _, _ = load_checkpoint(resaved)
+    sd, sd2 = model.state_dict(), again.state_dict()
+    assert sd.keys() == sd2.keys() and all(torch.equal(sd[k], sd2[k]) for k in sd)
+
+
+def test_previous_layout_training_state_restores() -> None:
+    from safetensors.torch import load_file
+
+    from cfpnet.checkpoint import load_state_into, read_checkpoint_header
+
+    cfg, _ = read_checkpoint_header(PREVIOUS)
+    old = load_file(str(PREVIOUS))  # what the trainer's resume reads: the raw old-layout tensors
+    model = cfpnet.build(cfg)
+    load_state_into(model, old, source="resume")
+    assert torch.equal(model.state_dict()["aggregation.encoder.stem.0.0.weight"], old["dres0.0.0.weight"].float())
+
+
+# ------------------------------------------------------------------------ hostile checkpoint headers
+
+
+def _header_only_checkpoint(path: Path, config: object, tensors: dict | None = None, metadata: str = "{}") -> Path:
+    """A hand-made safetensors file: the cfpnet header with ``config`` (a JSON value, or a raw string)
+    and tiny tensors (default: one float32 scalar per name of ``tensors``; no big data)."""
+    from safetensors.torch import save_file
+
+    from cfpnet.checkpoint import CHECKPOINT_FORMAT
+
+    cfg_text = config if isinstance(config, str) else json.dumps(config)
+    save_file(tensors or {"x": torch.zeros(1)}, str(path),
+              metadata={"format": CHECKPOINT_FORMAT, "config": cfg_text, "metadata": metadata})
+    return path
+
+
+HOSTILE_CONFIGS = {
+    "huge width": ({**TINY.to_dict(), "width": 1e6}, "CFPNetConfig.width"),
+    "huge blocks": ({**TINY.to_dict(), "blocks": [3, 10**8, 3]}, "CFPNetConfig.blocks"),
+    "string width": ({"width": "0.5"}, "CFPNetConfig.width"),
+    "negative disparity": ({"max_disparity": -192}, "CFPNetConfig.max_disparity"),
+    "float disparity": ({"max_disparity": 1e12}, "CFPNetConfig.max_disparity"),
+    "nested junk": ({"dilations": [[[[{"a": [1]}]]]] * 4}, "CFPNetConfig.dilations"),
+    "junk pools": ({"pool_sizes": {"a": 1}}, "CFPNetConfig.pool_sizes"),
+    "many levels": ({"pool_sizes": [2] * 10**5, "dilations": [[1, 1]] * 10**5}, "CFPNetConfig.pool_sizes"),
+    "null pyramid": ({"pyramid": None}, "CFPNetConfig.pyramid"),
+    "unknown field": ({"maxdisp": 192}, "unknown field"),
+    "not an object": ([1, 2, 3], "expected a JSON object"),
+    "deeply nested": ("[" * 100_000 + "]" * 100_000, "not valid JSON"),
+    "not JSON": ("{width: 1", "not valid JSON"),
+    # every field in range, but 8x wide with 128 blocks per stage: 3.4 G parameters, 13.5 GB
+    "over the size limit": ({"width": 8.0, "blocks": [128, 128, 128]}, "above the limit of 500 M"),
+}
+
+
+def _no_network_is_built(monkeypatch) -> list:
+    """Record every CFPNet construction's device ('meta' builds allocate nothing)."""
+    from cfpnet.model.network import CFPNet
+
+    built: list = []
+    init = CFPNet.__init__
+
+    def recording(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        built.append(next(self.parameters()).device.type)
+
+    monkeypatch.setattr(CFPNet, "__init__", recording)
+    return built
+
+
+@pytest.mark.parametrize("case", list(HOSTILE_CONFIGS))
+def test_hostile_header_config_is_refused_before_anything_is_built(tmp_path, monkeypatch, case: str) -> None:
+    config, message = HOSTILE_CONFIGS[case]
+    path = _header_only_checkpoint(tmp_path / "bomb.safetensors", config)
+    assert path.stat().st_size < 20_000 or case in ("deeply nested", "many levels")
+    built = _no_network_is_built(monkeypatch)
+    with pytest.raises(CheckpointError) as err:
+        load_checkpoint(path)
+    assert message in str(err.value) and str(path) in str(err.value)
+    assert built == []
+    with pytest.raises(CheckpointError):
+        cfpnet.load(str(path))
+
+
+def test_bad_metadata_is_refused(tmp_path) -> None:
+    for meta in ("[1]", "{", "[" * 50_000 + "]" * 50_000):
+        path = _header_only_checkpoint(tmp_path / "m.safetensors", TINY.to_dict(), metadata=meta)
+        with pytest.raises(CheckpointError, match="header field 'metadata'"):
+            load_checkpoint(path)
+        with pytest.raises(CheckpointError, match="header field 'metadata'"):
+            read_checkpoint_metadata(path)
+
+
+def test_tensor_shapes_are_checked_before_the_network_is_allocated(tmp_path, monkeypatch) -> None:
+    # the tensors of a small network under a header that declares a 16x wider one (in range, ~70 M params)
+    small = tiny_model()
+    state = {k: v.contiguous() for k, v in small.state_dict().items()}
+    wide = {**TINY.to_dict(), "width": 4.0}
+    path = _header_only_checkpoint(tmp_path / "wide.safetensors", wide, tensors=state)
+    built = _no_network_is_built(monkeypatch)
+    with pytest.raises(CheckpointError, match=r"(?s)wide\.safetensors does not fit.*mis-shaped keys"):
+        load_checkpoint(path)
+    assert built == ["meta"]  # only the shapes were built, on the meta device
+    # right shapes, a tensor of the wrong kind (an integer weight) or a name too many
+    bad = dict(state)
+    bad["aggregation.fusion.0.0.weight"] = bad["aggregation.fusion.0.0.weight"].to(torch.int32)
+    path = _header_only_checkpoint(tmp_path / "int.safetensors", TINY.to_dict(), tensors=bad)
+    with pytest.raises(CheckpointError, match="dtype of the wrong kind.*aggregation.fusion.0.0.weight"):
+        load_checkpoint(path)
+    extra = {**state, "feature_extraction.surprise": torch.zeros(2)}
+    path = _header_only_checkpoint(tmp_path / "extra.safetensors", TINY.to_dict(), tensors=extra)
+    with pytest.raises(CheckpointError, match="unexpected keys: feature_extraction.surprise"):
+        load_checkpoint(path)
+
+
+_RSS_CHILD = r"""
+import json, resource, sys
+import torch, cfpnet
+from cfpnet.checkpoint import load_checkpoint
+from cfpnet.errors import CheckpointError
+
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+for path in sys.argv[1:]:
+    try:
+        load_checkpoint(path)
+    except CheckpointError:
+        pass
+print(json.dumps({"grew_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before}))
+"""
+
+
+def test_hostile_headers_allocate_little(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    paths = [str(_header_only_checkpoint(tmp_path / f"{i}.safetensors", HOSTILE_CONFIGS[c][0]))
+             for i, c in enumerate(["huge width", "huge blocks", "over the size limit", "many levels"])]
+    state = {k: v.contiguous() for k, v in tiny_model().state_dict().items()}
+    paths.append(str(_header_only_checkpoint(tmp_path / "wide.safetensors", {**TINY.to_dict(), "width": 4.0},
+                                             tensors=state)))
+    res = subprocess.run([sys.executable, "-c", _RSS_CHILD, *paths], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    grew = json.loads(res.stdout.strip().splitlines()[-1])["grew_kib"]
+    assert grew < 64 * 1024, f"peak RSS grew by {grew / 1024:.0f} MiB"

@@ -140,7 +140,7 @@ def test_fallback_when_the_memory_estimate_is_over_the_limit(model):
 def test_fallback_on_an_exception_inside_the_network():
     torch.manual_seed(0)
     broken = cfpnet.build(TINY).eval()
-    broken.feature_extraction.lastconv = Exploding()  # raises at the end of the feature extraction
+    broken.feature_extraction.head = Exploding()  # raises at the end of the feature extraction
     left, right = texture_pair()
     result = FallbackMatcher(CFPNetMatcher(model=broken), SGMMatcher(**SGM_OPTS)).match(left, right,
                                                                                          max_disparity=16)

@@ -11,12 +11,13 @@ Every step is an exact algebraic rewrite of the plain modules (equal up to float
    padding 1, output size 2n) splits into 8 output phases (one per parity of D, H, W); phase ``r`` is an
    ordinary correlation of the input with the taps ``k`` where ``r + padding - k`` is even. The 8
    results are interleaved. Same MACs as the transposed convolution, but run by the fast conv kernels
-   (CPU ``conv_transpose3d`` is 5-20x slower per MAC). ``deconv5_*`` is applied once to its three
+   (CPU ``conv_transpose3d`` is 5-20x slower per MAC). Each path's ``up4`` is applied once to its three
    inputs stacked along the batch.
-3. **deconv1 + deconv2 composed.** Nothing non-linear sits between deconv1+BN and deconv2+BN, so the
+3. **to_half + to_full composed.** Nothing non-linear sits between the two transposed convbn of the
+   ``deconv`` upsampling (``aggregation.upsample.to_half``, ``.to_full``), so the
    whole 1/4 -> full-resolution upsampling is one linear map: a stride-4 transposed convolution with
    kernel 7 (``W[2*k1 + k2] = sum_c w1[k1] w2[k2]``), computed as one 2x2x2 correlation at 1/4
-   resolution with 64 output channels (the 4x4x4 phases). deconv1's BN bias enters through an extra
+   resolution with 64 output channels (the 4x4x4 phases). to_half's BN bias enters through an extra
    all-ones input channel whose kernel is ``b1 * u x u x u`` with ``u = (0, 1, 1)``, which reproduces the
    constant bias on every 1/2-resolution position, boundaries included. The 32-channel 1/2-resolution
    volume (16 channel equivalents of the 1/4 volume) is never materialised.
@@ -205,15 +206,16 @@ def _deconv_bn(x: torch.Tensor, seq: nn.Sequential, groups_in_batch: int = 1,
                                groups_in_batch, out, out_offset)
 
 
-def composed_upsampling_weight(model: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
-    """deconv2(BN(deconv1(.)))+BN as one 2x2x2 correlation at 1/4 resolution.
+def composed_upsampling_weight(upsample: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+    """``to_full(to_half(.))`` of a "deconv" :class:`~cfpnet.model.aggregation.CostUpsampling` (two
+    transposed convbn) as one 2x2x2 correlation at 1/4 resolution.
 
     Returns (weight 64 x (C+1) x 2 x 2 x 2, bias 64): input = [fused (C channels), ones], zero-padded by
     one at the end of D, H, W; output channel ``16*r_d + 4*r_h + r_w`` is full-resolution voxel
     ``(4*m_d + r_d, 4*m_h + r_h, 4*m_w + r_w)`` for input voxel m.
     """
-    t1, bn1 = model.deconv1[0], model.deconv1[1]
-    t2, bn2 = model.deconv2[0], model.deconv2[1]
+    t1, bn1 = upsample.to_half[0], upsample.to_half[1]
+    t2, bn2 = upsample.to_full[0], upsample.to_full[1]
     a1, b1 = _bn_affine(bn1)
     a2, b2 = _bn_affine(bn2)
     w1 = t1.weight * a1.view(1, -1, 1, 1, 1)                  # C x C x 3^3
@@ -240,9 +242,9 @@ def composed_upsampling_weight(model: nn.Module) -> tuple[torch.Tensor, torch.Te
     return weight, b2.expand(64)
 
 
-def _upsample_phases(model: nn.Module, fused: torch.Tensor, slices: int) -> torch.Tensor:
+def _upsample_phases(upsample: nn.Module, fused: torch.Tensor, slices: int) -> torch.Tensor:
     """fused B x C x D4 x H4 x W4 -> phase logits B x 64 x slices x H4 x W4 (float32)."""
-    weight, bias = composed_upsampling_weight(model)
+    weight, bias = composed_upsampling_weight(upsample)
     ones = torch.ones_like(fused[:, :1])
     x = torch.cat([fused, ones], dim=1)
     x = F.pad(x, (0, 1, 0, 1, 0, 1))[:, :, : slices + 1].contiguous(memory_format=_CL3D)
@@ -335,75 +337,81 @@ def _stage(x: torch.Tensor, stage: nn.Sequential) -> torch.Tensor:
     return x
 
 
+def _residual_stage(x: torch.Tensor, stage: nn.Module) -> torch.Tensor:
+    """:class:`~cfpnet.model.features.ResidualStage` with folded BN: blocks(x) + shortcut(x)."""
+    out = _stage(x, stage.blocks)
+    out += _conv2d(x, stage.shortcut[0], relu=True)
+    return out
+
+
 def fast_features(fe: nn.Module, img: torch.Tensor) -> torch.Tensor:
     """:class:`~cfpnet.model.features.FeatureExtraction` forward with every BN folded into its conv.
 
     img: B x 3 x H x W (channels-last is fastest) -> B x C x H/4 x W/4."""
     from cfpnet.model.pyramid import upsample_bilinear
 
-    x0 = _conv2d(img, fe.layer0[0], relu=True)
-    s1 = _stage(x0, fe.layer1)
-    s1 += _conv2d(x0, fe.layer1_after[0], relu=True)
+    lfe = fe.backbone
+    x0 = _conv2d(img, lfe.stem[0], relu=True)
+    s1 = _residual_stage(x0, lfe.stage1)
     del x0
-    s2 = _stage(s1, fe.layer2)
-    s2 += _conv2d(s1, fe.layer2_after[0], relu=True)
-    s3 = _stage(s2, fe.layer3)
-    s3 += _conv2d(s2, fe.layer3_after[0], relu=True)
-    f1 = _conv2d(s1, fe.layer1_final[0], relu=True)
+    s2 = _residual_stage(s1, lfe.stage2)
+    s3 = _residual_stage(s2, lfe.stage3)
+    f1 = _conv2d(s1, lfe.skip[0], relu=True)
     del s1
     p = upsample_bilinear(s3, (int(s2.shape[-2]), int(s2.shape[-1])))
     del s3
     size = (int(p.shape[-2]), int(p.shape[-1]))
+    fuse = fe.pyramid.fuse
     levels = []
-    for i in range(1, fe.levels + 1):
+    for level in fe.pyramid.levels:
         parts = []
-        if fe.pyramid_kind in ("cfsp", "aspp"):
-            br = getattr(fe, f"dilate{i}")
+        if level.dilated is not None:
+            br = level.dilated
             parts.append(_conv2d(_conv2d(p, br[0], relu=True), br[2], relu=True))
-        if fe.pyramid_kind in ("cfsp", "spp"):
-            br = getattr(fe, f"branch{i}")
+        if level.pooled is not None:
+            br = level.pooled
             parts.append(upsample_bilinear(_conv2d(br[0](p), br[1], relu=True), size))
-        if fe.pyramid_kind == "cfsp":
-            fuse = fe.concat_dilate_pool
+        if fuse is not None:
             y = _conv2d(torch.cat(parts, dim=1), fuse[0], relu=True)
             levels.append(F.conv2d(y, fuse[2].weight.to(y.dtype)))
         else:
             levels.append(parts[0])
-    head = fe.lastconv
+    head = fe.head
     y = _conv2d(torch.cat([f1, s2, p, *levels], dim=1), head[0], relu=True)
     return F.conv2d(y, head[2].weight.to(y.dtype))
 
 
-def fast_fuse(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-    """Features (B x C x H4 x W4, twice) -> cost volume -> 3D encoder, both paths and dres5, with folded
+def fast_fuse(agg: nn.Module, left: torch.Tensor, right: torch.Tensor, disparities: int) -> torch.Tensor:
+    """Features (B x C x H4 x W4, twice) -> cost volume of ``disparities`` (D/4) slices -> the
+    :class:`~cfpnet.model.aggregation.CostAggregation` encoder, both paths and the fusion, with folded
     BN and sub-pixel deconvs -> fused B x C' x D4 x H4 x W4 (channels-last).
 
-    The volume is built here so that it can be freed right after ``dres0``; the concatenation in front
-    of each ``classif`` is a preallocated buffer that ``conv*_1`` and the three ``deconv5_*`` outputs
-    are written into."""
-    vol = concat_volume(left, right, model.config.volume_disparities // 4)
-    cost0 = _conv(vol, _fold_conv(model.dres0[0]), relu=True)
+    The volume is built here so that it can be freed right after the encoder's stem; the concatenation
+    in front of each path's ``classif`` is a preallocated buffer that ``lateral`` and the three ``up4``
+    outputs are written into."""
+    enc = agg.encoder
+    vol = concat_volume(left, right, disparities)
+    cost0 = _conv(vol, _fold_conv(enc.stem[0]), relu=True)
     del vol
-    cost1 = _conv(_conv(cost0, _fold_conv(model.dres1[0]), relu=True), _fold_conv(model.dres1[2]))
+    cost1 = _conv(_conv(cost0, _fold_conv(enc.refine[0]), relu=True), _fold_conv(enc.refine[2]))
     cost1 += cost0
     del cost0
-    cost2 = _conv(_conv(cost1, _fold_conv(model.dres2[0]), 2, relu=True), _fold_conv(model.dres2[2]))
-    cost3 = _conv(_conv(cost2, _fold_conv(model.dres3[0]), 2, relu=True), _fold_conv(model.dres3[2]))
-    cost4 = _conv(_conv(cost3, _fold_conv(model.dres4[0]), 2, relu=True), _fold_conv(model.dres4[2]))
+    cost2 = _conv(_conv(cost1, _fold_conv(enc.down8[0]), 2, relu=True), _fold_conv(enc.down8[2]))
+    cost3 = _conv(_conv(cost2, _fold_conv(enc.down16[0]), 2, relu=True), _fold_conv(enc.down16[2]))
+    cost4 = _conv(_conv(cost3, _fold_conv(enc.down32[0]), 2, relu=True), _fold_conv(enc.down32[2]))
     outs = []
-    for which in (1, 2):
-        conv = getattr(model, f"conv{which}_1")
-        d3, d4, d5 = (getattr(model, f"deconv{k}_{which}") for k in (3, 4, 5))
-        t34 = _deconv_bn(torch.cat([cost3, _deconv_bn(cost4, d3)], dim=0), d4, 2)  # [d4(cost3), d4(d3(c4))]
+    for path in (agg.path_a, agg.path_b):
+        # [up8(cost3), up8(up16(cost4))] in one call
+        t34 = _deconv_bn(torch.cat([cost3, _deconv_bn(cost4, path.up16)], dim=0), path.up8, 2)
         c_t = t34.shape[1] // 2
         t34 = torch.cat([cost2, t34[:, :c_t], t34[:, c_t:]], dim=0).contiguous(memory_format=_CL3D)
-        wb1 = _fold_conv(conv[0])
+        wb1 = _fold_conv(path.lateral[0])
         c1 = wb1[0].shape[0]
         buf = cost1.new_empty(cost1.shape[0], *cost1.shape[2:], c1 + 3 * c_t)  # physical concat buffer
         _conv(cost1, wb1, relu=True, out=buf[..., :c1])  # s1 written in place
-        _deconv_bn(t34, d5, groups_in_batch=3, out=buf, out_offset=c1)  # [s2, s3, s4]
+        _deconv_bn(t34, path.up4, groups_in_batch=3, out=buf, out_offset=c1)  # [s2, s3, s4]
         del t34
-        classif = getattr(model, f"classif{which}")
+        classif = path.classif
         hidden = _conv(_logical(buf), _fold_conv(classif[0]), relu=True)
         del buf
         outs.append(_conv(hidden, (classif[2].weight, classif[2].bias)))
@@ -411,7 +419,7 @@ def fast_fuse(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torc
     del cost1, cost2, cost3, cost4
     fused = cat_channels(outs)
     del outs
-    return _conv(fused, _fold_conv(model.dres5[0]), relu=True)
+    return _conv(fused, _fold_conv(agg.fusion[0]), relu=True)
 
 
 def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False,
@@ -422,15 +430,16 @@ def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, retu
     imgs = torch.cat([left, right], dim=0).contiguous(memory_format=torch.channels_last)
     feats = fast_features(model.feature_extraction, imgs)  # channels-last, BN folded
     del imgs
-    fused = fast_fuse(model, feats[: left.shape[0]], feats[left.shape[0]:])
+    agg = model.aggregation
+    fused = fast_fuse(agg, feats[: left.shape[0]], feats[left.shape[0]:], cfg.volume_disparities // 4)
     del feats
-    if model.upsampling != "deconv":
+    if agg.upsample.mode != "deconv":
         size = (cfg.volume_disparities, int(left.shape[-2]), int(left.shape[-1]))
-        cost = model.upsample(fused, size)
+        cost = agg.upsample(fused, size)
         del fused
         if cost.shape[1] != cfg.max_disparity:
             cost = cost[:, : cfg.max_disparity].contiguous()
         return disparity_regression(cost, return_confidence, confidence_radius, inplace=True)
-    logits = _upsample_phases(model, fused, cfg.max_disparity // 4)
+    logits = _upsample_phases(agg.upsample, fused, cfg.max_disparity // 4)
     del fused
     return _phase_regression(logits, return_confidence, confidence_radius)

@@ -1,34 +1,25 @@
 """CFP-Net: the full stereo network (feature extraction, cost volume, 3D aggregation, soft-argmin).
 
-State-dict layout (no ``module.`` prefix; the authors' DataParallel checkpoints add one):
+    CFPNet
+      feature_extraction   FeatureExtraction: backbone (LFE), pyramid (levels[i].dilated/.pooled, fuse), head
+      aggregation          CostAggregation: encoder, path_a, path_b, fusion, upsample
 
-    feature_extraction.layer0.0.{0.weight, 1.*}                      conv0 3->32 (+BN)
-    feature_extraction.layer{1,2,3}.{i}.conv1.0.{0.weight, 1.*}      BasicBlock first convbn
-    feature_extraction.layer{1,2,3}.{i}.conv2.{0.weight, 1.*}        BasicBlock second convbn
-    feature_extraction.layer{1,2,3}.0.downsample.{0.weight, 1.*}     1x1 strided shortcut
-    feature_extraction.layer{1,2,3}_after.0.{0.weight, 1.*}          strided 3x3 shortcut paths
-    feature_extraction.layer1_final.0.{0.weight, 1.*}
-    feature_extraction.dilate{1..4}.{0,2}.{0.weight, 1.*}            dilated branches
-    feature_extraction.branch{1..4}.1.{0.weight, 1.*}                pooling branches (index 0 = pool)
-    feature_extraction.concat_dilate_pool.{0.0.weight, 0.1.*, 2.weight}   shared level fusion
-    feature_extraction.lastconv.{0.0.weight, 0.1.*, 2.weight}        352->128->32 head
-    dres0.0.{0.weight,1.*}; dres{1..4}.{0,2}.{0.weight,1.*}; dres5.0.{0.weight,1.*}
-    conv1_1.0.*, conv2_1.0.*; deconv{3,4,5}_{1,2}.{0.weight, 1.*}
-    classif{1,2}.{0.0.weight, 0.1.*, 2.weight, 2.bias}
-    deconv1.{0.weight, 1.*}; deconv2.{0.weight, 1.*}  (``classify.weight`` with upsampling="trilinear")
-    deconv6_1.*, deconv6_2.*  only with ``keep_unused=True``
-
-``*`` of a BN is ``weight, bias, running_mean, running_var, num_batches_tracked``.
+State-dict keys follow that tree (no ``module.`` prefix), e.g.
+``feature_extraction.backbone.stage2.blocks.7.conv2.1.running_var``,
+``feature_extraction.pyramid.levels.0.dilated.0.0.weight``, ``aggregation.path_b.up16.0.weight``,
+``aggregation.upsample.to_full.1.weight``. The authors' layout and the project's own earlier flat layout
+are translated when loading (:mod:`cfpnet.model.names`).
 """
 
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from cfpnet.config import CFPNetConfig
 from cfpnet.errors import CFPNetError
-from cfpnet.model.aggregation import MatchingAggregation
+from cfpnet.model.aggregation import CostAggregation
 from cfpnet.model.cost_volume import concat_volume, concat_volume_loop
 from cfpnet.model.features import FeatureExtraction
 from cfpnet.model.regression import disparity_regression
@@ -47,7 +38,7 @@ def pad_to_multiple(x: torch.Tensor, multiple: int = SIZE_MULTIPLE) -> tuple[tor
     return F.pad(x, (0, right, top, 0)), top
 
 
-class CFPNet(MatchingAggregation):
+class CFPNet(nn.Module):
     """CFP-Net. ``model(left, right)`` -> B x H x W disparity (pixels, float32, left reference).
 
     Inputs are B x 3 x H x W ImageNet-normalised RGB of any size: they are zero-padded top/right to
@@ -57,16 +48,20 @@ class CFPNet(MatchingAggregation):
     ``max_d p(d)``). In ``eval()`` mode under ``torch.no_grad()``/``torch.inference_mode()`` with
     ``fast=True`` (default) the inference path of :mod:`cfpnet.model.fast` runs (same weights, same
     function: BN folded into convs, sub-pixel deconvolutions, the final upsampling as one sub-pixel
-    convolution). In training, with autograd on, with ``fast=False``, or while tracing for ONNX export
-    / ``torch.jit.trace``, the plain modules run (the exportable form of the same function).
+    convolution). In training mode with ``fast_training=True`` (default) the training path of
+    :mod:`cfpnet.model.fast_train` runs (exact rewrites that hold under autograd: separable resize and
+    soft-argmin with a written-out backward, BatchNorm on the channels-last M x C view). Otherwise (eval
+    with autograd on, ``fast=False`` / ``fast_training=False``, tracing for ONNX export or
+    ``torch.jit.trace``) the plain modules run (the exportable form of the same function).
     """
 
     def __init__(self, config: CFPNetConfig | None = None) -> None:
         super().__init__()
         self.config = config if config is not None else CFPNetConfig()
         self.fast = True
+        self.fast_training = True
         self.feature_extraction = FeatureExtraction(self.config)
-        self._build_aggregation(self.config, 2 * self.feature_extraction.out_channels)
+        self.aggregation = CostAggregation(self.config, 2 * self.feature_extraction.out_channels)
 
     # -- input checks -------------------------------------------------------------------------
     @staticmethod
@@ -86,6 +81,13 @@ class CFPNet(MatchingAggregation):
         ``torch.inference_mode``: it writes in place), except while tracing/exporting (ONNX,
         ``torch.jit.trace``), which records the plain modules (the same function)."""
         if self.training or not self.fast or torch.is_grad_enabled():
+            return False
+        return not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export())
+
+    def _use_fast_training(self, return_confidence: bool) -> bool:
+        """The fast training path (:mod:`cfpnet.model.fast_train`) runs in training mode with
+        ``fast_training=True`` (default) for the disparity alone, except while tracing/exporting."""
+        if not self.training or not self.fast_training or return_confidence:
             return False
         return not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export())
 
@@ -110,11 +112,15 @@ class CFPNet(MatchingAggregation):
             from cfpnet.model.fast import fast_forward
 
             out = fast_forward(self, left_p, right_p, return_confidence, confidence_radius)
+        elif self._use_fast_training(return_confidence):
+            from cfpnet.model.fast_train import fast_train_disparity
+
+            out = fast_train_disparity(self, left_p, right_p)
         else:
             fl, fr = self.features(left_p, right_p)
             dv = self.config.volume_disparities
             size = (dv, int(left_p.shape[-2]), int(left_p.shape[-1]))
-            cost = self.aggregate(concat_volume(fl, fr, dv // 4), size)[:, : self.config.max_disparity]
+            cost = self.aggregation(concat_volume(fl, fr, dv // 4), size)[:, : self.config.max_disparity]
             out = disparity_regression(cost, return_confidence, confidence_radius)
         if return_confidence:
             return out[0][:, top: top + h, :w], out[1][:, top: top + h, :w]
@@ -134,11 +140,7 @@ class CFPNet(MatchingAggregation):
         fl = self.feature_extraction(left_p)
         fr = self.feature_extraction(right_p)
         vol = concat_volume_loop(fl, fr, dv // 4)
-        fused = self.fuse(vol)
-        if self.upsampling == "deconv":
-            cost = self.deconv2(self.deconv1(fused))
-        else:
-            cost = self.classify(fused)
+        cost = self.aggregation.upsample.logits(self.aggregation.fuse(vol))
         size = (dv, int(left_p.shape[-2]), int(left_p.shape[-1]))
         cost = F.interpolate(cost, size=size, mode="trilinear", align_corners=False).squeeze(1)
         disp = disparity_regression(cost[:, : self.config.max_disparity])

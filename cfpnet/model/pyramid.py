@@ -1,12 +1,13 @@
 """Cross-form spatial pyramid (CFSPP) and its single-branch ablations (SPP, ASPP).
 
-Runs on the 128-channel 1/4-resolution map ("inPooling"). Per level i: a dilated branch ``dilate{i}``
-(convbn 3x3 128->32 dilation d1, ReLU, convbn 3x3 32->32 dilation d2, ReLU) and a pooling branch
-``branch{i}`` (avg-pool k x k stride k, convbn 1x1 128->32, ReLU, bilinear upsample back). With both
-branches ("cfsp") the two are concatenated [dilated, pooled] and fused by **one** module shared by all
-levels, ``concat_dilate_pool`` (convbn 3x3 64->32, ReLU, 1x1 conv 32->32 without bias). The head
-``lastconv`` takes [layer1_final, stage-2 sum, inPooling, level1..levelN] (352 channels in the paper)
-to convbn 3x3 352->128, ReLU, 1x1 conv 128->32 (no BN, no ReLU).
+Runs on the 128-channel 1/4-resolution map ("inPooling"). :class:`CrossFormPyramid` holds one
+:class:`PyramidLevel` per entry of ``cfg.pool_sizes`` (``levels``, an ``nn.ModuleList``) and, with both
+branches, the level fusion ``fuse`` that all levels share:
+
+    level i:  dilated = convbn 3x3 128->32 (dilation d1), ReLU, convbn 3x3 32->32 (dilation d2), ReLU
+              pooled  = avg-pool k x k stride k, convbn 1x1 128->32, ReLU, bilinear upsample back
+    "cfsp":   fuse([dilated, pooled]) with fuse = convbn 3x3 64->32, ReLU, 1x1 conv 32->32 (no bias)
+    "aspp":   dilated only;  "spp": pooled only (no fusion: nothing to fuse)
 """
 
 from __future__ import annotations
@@ -45,43 +46,53 @@ def upsample_bilinear(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(x, size=size, mode="bilinear", align_corners=False)
 
 
-class CrossFormPyramid(nn.Module):
-    """The pyramid modules, registered flat (``dilate1``, ``branch1``, ``concat_dilate_pool``,
-    ``lastconv``) so that :class:`~cfpnet.model.features.FeatureExtraction`, which inherits them,
-    keeps the authors' flat ``feature_extraction.*`` key layout."""
+class PyramidLevel(nn.Module):
+    """One pyramid level: a dilated branch and/or a pooling branch (``None`` where the variant has none).
 
-    def _build_pyramid(self, cfg: CFPNetConfig, c_final: int, c_stage2: int, c_in: int) -> None:
-        cb = cfg.channels(32)
-        self.pyramid_kind = cfg.pyramid
-        self.levels = len(cfg.pool_sizes)
-        for i, ((d1, d2), k) in enumerate(zip(cfg.dilations, cfg.pool_sizes, strict=True), start=1):
-            if cfg.pyramid in ("cfsp", "aspp"):
-                self.add_module(f"dilate{i}", nn.Sequential(
-                    convbn(c_in, cb, 3, 1, d1), nn.ReLU(inplace=True),
-                    convbn(cb, cb, 3, 1, d2), nn.ReLU(inplace=True)))
-            if cfg.pyramid in ("cfsp", "spp"):
-                self.add_module(f"branch{i}", nn.Sequential(
-                    ClampedAvgPool2d(k), convbn(c_in, cb, 1, 1), nn.ReLU(inplace=True)))
-        if cfg.pyramid == "cfsp":
-            self.concat_dilate_pool = nn.Sequential(
-                convbn(2 * cb, cb, 3), nn.ReLU(inplace=True), nn.Conv2d(cb, cb, 1, bias=False))
-        c_cat = c_final + c_stage2 + c_in + self.levels * cb
-        c_mid, c_out = cfg.channels(128), cfg.channels(32)
-        self.lastconv = nn.Sequential(convbn(c_cat, c_mid, 3), nn.ReLU(inplace=True),
-                                      nn.Conv2d(c_mid, c_out, 1, bias=False))
+    ``dilated``: ``Sequential(convbn, ReLU, convbn, ReLU)``; ``pooled``: ``Sequential(pool, convbn, ReLU)``.
+    """
 
-    def pyramid_levels(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """B x C x H x W (inPooling) -> one B x 32 x H x W map per level."""
-        size = (int(x.shape[-2]), int(x.shape[-1]))
+    def __init__(self, c_in: int, c_out: int, dilations: tuple[int, int] | None, pool: int | None) -> None:
+        super().__init__()
+        self.dilated: nn.Sequential | None = None
+        self.pooled: nn.Sequential | None = None
+        if dilations is not None:
+            d1, d2 = dilations
+            self.dilated = nn.Sequential(convbn(c_in, c_out, 3, 1, d1), nn.ReLU(inplace=True),
+                                         convbn(c_out, c_out, 3, 1, d2), nn.ReLU(inplace=True))
+        if pool is not None:
+            self.pooled = nn.Sequential(ClampedAvgPool2d(pool), convbn(c_in, c_out, 1, 1), nn.ReLU(inplace=True))
+
+    def branches(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """B x C_in x H x W -> the branch outputs [dilated, pooled] (those present), each B x C_out x H x W."""
         out = []
-        for i in range(1, self.levels + 1):
-            parts = []
-            if self.pyramid_kind in ("cfsp", "aspp"):
-                parts.append(getattr(self, f"dilate{i}")(x))
-            if self.pyramid_kind in ("cfsp", "spp"):
-                parts.append(upsample_bilinear(getattr(self, f"branch{i}")(x), size))
-            if self.pyramid_kind == "cfsp":
-                out.append(self.concat_dilate_pool(torch.cat(parts, dim=1)))
-            else:
-                out.append(parts[0])
+        if self.dilated is not None:
+            out.append(self.dilated(x))
+        if self.pooled is not None:
+            out.append(upsample_bilinear(self.pooled(x), (int(x.shape[-2]), int(x.shape[-1]))))
+        return out
+
+
+class CrossFormPyramid(nn.Module):
+    """The pyramid: ``levels`` (one :class:`PyramidLevel` per pool size) and, for "cfsp", the shared
+    level fusion ``fuse``. ``forward``: B x C_in x H x W -> one B x C_out x H x W map per level."""
+
+    def __init__(self, cfg: CFPNetConfig, c_in: int) -> None:
+        super().__init__()
+        cb = cfg.channels(32)
+        dilated = cfg.pyramid in ("cfsp", "aspp")
+        pooled = cfg.pyramid in ("cfsp", "spp")
+        self.levels = nn.ModuleList(
+            PyramidLevel(c_in, cb, d if dilated else None, k if pooled else None)
+            for d, k in zip(cfg.dilations, cfg.pool_sizes, strict=True))
+        self.fuse: nn.Sequential | None = None
+        if dilated and pooled:
+            self.fuse = nn.Sequential(convbn(2 * cb, cb, 3), nn.ReLU(inplace=True), nn.Conv2d(cb, cb, 1, bias=False))
+        self.out_channels = len(self.levels) * cb
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        out = []
+        for level in self.levels:
+            parts = level.branches(x)
+            out.append(parts[0] if self.fuse is None else self.fuse(torch.cat(parts, dim=1)))
         return out
