@@ -92,9 +92,14 @@ def find_chessboard(
 
 
 def _read_gray(path: str) -> np.ndarray | None:
-    if not os.path.isfile(path):
+    """H x W uint8 grey, or None for a file that is not a readable image (reported as unusable)."""
+    from calib.errors import FileReadError
+    from calib.image_file import read_image_file
+
+    try:
+        return cv2.cvtColor(read_image_file(path), cv2.COLOR_RGB2GRAY)
+    except FileReadError:
         return None
-    return cv2.imread(path, cv2.IMREAD_GRAYSCALE)
 
 
 def calibrate_stereo_chessboard(

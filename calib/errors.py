@@ -19,3 +19,8 @@ class CalibrationError(ValueError):
             parts.append(f"field '{field}'")
         prefix = ": ".join(parts)
         super().__init__(f"{prefix}: {message}" if prefix else message)
+
+
+class FileReadError(ValueError):
+    """An input file cannot be read safely: missing, not a regular file (FIFO, device, folder), too large,
+    not an image of a supported format, more pixels than allowed, corrupt. The message names the file."""

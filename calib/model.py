@@ -21,6 +21,25 @@ def _as_matrix(name: str, value, shape: tuple[int, ...] | None) -> np.ndarray:
     return arr
 
 
+#: Largest accepted image side in pixels (a guard against nonsense sizes such as 1e30).
+MAX_IMAGE_SIDE = 1 << 20
+
+
+def _image_size(size, source: str | None) -> tuple[int, int]:
+    """``(width, height)`` as positive integers no larger than :data:`MAX_IMAGE_SIDE`, else CalibrationError."""
+    try:
+        w, h = size
+        ok = all(float(v) == int(v) and 0 < int(v) <= MAX_IMAGE_SIDE for v in (w, h))
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise CalibrationError(
+            f"image size must be two whole numbers of pixels in 1..{MAX_IMAGE_SIDE}, got {size!r}",
+            source, "image_size",
+        )  # fmt: skip
+    return int(w), int(h)
+
+
 @dataclass
 class StereoCalibration:
     """A calibrated stereo rig, in OpenCV's conventions.
@@ -94,10 +113,7 @@ class StereoCalibration:
             raise CalibrationError("not a proper rotation (R R^T = I, det R = +1 expected)", src, "R")
         if not self.baseline > 0:
             raise CalibrationError("baseline |T| must be > 0 (the two cameras coincide)", src, "T")
-        w, h = (int(v) for v in self.image_size)
-        if w <= 0 or h <= 0:
-            raise CalibrationError(f"image size must be positive, got {self.image_size}", src, "image_size")
-        self.image_size = (w, h)
+        self.image_size = _image_size(self.image_size, src)
 
     @property
     def baseline(self) -> float:
@@ -118,6 +134,18 @@ class StereoCalibration:
             and np.isclose(self.K1[0, 0], self.K2[0, 0])
         )
 
+    def swapped(self) -> StereoCalibration:
+        """The same rig with the cameras' roles exchanged: the second camera becomes the first.
+
+        ``K1 <-> K2``, ``D1 <-> D2``, ``R -> R^T``, ``T -> -R^T T`` (so ``X_1 = R^T X_2 - R^T T``); a
+        rectification the file carried is dropped (it belongs to the other order). Useful for a rig whose
+        cameras were wired or named the other way round; the pipeline handles either order.
+        """
+        return replace(
+            self, K1=self.K2, D1=self.D2, K2=self.K1, D2=self.D1, R=self.R.T, T=-self.R.T @ self.T,
+            R1=None, R2=None, P1=None, P2=None, Q=None, extra=dict(self.extra),
+        )  # fmt: skip
+
     def scaled(self, new_size: tuple[int, int]) -> StereoCalibration:
         """The same rig for images resized to ``new_size`` = (width, height).
 
@@ -125,9 +153,7 @@ class StereoCalibration:
         ``c' = (c + 0.5) * s - 0.5``); distortion, R and T are unchanged. P1/P2/Q scale likewise.
         """
         w, h = self.image_size
-        nw, nh = (int(v) for v in new_size)
-        if nw <= 0 or nh <= 0:
-            raise CalibrationError(f"new size must be positive, got {new_size}", field="image_size")
+        nw, nh = _image_size(new_size, self.source or None)
         sx, sy = nw / w, nh / h
         S = np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1]])
         kw = {"K1": S @ self.K1, "K2": S @ self.K2, "image_size": (nw, nh)}

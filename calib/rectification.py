@@ -337,6 +337,25 @@ def stereo_rectify(
     return StereoRectification(R1, R2, P1, P2, Q, rois[0], rois[1], vertical, (nw, nh))
 
 
+def is_mirrored(P2: np.ndarray, vertical: bool) -> bool:
+    """True when the first camera sits on the +x side of the second (below it, for a vertical rig).
+
+    That is ``P2[i, 3] > 0`` (``i`` = 1 if vertical): the second camera is to the left of (above) the
+    first, so the first image's points appear further right (down) in the second image and OpenCV's
+    disparity ``x1 - x2`` is negative. The pipeline then matches the pair mirrored along the baseline.
+    """
+    i = 1 if vertical else 0
+    return bool(np.asarray(P2, dtype=np.float64)[i, 3] > 0)
+
+
+def first_camera_side(P2: np.ndarray, vertical: bool) -> str:
+    """Where the first camera (``K1``, the LEFT image) sits relative to the second: "left", "right",
+    "top" or "bottom" (after rectification, image axes: x right, y down)."""
+    if vertical:
+        return "bottom" if is_mirrored(P2, True) else "top"
+    return "right" if is_mirrored(P2, False) else "left"
+
+
 def rectify_calibration(
     calib: StereoCalibration, alpha: float = 0.0, zero_disparity: bool = True
 ) -> StereoRectification:

@@ -1,6 +1,6 @@
 """A plain-numbers summary of a stereo rig, for sanity checks (``stereopipe info``, reports).
 
-Example:
+Examples:
     >>> from calib.io import load_calibration
     >>> from calib.summary import rig_summary
     >>> s = rig_summary(load_calibration("calib.txt"), disparity_range=(10, 70))
@@ -15,8 +15,10 @@ import numpy as np
 
 from calib.errors import CalibrationError
 from calib.model import StereoCalibration
-from calib.rectification import rectify_calibration
+from calib.rectification import first_camera_side, is_mirrored, rectify_calibration
 from calib.units import SQUARES
+
+_OPPOSITE = {"left": "right", "right": "left", "top": "bottom", "bottom": "top"}
 
 _DIST_NAMES = {
     0: "none",
@@ -70,7 +72,12 @@ def rotation_angle_deg(R: np.ndarray) -> float:
 
 
 def rectified_geometry(calib: StereoCalibration, alpha: float = 0.0) -> dict[str, Any]:
-    """Rectified focal length, principal points, doffs and fields of view of the rig.
+    """Rectified focal length, principal points, doffs, camera order and fields of view of the rig.
+
+    ``first_camera`` is where the first camera (``K1``, the LEFT image) sits relative to the second
+    ("left", "right", "top" or "bottom"); ``mirrored`` is True when it is on the right (below), the
+    order the pipeline matches mirrored. ``doffs_px`` is for positive disparities in either order:
+    ``z = f B / (d + doffs)``.
 
     Already rectified rigs use their own matrices; others :func:`calib.rectification.rectify_calibration`
     with ``CALIB_ZERO_DISPARITY`` and ``alpha`` (default 0, every rectified pixel valid): what the
@@ -80,7 +87,8 @@ def rectified_geometry(calib: StereoCalibration, alpha: float = 0.0) -> dict[str
     if calib.is_rectified:
         P1 = np.hstack([calib.K1, np.zeros((3, 1))])
         P2 = np.hstack([calib.K2, np.zeros((3, 1))])
-        vertical = bool(abs(calib.T[1]) > abs(calib.T[0]))
+        P2[0, 3] = calib.K2[0, 0] * calib.T[0]
+        vertical = False  # an already rectified rig has T along x
         how = "already rectified (file intrinsics)"
     else:
         rect = rectify_calibration(calib, alpha)
@@ -88,10 +96,15 @@ def rectified_geometry(calib: StereoCalibration, alpha: float = 0.0) -> dict[str
         how = f"Bouguet (alpha={alpha:g})"
     axis = 1 if vertical else 0
     f = float(P1[axis, axis])
-    doffs = float(P2[axis, 2] - P1[axis, 2])
+    mirrored = is_mirrored(P2, vertical)
+    doffs = float(P2[axis, 2] - P1[axis, 2]) * (-1.0 if mirrored else 1.0) + 0.0  # + 0.0: no -0.0
+    side = first_camera_side(P2, vertical)
     return {
         "method": how,
         "vertical": bool(vertical),
+        "first_camera": side,
+        "second_camera": _OPPOSITE[side],
+        "mirrored": mirrored,
         "focal_px": f,
         "cx": float(P1[0, 2]),
         "cy": float(P1[1, 2]),

@@ -9,12 +9,18 @@ cd "$(dirname "$0")/.."
 extras=""
 [ "${1:-}" = "--test" ] && extras="[test]"
 
-# Open3D needs libusb-1.0 at import time.
-if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then
+# System packages: Open3D needs libusb-1.0 at import time; the tests inject faults with strace and
+# render the HTML report in headless Chromium (Debian's chromium package).
+apt_pkgs=""
+ldconfig -p 2>/dev/null | grep -q libusb-1.0 || apt_pkgs="libusb-1.0-0"
+[ -n "$extras" ] && ! command -v strace >/dev/null && apt_pkgs="$apt_pkgs strace"
+[ -n "$extras" ] && ! command -v chromium >/dev/null && apt_pkgs="$apt_pkgs chromium"
+if [ -n "$apt_pkgs" ]; then
   SUDO=""
   [ "$(id -u)" -ne 0 ] && SUDO="sudo"
   $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libusb-1.0-0 >/dev/null
+  # shellcheck disable=SC2086
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq $apt_pkgs >/dev/null
 fi
 
 [ -x .venv/bin/python ] || python3 -m venv .venv

@@ -25,8 +25,13 @@ class EmptyResultError(StereopipeError):
     """A stage produced nothing usable (e.g. no valid disparity, an empty point cloud)."""
 
 
+class OutputError(StereopipeError):
+    """The output folder cannot be used or written (not a folder, not writable, locked, disk full)."""
+
+
 class MatcherError(StereopipeError):
     """A disparity matcher could not run (no weights, too large for memory, device failure)."""
 
 
-__all__ = ["CalibrationError", "ConfigError", "EmptyResultError", "InputError", "MatcherError", "StereopipeError"]
+__all__ = ["CalibrationError", "ConfigError", "EmptyResultError", "InputError", "MatcherError", "OutputError",
+           "StereopipeError"]

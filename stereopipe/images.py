@@ -8,33 +8,29 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.errors import FileReadError
+from calib.image_file import DEFAULT_MAX_PIXELS, read_image_file
 from stereopipe.errors import InputError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".pnm", ".webp")
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Read an image as H x W x 3 uint8 RGB.
+def read_image(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """Read an image as H x W x 3 uint8 RGB, safely (:mod:`calib.image_file`).
 
-    Grayscale images are replicated to three channels, an alpha channel is dropped and 16-bit
-    images are scaled to 8 bits (value / 257) — the same decoding the datasets use
-    (:func:`cfpnet.data.datasets.base.read_rgb`).
+    Only regular files are read (a FIFO or device is refused, not read forever), any file name works
+    (the bytes are read in Python and decoded from memory), and the size is checked from the header
+    before decoding: more than ``max_pixels`` pixels (default 100 megapixels) is refused. Grayscale
+    images are replicated to three channels, an alpha channel is dropped and 16-bit images are scaled
+    to 8 bits (value // 257), the decoding the datasets use too.
 
     Raises:
-        InputError: the file is missing, not an image, or empty.
+        InputError: naming the file and the problem.
     """
-    from cfpnet.data.datasets.base import read_rgb
-    from cfpnet.errors import DatasetError
-
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f"{p}: no such file")
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory, expected an image file")
     try:
-        return read_rgb(p)
-    except DatasetError as exc:
-        raise InputError(f"{exc} (unknown format or corrupt file)") from exc
+        return read_image_file(path, max_pixels)
+    except FileReadError as exc:
+        raise InputError(str(exc)) from None
 
 
 def expand_sequence(spec: str, side: str | None = None) -> list[Path]:

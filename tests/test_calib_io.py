@@ -520,7 +520,7 @@ def test_pyyaml_fallback_reads_opencv_yaml_like_filestorage():
     for name in ("intrinsics.yml", "extrinsics.yml"):
         path = data_path(CHESS / name)
         via_yaml = parse_yaml(path.read_text(), str(path))
-        via_cv2 = read_filestorage(path)
+        via_cv2 = read_filestorage(path.read_text())
         assert set(via_yaml) == set(via_cv2)
         for key in via_cv2:
             np.testing.assert_array_equal(via_yaml[key], via_cv2[key], err_msg=f"{name} {key}")

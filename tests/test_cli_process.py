@@ -195,7 +195,7 @@ def test_sequence_skips_a_failing_frame(tmp_path, capsys):
     out = tmp_path / "out"
     res = run_main(capsys, "process", EXAMPLE / "calib.txt", tmp_path / "L", tmp_path / "R", "-o", out,
                    "--method", "sgm")
-    assert res.returncode == 0, res.stderr
+    assert res.returncode == 3, res.stderr  # some frames failed (documented status), the others written
     summary = json.loads((out / "report.json").read_text())
     assert [f["status"] for f in summary["frames"]] == ["ok", "ok", "failed"]
     assert "f2.png" in summary["frames"][2]["error"]

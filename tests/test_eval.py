@@ -118,7 +118,7 @@ def test_broken_scene_is_skipped_and_reported(tmp_path: Path) -> None:
         cli, ["eval", "--method", "sgm", "-o", str(tmp_path / "out"), str(scene), str(broken)]
     )
     assert res.exit_code == 0, res.output
-    assert "failed: middlebury2014/Teddy" in res.output and "cannot read as an image" in res.output
+    assert "failed: middlebury2014/Teddy" in res.output and "not an image file of a supported format" in res.output
     assert "MEAN (1)" in res.output and "1 scene(s) failed" in res.output
     res = CliRunner().invoke(cli, ["eval", "--method", "sgm", "-o", str(tmp_path / "out2"), str(broken)])
     assert res.exit_code != 0 and "no scene could be evaluated" in res.output

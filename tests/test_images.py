@@ -30,7 +30,7 @@ def test_read_image_errors(tmp_path):
     with pytest.raises(InputError, match="no such file"):
         read_image(tmp_path / "missing.png")
     (tmp_path / "bad.png").write_bytes(b"not an image")
-    with pytest.raises(InputError, match="cannot read"):
+    with pytest.raises(InputError, match="not an image file of a supported format"):
         read_image(tmp_path / "bad.png")
     with pytest.raises(InputError, match="directory"):
         read_image(tmp_path)

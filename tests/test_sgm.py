@@ -190,7 +190,7 @@ def test_sgm_params_are_validated_once_and_shape_the_matcher(venus) -> None:
     np.testing.assert_array_equal(a.disparity, b.disparity)
     assert a.info["mode"] == "hh4" and a.info["lr_check"] is True
     bad = {
-        "block_size": (4, "sgm.block_size: expected a positive odd integer, got 4"),
+        "block_size": (4, "sgm.block_size: expected an odd integer in 1..255, got 4"),
         "mode": ("fast", "sgm.mode: expected one of sgbm, hh, sgbm_3way, hh4, got 'fast'"),
         "lr_check": ("yes", "sgm.lr_check: expected true or false, got 'yes'"),
         "lr_tolerance": (0, "sgm.lr_tolerance: expected a number > 0, got 0"),

@@ -31,11 +31,15 @@ class ReadOptions:
 
 
 def read_text(path: Path) -> str:
-    """The file's text; undecodable bytes raise :class:`CalibrationError`."""
+    """The file's text (a regular file of at most 64 MiB, UTF-8); anything else raises
+    :class:`CalibrationError`."""
+    from calib.errors import FileReadError
+    from calib.image_file import read_file_bytes
+
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise CalibrationError(f"cannot read file ({exc.strerror or exc})", str(path)) from exc
+        data = read_file_bytes(path, "a calibration", limit=64 << 20)
+    except FileReadError as exc:
+        raise CalibrationError(str(exc)) from None
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -64,6 +64,8 @@ def parse_yaml(text: str, path: str) -> Any:
         lines = lines[1:]
     try:
         return yaml.load("\n".join(lines), Loader=_OpenCVYamlLoader)  # noqa: S506 (a SafeLoader subclass)
+    except RecursionError:
+        raise CalibrationError("YAML nested too deeply", path) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
@@ -88,13 +90,17 @@ def _node_value(node) -> Any:
     return None
 
 
-def read_filestorage(path: Path) -> dict[str, Any] | None:
-    """All top-level entries of an OpenCV FileStorage file, or None if OpenCV cannot read it."""
+def read_filestorage(text: str) -> dict[str, Any] | None:
+    """All top-level entries of an OpenCV FileStorage text (YAML or XML), or None if OpenCV cannot read it.
+
+    The text is parsed from memory (``FILE_STORAGE_MEMORY``): OpenCV never opens the file itself, so any
+    file name works and the file was read once, safely, by the caller.
+    """
     import cv2
 
     try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error:
+        fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+    except (cv2.error, SystemError, ValueError):
         return None
     try:
         if not fs.isOpened():
@@ -103,7 +109,7 @@ def read_filestorage(path: Path) -> dict[str, Any] | None:
         if not root.isMap():
             return None
         return {k: _node_value(root.getNode(k)) for k in root.keys()}
-    except cv2.error:
+    except (cv2.error, SystemError, ValueError, RecursionError):
         return None
     finally:
         fs.release()
@@ -116,7 +122,7 @@ def load_structured(path: Path, text: str) -> dict[str, Any] | None:
     otherwise looks like YAML raises :class:`CalibrationError`.
     """
     if looks_like_filestorage(text) or looks_like_xml(text):
-        data = read_filestorage(path)
+        data = read_filestorage(text)
         if data is not None:
             return data
         if looks_like_xml(text):

@@ -5,6 +5,7 @@ All readers return H x W float32 disparity in pixels with NaN where unknown.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from pathlib import Path
@@ -29,17 +30,19 @@ def read_pfm(path: PathLike) -> np.ndarray:
     path = Path(path)
     try:
         with open(path, "rb") as fh:
-            header = fh.readline().strip()
+            header = fh.readline(16).strip()
             if header not in (b"Pf", b"PF"):
                 raise DatasetError(f"{path}: not a PFM file (header {header[:8]!r}, expected 'Pf' or 'PF')")
-            dims = fh.readline()
-            while dims.strip().startswith(b"#") or not dims.strip():
-                dims = fh.readline()
+            dims = fh.readline(256)
+            while dims and (dims.strip().startswith(b"#") or not dims.strip()):
+                dims = fh.readline(256)
             m = re.match(rb"^\s*(\d+)\s+(\d+)\s*$", dims)
             if not m:
                 raise DatasetError(f"{path}: bad PFM size line {dims[:40]!r}")
             width, height = int(m.group(1)), int(m.group(2))
-            scale = float(fh.readline().strip())
+            scale = float(fh.readline(64).strip())
+            if not math.isfinite(scale) or scale == 0:
+                raise DatasetError(f"{path}: bad PFM scale {scale} (expected a finite non-zero number)")
             data = fh.read()
     except OSError as exc:
         raise DatasetError(f"{path}: cannot read ({exc.strerror})") from exc
@@ -73,13 +76,24 @@ def write_pfm(path: PathLike, disparity: np.ndarray) -> None:
         fh.write(np.ascontiguousarray(np.flipud(arr)).astype("<f4").tobytes())
 
 
+def read_raw(path: PathLike) -> np.ndarray:
+    """An image file's pixels as stored (uint8/uint16, H x W or H x W x C), read safely: regular files
+    only, size checked from the header before decoding (:mod:`calib.image_file`)."""
+    from calib.errors import FileReadError
+    from calib.image_file import read_raw_image_file
+
+    try:
+        return read_raw_image_file(path)
+    except FileReadError as exc:
+        raise DatasetError(str(exc)) from None
+
+
 def read_kitti_png(path: PathLike) -> np.ndarray:
     """Read a KITTI disparity PNG: uint16 value / 256, 0 = no ground truth (returned as NaN)."""
-    import cv2
+    return _kitti_from_raw(read_raw(path), path)
 
-    raw = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DatasetError(f"{path}: cannot read image")
+
+def _kitti_from_raw(raw: np.ndarray, path: PathLike) -> np.ndarray:
     if raw.dtype != np.uint16 or raw.ndim != 2:
         raise DatasetError(f"{path}: KITTI disparity must be a 1-channel uint16 PNG, got {raw.dtype} {raw.shape}")
     disp = raw.astype(np.float32) / 256.0
@@ -109,11 +123,10 @@ def read_scaled_png(path: PathLike, scale: float) -> np.ndarray:
 
     Multi-channel files (tsukuba's groundtruth.png has 3 identical channels) use channel 0.
     """
-    import cv2
+    return _scaled_from_raw(read_raw(path), scale)
 
-    raw = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DatasetError(f"{path}: cannot read image")
+
+def _scaled_from_raw(raw: np.ndarray, scale: float) -> np.ndarray:
     if raw.ndim == 3:
         raw = raw[..., 0]
     disp = raw.astype(np.float32) / float(scale)
@@ -121,31 +134,59 @@ def read_scaled_png(path: PathLike, scale: float) -> np.ndarray:
     return disp
 
 
+def read_npy(path: PathLike) -> np.ndarray:
+    """A float ``.npy`` array as float32, its header checked against the file size before any allocation
+    (a few bytes cannot declare a huge array), no pickles.
+
+    Raises:
+        DatasetError: not a .npy file, a non-numeric or object dtype, data shorter than the header says.
+    """
+    fmt = np.lib.format
+    try:
+        with open(path, "rb") as fh:
+            version = fmt.read_magic(fh)
+            shape, fortran, dtype = (fmt.read_array_header_1_0(fh) if version == (1, 0)
+                                     else fmt.read_array_header_2_0(fh))
+            offset = fh.tell()
+            size = os.fstat(fh.fileno()).st_size
+            if dtype.hasobject or dtype.kind not in "fiub":
+                raise DatasetError(f"{path}: .npy of dtype {dtype}, expected a numeric array")
+            need = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+            if need > size - offset:
+                raise DatasetError(f"{path}: the .npy header declares {shape} {dtype} ({need} bytes) but the "
+                                   f"file holds {size - offset}")
+            arr = np.fromfile(fh, dtype=dtype, count=int(np.prod(shape)))
+    except (ValueError, OSError, EOFError) as exc:
+        raise DatasetError(f"{path}: not a readable .npy array ({exc})") from None
+    return arr.reshape(shape, order="F" if fortran else "C").astype(np.float32)
+
+
 def read_disparity(path: PathLike, scale: float | None = None) -> np.ndarray:
     """Read disparity from any supported file: ``.pfm``; ``.png`` uint16 (KITTI); 8-bit PNG/PGM with
     ``scale`` (Middlebury); ``.npy`` float arrays (NaN or <= 0 invalid)."""
+    from calib.errors import FileReadError
+    from calib.image_file import check_regular_file
+
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: no such file")
+    try:
+        check_regular_file(path, "a disparity")
+    except FileReadError as exc:
+        raise DatasetError(str(exc)) from None
     suffix = path.suffix.lower()
     if suffix == ".pfm":
         d = read_pfm(path)
         return d if d.ndim == 2 else d[..., 0]
     if suffix == ".npy":
-        d = np.load(path).astype(np.float32)
+        d = read_npy(path)
         if d.ndim != 2:
             raise DatasetError(f"{path}: expected a 2-D disparity array, got shape {d.shape}")
         d[~np.isfinite(d) | (d <= 0)] = np.nan
         return d
     if suffix in (".png", ".pgm", ".ppm"):
-        import cv2
-
-        raw = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
-        if raw is None:
-            raise DatasetError(f"{path}: cannot read image")
+        raw = read_raw(path)
         if raw.dtype == np.uint16:
-            return read_kitti_png(path)
+            return _kitti_from_raw(raw, path)
         if scale is None:
             raise DatasetError(f"{path}: 8-bit disparity image needs its scale (e.g. Middlebury 2003: 4)")
-        return read_scaled_png(path, scale)
+        return _scaled_from_raw(raw, scale)
     raise DatasetError(f"{path}: unknown disparity format '{suffix}' (expected .pfm, .png, .pgm or .npy)")

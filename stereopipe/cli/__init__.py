@@ -17,6 +17,7 @@ _USER_ERRORS = (
     ("stereopipe.errors", "StereopipeError"),
     ("calib.errors", "CalibrationError"),
     ("cfpnet.errors", "CFPNetError"),
+    ("calib.errors", "FileReadError"),
 )
 
 
@@ -26,7 +27,7 @@ def is_user_error(exc: BaseException) -> bool:
     A project error type is looked up only if its module is loaded (an exception of it cannot exist
     otherwise), so reporting a calibration error does not import cfpnet and torch.
     """
-    if isinstance(exc, (FileNotFoundError, PermissionError)):
+    if isinstance(exc, OSError):  # disk full, permission, a folder where a file goes, ...
         return True
     for module, name in _USER_ERRORS:
         loaded = sys.modules.get(module)
@@ -40,15 +41,31 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     click.echo(f"stereopipe: warning: {message}", err=True)
 
 
+def _terminated(signum: int, frame) -> None:  # noqa: ANN001
+    """SIGTERM: unwind like Ctrl-C, so that staged outputs are removed and nothing half-written remains."""
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``stereopipe`` console script."""
+    """Entry point of the ``stereopipe`` console script.
+
+    Exit statuses: 0 success; 1 an error (one line on stderr, nothing written); 2 a usage error; 3 some
+    frames of a sequence failed (the others were written); 130 interrupted (Ctrl-C); 143 terminated.
+    """
+    import signal
     import warnings
 
+    for stream in (sys.stdout, sys.stderr):  # file names that are not UTF-8 are shown escaped, never raised on
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
+    signal.signal(signal.SIGTERM, _terminated)
     warnings.showwarning = _show_warning
     try:
-        cli.main(args=argv, prog_name="stereopipe", standalone_mode=False)
+        code = cli.main(args=argv, prog_name="stereopipe", standalone_mode=False)
+        if isinstance(code, int) and code:  # click returns an Exit's status in this mode
+            sys.exit(code)
     except click.exceptions.Abort:
-        click.echo("stereopipe: aborted", err=True)
+        click.echo("stereopipe: interrupted", err=True)
         sys.exit(130)
     except click.exceptions.ClickException as exc:
         exc.show()
@@ -58,11 +75,22 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         click.echo("stereopipe: interrupted", err=True)
         sys.exit(130)
+    except SystemExit as exc:
+        if exc.code == 128 + signal.SIGTERM:
+            click.echo("stereopipe: terminated", err=True)
+        raise
     except Exception as exc:
         if not is_user_error(exc):
             raise
-        click.echo(f"stereopipe: error: {exc}", err=True)
+        click.echo(f"stereopipe: error: {_one_line(exc)}", err=True)
         sys.exit(1)
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of a user error as one line; an OSError names its file and the reason."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
+    return " ".join(str(exc).split("\n")).strip() or type(exc).__name__
 
 
 __all__ = ["cli", "main"]

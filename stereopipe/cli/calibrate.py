@@ -75,7 +75,8 @@ def calibrate(
     """
     from calib.chessboard import calibrate_stereo_chessboard
     from calib.io import save_calibration
-    from calib.summary import rotation_angle_deg
+    from calib.summary import rectified_geometry, rotation_angle_deg
+    from stereopipe.cli.info import camera_order
     from stereopipe.errors import InputError
     from stereopipe.export.atomic import atomic_path
     from stereopipe.images import expand_sequence
@@ -131,6 +132,7 @@ def calibrate(
         )
     else:
         click.echo(f"baseline: {calib.baseline:.6g} m (T = [{t}] m)")
+    click.echo(camera_order(rectified_geometry(calib)["first_camera"]))
     angle = rotation_angle_deg(calib.R)
     click.echo(
         f"rotation between the cameras: {angle:.3f} deg; focal lengths {calib.K1[0, 0]:.2f} / "

@@ -71,37 +71,41 @@ def eval_cmd(
     from stereopipe.errors import StereopipeError
     from stereopipe.evaluate import evaluate, format_table, write_report
     from stereopipe.matchers.select import select_matcher
+    from stereopipe.output_dir import OutputTransaction
 
     out = out_dir if out_dir is not None else Path(f"eval_{method}")
     t0 = time.perf_counter()
     try:
-        datasets, problems = open_datasets(list(dataset_paths))
-        for p in problems:
-            click.echo(f"skipped: {p}", err=True)
-        n = sum(len(d) for d in datasets)
-        matcher, reason = select_matcher(
-            DisparityConfig(method=method, weights=str(weights) if weights else None, device=device, fusion=fusion)
-        )
-        click.echo(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}", err=True)
+        # -o checked and locked before any work; the outputs appear together when the run succeeds
+        with OutputTransaction(out) as staging:
+            datasets, problems = open_datasets(list(dataset_paths))
+            for p in problems:
+                click.echo(f"skipped: {p}", err=True)
+            n = sum(len(d) for d in datasets)
+            matcher, reason = select_matcher(DisparityConfig(
+                method=method, weights=str(weights) if weights else None, device=device, fusion=fusion))
+            click.echo(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}", err=True)
 
-        def progress(row: dict) -> None:
-            click.echo(f"  {row['family']}/{row['scene']}: {row['time_s']:.2f} s", err=True)
+            def progress(row: dict) -> None:
+                click.echo(f"  {row['family']}/{row['scene']}: {row['time_s']:.2f} s", err=True)
 
-        report = evaluate(
-            matcher,
-            datasets,
-            max_disparity=max_disparity,
-            invalid_as_bad=invalid_as_bad,
-            out_dir=out,
-            error_maps=error_maps,
-            progress=progress if sys.stderr.isatty() else None,
-            on_error="skip",
-        )
-        for e in report.errors:
-            click.echo(f"failed: {e}", err=True)
-        if not report.rows:
-            raise click.ClickException(f"no scene could be evaluated ({len(report.errors)} failed)")
-        csv_path, json_path = write_report(report, out)
+            report = evaluate(
+                matcher,
+                datasets,
+                max_disparity=max_disparity,
+                invalid_as_bad=invalid_as_bad,
+                out_dir=staging,
+                error_maps=error_maps,
+                progress=progress if sys.stderr.isatty() else None,
+                on_error="skip",
+            )
+            for e in report.errors:
+                click.echo(f"failed: {e}", err=True)
+            if not report.rows:
+                raise click.ClickException(f"no scene could be evaluated ({len(report.errors)} failed)")
+            csv_path, json_path = (out / p.name for p in write_report(report, staging))
+            from stereopipe.htmlreport import write_eval_report
+            write_eval_report(report, staging / "report.html")
     except (StereopipeError, CFPNetError) as exc:
         raise click.ClickException(str(exc)) from exc
     click.echo(format_table(report))

@@ -27,6 +27,16 @@ def _fmt_length(v: float, units: str) -> str:
     return f"{v:.4g} squares" if units == "squares" else f"{v:.4g} m"
 
 
+def camera_order(first_camera: str) -> str:
+    """One line saying which camera is on which side (``first_camera`` of :func:`calib.summary.rig_summary`)."""
+    other = {"left": "right", "right": "left", "top": "bottom", "bottom": "top"}[first_camera]
+    line = f"camera order: camera 1 (LEFT images) on the {first_camera}, camera 2 (RIGHT images) on the {other}"
+    if first_camera in ("right", "bottom"):
+        line += ("; `process` matches such a pair mirrored and keeps every output in camera 1's frame "
+                 "(if the cameras were named the other way round, swap the images)")
+    return line
+
+
 def format_summary(s: dict[str, Any]) -> str:
     """The summary of :func:`calib.summary.rig_summary` as readable text."""
     u = s["units"]
@@ -36,11 +46,13 @@ def format_summary(s: dict[str, Any]) -> str:
         f"units:        source {s['source_units']}"
         + ("" if s["metric"] else "  (no metric scale: lengths below are in chessboard squares)"),
     ]
-    for side in ("left", "right"):
+    r = s["rectified"]
+    for side, n, where in (("left", 1, r["first_camera"]), ("right", 2, r["second_camera"])):
         c = s[side]
         dist = ", ".join(f"{v:.4g}" for v in c["distortion"]) or "-"
         lines.append(
-            f"{side + ' camera:':14s}fx {c['fx']:.3f}  fy {c['fy']:.3f} px, principal point "
+            f"{f'camera {n}:':14s}({side.upper()} images, on the {where})  "
+            f"fx {c['fx']:.3f}  fy {c['fy']:.3f} px, principal point "
             f"({c['cx']:.2f}, {c['cy']:.2f}) px"
         )
         lines.append(f"{'':14s}distortion [{c['distortion_model']}]: {dist}")
@@ -50,7 +62,7 @@ def format_summary(s: dict[str, Any]) -> str:
         f"rotation:     {s['rotation_deg']:.3f} deg between the cameras"
         + ("  (already rectified)" if s["is_rectified"] else "")
     )
-    r = s["rectified"]
+    lines.append(camera_order(r["first_camera"]))
     lines.append(
         f"rectified:    focal {r['focal_px']:.3f} px, principal point ({r['cx']:.2f}, {r['cy']:.2f}) px, "
         f"doffs {r['doffs_px']:.3f} px{'  (vertical rig)' if r['vertical'] else ''}"

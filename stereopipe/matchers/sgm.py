@@ -187,7 +187,11 @@ class SGMMatcher:
             :class:`MatchResult` with H x W float32 disparity (px, NaN invalid), the confidence
             described in the module docstring, and ``info`` with the parameters, the search window,
             densities before and after each step (``density_raw``, ``density_lr``, ``density``),
-            ``filled_fraction``, warnings and timings.
+            ``measured_fraction`` (valid pixels SGBM matched and the LR check kept) and
+            ``filled_fraction`` (valid pixels that only WLS or hole filling gave), warnings and timings.
+
+        Raises:
+            InputError: images that are not uint8, differ in size, or are smaller than the block.
         """
         left = _as_image("left", left)
         right = _as_image("right", right)
@@ -199,6 +203,7 @@ class SGMMatcher:
             right = np.ascontiguousarray(np.swapaxes(right, 0, 1))
         channels = 1 if left.ndim == 2 else left.shape[2]
         rng = self.search_range(left.shape[1], geometry, max_disparity)
+        self._check_size(left.shape[:2], rng, vertical)
         for w in rng.warnings:
             warnings.warn(w, stacklevel=2)
         disp, conf, info = self._match(left, right, rng, channels)
@@ -212,6 +217,18 @@ class SGMMatcher:
             vertical=vertical,
         )
         return MatchResult(disparity=disp, confidence=conf, info=info)
+
+    def _check_size(self, shape: tuple[int, ...], rng: DisparityRange, vertical: bool) -> None:
+        """Refuse images too small for the block and the search window (OpenCV fails or crashes on them):
+        at least ``block_size`` across and ``block_size + |min_disparity| + num_disparities`` along the
+        baseline."""
+        b = self.params.block_size
+        across, along = shape
+        need = b + abs(rng.min_disparity) + rng.num_disparities
+        if across < b or along < need:
+            w, h = (across, along) if vertical else (along, across)
+            raise InputError(f"the images are {w}x{h} px, too small for SGM: it needs at least {need} px along "
+                             f"the baseline ({b} px block + {rng.num_disparities} disparities) and {b} px across")
 
     def _match(
         self, left: np.ndarray, right: np.ndarray, rng: DisparityRange, channels: int
@@ -266,7 +283,7 @@ class SGMMatcher:
             disp = filtered
             timings["wls"] = time.perf_counter() - t0
 
-        before_fill = np.isfinite(disp)
+        before_fill = np.isfinite(disp)  # matched, or filled by WLS
         if p.fill_holes:
             t0 = time.perf_counter()
             filled = fill_background(disp)
@@ -292,7 +309,8 @@ class SGMMatcher:
             "density_raw": density_raw,
             "density_lr": density_lr,
             "density": float(valid.mean()),
-            "filled_fraction": float((valid & ~before_fill).mean()) if p.fill_holes else 0.0,
+            "measured_fraction": float((valid & matched).mean()),
+            "filled_fraction": float((valid & ~matched).mean()),
             "timings": timings,
         }
         return disp.astype(np.float32), conf, info

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from cfpnet.data.disparity_io import read_disparity
+from cfpnet.data.disparity_io import read_disparity, read_raw
 from cfpnet.errors import DatasetError
 
 #: Left-right check tolerance (pixels) used to derive a non-occlusion mask from right-view ground truth.
@@ -62,30 +62,20 @@ class SceneFiles:
 
 
 def read_rgb(path: Path) -> np.ndarray:
-    """Read an image as ``H x W x 3`` uint8 RGB (grey replicated, alpha dropped, 16-bit scaled to 8)."""
-    import cv2
+    """Read an image as ``H x W x 3`` uint8 RGB (grey replicated, alpha dropped, 16-bit scaled to 8), with
+    the project's one safe decoder (:mod:`calib.image_file`)."""
+    from calib.errors import FileReadError
+    from calib.image_file import to_rgb8
 
-    raw = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
-    if raw is None or raw.size == 0:
-        raise DatasetError(f"{path}: cannot read as an image")
-    if raw.dtype == np.uint16:
-        raw = (raw.astype(np.uint32) // 257).astype(np.uint8)
-    if raw.dtype != np.uint8:
-        raise DatasetError(f"{path}: unsupported pixel type {raw.dtype} (expected 8- or 16-bit)")
-    if raw.ndim == 2:
-        return np.repeat(raw[:, :, None], 3, axis=2)
-    if raw.shape[2] == 1:
-        return np.repeat(raw, 3, axis=2)
-    return np.ascontiguousarray(raw[:, :, 2::-1])
+    try:
+        return to_rgb8(read_raw(path), path)
+    except FileReadError as exc:
+        raise DatasetError(str(exc)) from None
 
 
 def read_mask(path: Path, values: Sequence[int]) -> np.ndarray:
     """``H x W`` bool: pixels of the mask image (channel 0) whose value is one of ``values``."""
-    import cv2
-
-    raw = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DatasetError(f"{path}: cannot read mask image")
+    raw = read_raw(path)
     if raw.ndim == 3:
         raw = raw[..., 0]
     return np.isin(raw, np.asarray(values, dtype=raw.dtype))

@@ -1,0 +1,240 @@
+"""All-or-nothing output folders: a run's files appear together, or the folder keeps the previous run's.
+
+Layout of an output folder ``OUT`` (all inside it, so ``OUT`` may be a mount point)::
+
+    OUT/.stereopipe/lock              held (flock) by the process writing OUT; a second writer is refused
+    OUT/.stereopipe/runs/<run id>/    one folder per run: every file a run writes goes here first
+    OUT/.stereopipe/current           symbolic link -> runs/<run id> of the last complete run
+    OUT/disparity.pfm                 symbolic link -> .stereopipe/current/disparity.pfm (one per output)
+
+A run writes into its own ``runs/<id>`` folder, flushes it to disk, makes sure ``OUT`` has a link for each
+of its top-level names, and then replaces ``current`` by one ``rename`` of a new link: that is the commit.
+Before it, every name in ``OUT`` resolves into the previous run (or to nothing: a link whose name the
+previous run did not write dangles, which reads as "no such file"); after it, every name resolves into the
+new run, and names only the previous run wrote dangle until they are removed. A process killed at any
+step (SIGKILL included) therefore leaves either the old or the new set of outputs visible, never a mix; the
+next run removes what a killed run left (its unfinished ``runs/`` folder, dangling links).
+
+Files of other programs in ``OUT`` are left alone, but a regular file or folder with an output's name
+(for example from a stereopipe version before this layout) is moved aside and replaced by the link.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from stereopipe.errors import OutputError
+
+META = ".stereopipe"
+CURRENT = "current"
+
+
+def check_output_dir(out_dir: str | os.PathLike) -> tuple[Path, bool]:
+    """Find ``-o`` problems before any work: ``OUT`` exists and is not a folder, a parent is a file, the
+    folder cannot be created or written. Creates ``OUT`` (and its parents) when missing.
+
+    Returns:
+        ``(OUT, created)``: the folder, and whether it was created here.
+
+    Raises:
+        OutputError: one line naming the user's path.
+    """
+    root = Path(out_dir)
+    existed = root.is_dir()
+    if root.exists() and not existed:
+        raise OutputError(f"{root}: exists and is not a folder (the output folder, -o)")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise OutputError(f"{root}: a part of the path exists and is not a folder (the output folder, -o)") from None
+    except OSError as exc:
+        raise OutputError(f"{root}: cannot create the output folder ({_reason(exc)})") from None
+    if not os.access(root, os.W_OK | os.X_OK):
+        raise OutputError(f"{root}: the output folder is not writable (permission denied)")
+    return root, not existed
+
+
+class OutputTransaction:
+    """Write a run's outputs into ``OUT`` all-or-nothing (module docstring).
+
+    Usage::
+
+        with OutputTransaction(out_dir) as staging:   # lock taken, leftovers of killed runs removed
+            write_files_into(staging)                 # any exception: nothing becomes visible
+        # here every file written into staging is visible in out_dir
+
+    Raises:
+        OutputError: the folder is unusable, locked by another process, or a write failed (naming ``OUT``).
+    """
+
+    def __init__(self, out_dir: str | os.PathLike) -> None:
+        self.root, self._created = check_output_dir(out_dir)
+        self.meta = self.root / META
+        self.staging: Path | None = None
+        self._lock_fd: int | None = None
+
+    # -- lock ----------------------------------------------------------------------------------------
+    def acquire(self) -> None:
+        """Take the folder's lock (non-blocking) and clean what killed runs left."""
+        import fcntl
+
+        try:
+            (self.meta / "runs").mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.meta / "lock", os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise OutputError(f"{self.root}: cannot prepare the output folder ({_reason(exc)})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "another process"
+            os.close(fd)
+            raise OutputError(f"{self.root}: another stereopipe process (pid {holder}) is writing this output "
+                              "folder; wait for it or choose another -o") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        self._lock_fd = fd
+        self.clean()
+
+    def release(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # closing drops the flock
+            self._lock_fd = None
+
+    # -- transaction ----------------------------------------------------------------------------------
+    def __enter__(self) -> Path:
+        self.acquire()
+        run_id = time.strftime("%Y%m%dT%H%M%S") + f"-{os.getpid()}-{time.monotonic_ns() % 10**9}"
+        self.staging = self.meta / "runs" / run_id
+        try:
+            self.staging.mkdir()
+        except OSError as exc:
+            self.release()
+            raise OutputError(f"{self.root}: cannot write outputs ({_reason(exc)})") from None
+        return self.staging
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            if exc_type is None:
+                try:
+                    self.commit()
+                except OSError as err:
+                    raise OutputError(f"{self.root}: cannot write outputs ({_reason(err)})") from None
+            elif isinstance(exc, OSError):
+                raise OutputError(f"{self.root}: cannot write outputs ({_reason(exc)})") from None
+        finally:
+            if self.staging is not None and self._committed_target() != self.staging:
+                shutil.rmtree(self.staging, ignore_errors=True)
+            self.release()
+            if self._committed_target() is None:  # nothing was ever committed here: leave no trace
+                shutil.rmtree(self.meta, ignore_errors=True)
+                if self._created:
+                    with contextlib.suppress(OSError):
+                        self.root.rmdir()  # only if empty
+
+    def commit(self) -> None:
+        """Make the staged run the visible one (the steps of the module docstring)."""
+        assert self.staging is not None
+        _fsync_tree(self.staging)
+        names = sorted(p.name for p in self.staging.iterdir())
+        for name in names:
+            self._ensure_link(name)
+        _fsync_dir(self.root)
+        tmp = self.meta / f"{CURRENT}.new"
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        os.symlink(os.path.join("runs", self.staging.name), tmp)
+        os.replace(tmp, self.meta / CURRENT)  # the commit point
+        _fsync_dir(self.meta)
+        self.clean()
+
+    # -- helpers --------------------------------------------------------------------------------------
+    def _link_target(self, name: str) -> str:
+        return os.path.join(META, CURRENT, name)
+
+    def _ensure_link(self, name: str) -> None:
+        path = self.root / name
+        target = self._link_target(name)
+        if path.is_symlink() and os.readlink(path) == target:
+            return
+        if path.is_symlink() or path.exists():
+            # a foreign file or an older layout's output: move it aside (it is removed by clean())
+            trash = self.meta / "trash"
+            trash.mkdir(exist_ok=True)
+            os.replace(path, trash / f"{name}.{time.monotonic_ns()}")
+        tmp = self.meta / f"link-{name}"
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        os.symlink(target, tmp)
+        os.replace(tmp, path)
+
+    def _committed_target(self) -> Path | None:
+        link = self.meta / CURRENT
+        try:
+            return self.meta / os.readlink(link)
+        except OSError:
+            return None
+
+    def clean(self) -> None:
+        """Remove what is not part of the committed run: other ``runs/`` folders (unless staging now),
+        dangling output links, moved-aside files, temporary links."""
+        current = self._committed_target()
+        keep = {p for p in (current, self.staging) if p is not None}
+        with contextlib.suppress(OSError):
+            for run in (self.meta / "runs").iterdir():
+                if run not in keep:
+                    shutil.rmtree(run, ignore_errors=True)
+        for p in self.meta.glob("link-*"):
+            with contextlib.suppress(OSError):
+                p.unlink()
+        shutil.rmtree(self.meta / "trash", ignore_errors=True)
+        prefix = os.path.join(META, CURRENT) + os.sep
+        with contextlib.suppress(OSError):
+            for p in self.root.iterdir():
+                if p.is_symlink() and os.readlink(p).startswith(prefix) and not p.exists():
+                    with contextlib.suppress(OSError):
+                        p.unlink()
+
+
+@contextlib.contextmanager
+def output_transaction(out_dir: str | os.PathLike) -> Iterator[Path]:
+    """``with output_transaction(OUT) as staging:`` — see :class:`OutputTransaction`."""
+    with OutputTransaction(out_dir) as staging:
+        yield staging
+
+
+def _reason(exc: OSError) -> str:
+    if exc.errno == errno.ENOSPC:
+        return "no space left on the device"
+    if exc.errno == errno.EDQUOT:
+        return "disk quota exceeded"
+    if exc.errno in (errno.EACCES, errno.EPERM):
+        return "permission denied"
+    if exc.errno == errno.EROFS:
+        return "read-only file system"
+    return exc.strerror or str(exc)
+
+
+def _fsync_dir(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _fsync_tree(root: Path) -> None:
+    for dirpath, _dirs, files in os.walk(root):
+        for f in files:
+            fd = os.open(os.path.join(dirpath, f), os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        _fsync_dir(Path(dirpath))

@@ -1,0 +1,195 @@
+"""All-or-nothing output folders: commit, rollback, lock, mount points, disk full, signals at every step."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from stereopipe.errors import OutputError
+from stereopipe.output_dir import META, check_output_dir, output_transaction
+
+WRITER = textwrap.dedent("""
+    import sys
+    from stereopipe.output_dir import output_transaction
+    out, tag, names = sys.argv[1], sys.argv[2], sys.argv[3].split(",")
+    with output_transaction(out) as staging:
+        for n in names:
+            (staging / n).write_text(tag)
+""")
+
+
+def visible(out: Path) -> dict[str, str]:
+    """What a reader of ``out`` sees: the outputs that resolve to a file, and their contents."""
+    return {p.name: p.read_text() for p in sorted(out.iterdir()) if p.name != META and p.is_file()}
+
+
+def write(out: Path, tag: str, names: str) -> None:
+    with output_transaction(out) as staging:
+        for n in names.split(","):
+            (staging / n).write_text(tag)
+
+
+def test_rerun_replaces_the_whole_set(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    write(out, "1", "a,b,mesh.ply")
+    assert visible(out) == {"a": "1", "b": "1", "mesh.ply": "1"}
+    write(out, "2", "a,b")
+    assert visible(out) == {"a": "2", "b": "2"}  # no stale mesh.ply beside the new outputs
+    assert not (out / "mesh.ply").is_symlink()
+    assert len(list((out / META / "runs").iterdir())) == 1
+
+
+def test_error_while_writing_keeps_the_previous_run(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    write(out, "1", "a,b")
+    with pytest.raises(RuntimeError):
+        with output_transaction(out) as staging:
+            (staging / "a").write_text("2")
+            raise RuntimeError("the pipeline failed")
+    assert visible(out) == {"a": "1", "b": "1"}
+    assert len(list((out / META / "runs").iterdir())) == 1
+
+
+def test_folders_and_foreign_files(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "a").write_text("old layout")
+    with output_transaction(out) as staging:
+        (staging / "a").write_text("2")
+        (staging / "frame1").mkdir()
+        (staging / "frame1" / "x").write_text("2")
+    assert visible(out) == {"a": "2", "notes.txt": "mine"}
+    assert (out / "frame1" / "x").read_text() == "2"
+
+
+def test_second_writer_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    with output_transaction(out):
+        with pytest.raises(OutputError, match=r"another stereopipe process \(pid \d+\)"):
+            with output_transaction(out):
+                pass
+    write(out, "1", "a")  # the lock is released afterwards
+
+
+def test_output_path_problems_are_found_first(tmp_path: Path) -> None:
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(OutputError, match="exists and is not a folder"):
+        check_output_dir(f)
+    with pytest.raises(OutputError, match="not a folder"):
+        check_output_dir(f / "sub")
+    fresh = tmp_path / "new" / "out"
+    with pytest.raises(RuntimeError):
+        with output_transaction(fresh):
+            raise RuntimeError("failed before anything was committed")
+    assert not fresh.exists()  # a failed first run leaves no trace
+    if os.getuid() != 0:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        with pytest.raises(OutputError, match="not writable"):
+            check_output_dir(ro)
+
+
+def _mount_tmpfs(where: Path, size: str) -> None:
+    where.mkdir(parents=True, exist_ok=True)
+    if os.getuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a tmpfs needs root (mount points and disk-full are tested with one)")
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
+
+
+@pytest.fixture
+def tmpfs(tmp_path: Path):
+    where = tmp_path / "mnt"
+    mounted: list[Path] = []
+
+    def mount(size: str) -> Path:
+        _mount_tmpfs(where, size)
+        mounted.append(where)
+        return where
+
+    yield mount
+    for m in mounted:
+        subprocess.run(["umount", str(m)], check=False)
+
+
+def test_output_folder_that_is_a_mount_point(tmpfs) -> None:
+    out = tmpfs("4m")
+    write(out, "1", "a,b")
+    write(out, "2", "a")
+    assert visible(out) == {"a": "2"}
+
+
+def test_disk_full_names_the_output_folder_and_keeps_the_old_run(tmpfs) -> None:
+    out = tmpfs("256k")
+    write(out, "1", "a,b")
+    with pytest.raises(OutputError) as err:
+        with output_transaction(out) as staging:
+            (staging / "a").write_bytes(b"\0" * (1 << 20))
+    msg = str(err.value)
+    assert msg.startswith(f"{out}:") and "no space left" in msg and META not in msg
+    assert visible(out) == {"a": "1", "b": "1"}
+
+
+# -- signals injected at every step of a commit -------------------------------------------------------
+STEPS = ("rename", "symlink", "unlink", "unlinkat", "mkdir", "rmdir", "fsync", "flock")
+
+
+def _count(trace: Path) -> dict[str, int]:
+    counts = {}
+    for line in trace.read_text().splitlines():
+        for s in STEPS:
+            if line.split("(")[0].split()[-1] == s:
+                counts[s] = counts.get(s, 0) + 1
+    return counts
+
+
+@pytest.mark.skipif(shutil.which("strace") is None, reason="strace (Debian package) is not installed")
+def test_signal_at_every_step_leaves_old_or_new(tmp_path: Path) -> None:
+    script = tmp_path / "writer.py"
+    script.write_text(WRITER)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    old, new = {"a": "1", "b": "1", "c": "1"}, {"a": "2", "b": "2", "d": "2"}
+
+    def fresh() -> Path:
+        out = tmp_path / "out"
+        shutil.rmtree(out, ignore_errors=True)
+        subprocess.run([sys.executable, str(script), str(out), "1", "a,b,c"], check=True, env=env)
+        return out
+
+    out = fresh()
+    trace = tmp_path / "trace.txt"
+    subprocess.run(["strace", "-f", "-o", str(trace), "-e", "trace=" + ",".join(STEPS), sys.executable,
+                    str(script), str(out), "2", "a,b,d"], check=True, env=env, capture_output=True)
+    counts = _count(trace)
+    assert counts.get("rename", 0) >= 1 and counts.get("symlink", 0) >= 1, counts
+    injected = 0
+    for sig in ("SIGKILL", "SIGTERM", "SIGINT"):
+        for step, n in counts.items():
+            for when in range(1, n + 1):
+                out = fresh()
+                r = subprocess.run(["strace", "-f", "-o", "/dev/null", "-e", f"trace={step}", "-e",
+                                    f"inject={step}:signal={sig}:when={when}", sys.executable, str(script),
+                                    str(out), "2", "a,b,d"], env=env, capture_output=True)
+                seen = visible(out)
+                assert seen in (old, new), (sig, step, when, seen, r.returncode)
+                if seen == old:
+                    injected += 1
+                    assert r.returncode != 0
+                # the next run cleans up what the killed one left and commits normally
+                write(out, "3", "a")
+                assert visible(out) == {"a": "3"}
+                assert len(list((out / META / "runs").iterdir())) == 1
+                assert sorted(p.name for p in out.iterdir()) == [META, "a"]
+    assert injected > 0
+    assert signal.SIGKILL  # (the names above are strace's)
