@@ -14,7 +14,7 @@ separately for both sides):
   ``cv2.initUndistortRectifyMap`` fixed-point maps;
 - disparity: ``DisparityStage(SGMMatcher())`` (defaults: 3-way SGBM, hole filling, confidence)
   against ``cv2.StereoSGBM`` with the same SGBM parameters, ``/16`` to float;
-- depth: ``DepthStage`` (torch, depth + points) against ``cv2.reprojectImageTo3D``;
+- depth: ``DepthStage`` (numpy on the CPU, depth + points) against ``cv2.reprojectImageTo3D``;
 - pointcloud: ``PointCloudStage`` (colours, outlier removal, normals) against the same Open3D calls
   on ``reprojectImageTo3D``'s valid points.
 
@@ -131,7 +131,9 @@ def main() -> None:
         ("rectify", rectify),
         ("disparity", DisparityStage(matcher, max_disparity=ndisp)),
         ("depth", DepthStage()),
-        ("pointcloud", PointCloudStage()),
+        # the same work as the bare Open3D side: statistical outlier removal and k-NN normals (the grid
+        # defaults are timed against these in benchmarks/bench_cloud_mesh.py)
+        ("pointcloud", PointCloudStage(outliers="statistical", normals="knn")),
     ]
     inputs: dict[str, StereoFrame] = {}
     frame = raw_frame

@@ -8,7 +8,7 @@ The flow is a :class:`Pipeline` of stages over a :class:`StereoFrame`::
     calib = load_calibration("calib.txt")
     frame = StereoFrame(read_image("im0.png"), read_image("im1.png"), calib)
     frame = Pipeline.default(method="sgm")(frame)
-    frame.depth, frame.cloud   # H x W metres (NaN invalid), an open3d.geometry.PointCloud
+    frame.depth, frame.cloud   # H x W metres (NaN invalid), a stereopipe.cloud.PointCloud (numpy)
 
 Each stage (``stereopipe.rectify.RectifyStage``, ``stereopipe.matchers.DisparityStage``,
 ``stereopipe.depth.DepthStage``, ``stereopipe.pointcloud.PointCloudStage``, ``stereopipe.mesh.MeshStage``)

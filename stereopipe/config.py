@@ -22,6 +22,7 @@ Example: ``DisparityConfig.from_dict({"method": "sgm", "fuson": True})`` raises
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +36,14 @@ RECTIFY_BACKENDS = ("auto", "cv2", "kornia")
 DISPARITY_METHODS = ("sgm", "cfpnet", "auto", "compare")
 SGM_MODES = ("sgbm", "hh", "sgbm_3way", "hh4")
 CFPNET_DTYPES = ("float32", "fp32", "float16", "fp16", "bfloat16", "bf16")
-MESH_METHODS = ("poisson", "ball_pivoting")
+MESH_METHODS = ("grid", "poisson", "ball_pivoting")
+CLOUD_NORMALS = ("grid", "knn", "none")
+CLOUD_OUTLIERS = ("grid", "statistical", "none")
+#: output file formats (``--cloud-format``, ``--mesh-format``; the writers are in stereopipe.export)
+CLOUD_FORMATS = ("ply", "pcd", "xyz")
+MESH_FORMATS = ("ply", "obj", "glb")
+#: Largest SGM block side accepted (OpenCV's penalties P1, P2 grow with its square and must fit an int).
+MAX_SGM_BLOCK = 255
 
 
 # ------------------------------------------------------------------------------------ checks
@@ -58,7 +66,8 @@ def _check_keys(cls: type, data: Mapping[str, Any], where: str, hint: str = "") 
 
 
 def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+    """A finite int or float (not a bool): NaN and infinities are never a valid setting."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _is_int(v: Any) -> bool:
@@ -85,8 +94,9 @@ def _range(where: str, name: str, v: Any, open_ends: bool) -> tuple[Any, Any] | 
     if isinstance(v, (str, bytes)) or not isinstance(v, Sequence) or len(v) != 2:
         raise _fail(where, name, what, v)
     lo, hi = v
-    for end in (lo, hi):
-        if not ((end is None and open_ends) or (_is_number(end) and end >= 0)):
+    for end, far in ((lo, False), (hi, True)):
+        number = _is_number(end) or (far and end == math.inf)  # an infinite far end is allowed
+        if not ((end is None and open_ends) or (number and end >= 0)):
             raise _fail(where, name, what, v)
     if lo is not None and hi is not None and not lo < hi:
         raise _fail(where, name, what, v)
@@ -187,8 +197,8 @@ class SGMParams(_Config):
     def __post_init__(self) -> None:
         w = "sgm"
         _set(self, "mode", _choice(w, "mode", self.mode, SGM_MODES))
-        if not (_is_int(self.block_size) and self.block_size >= 1 and self.block_size % 2 == 1):
-            raise _fail(w, "block_size", "a positive odd integer", self.block_size)
+        if not (_is_int(self.block_size) and 1 <= self.block_size <= MAX_SGM_BLOCK and self.block_size % 2 == 1):
+            raise _fail(w, "block_size", f"an odd integer in 1..{MAX_SGM_BLOCK}", self.block_size)
         if not (_is_number(self.p1) and _is_number(self.p2) and 0 < self.p1 < self.p2):
             raise ConfigError(f"{w}.p1, {w}.p2: expected 0 < p1 < p2, got p1={self.p1!r}, p2={self.p2!r}")
         for name in ("uniqueness_ratio", "speckle_window_size", "speckle_range", "pre_filter_cap"):
@@ -355,16 +365,25 @@ class DepthConfig(_Config):
 
 @dataclass(frozen=True)
 class PointCloudConfig(_Config):
-    """Options of :class:`~stereopipe.pointcloud.PointCloudStage` (documented there)."""
+    """Options of :class:`~stereopipe.pointcloud.PointCloudStage` (documented there).
+
+    ``normals`` takes ``grid`` (default), ``knn`` or ``none``; ``true`` / ``false`` mean ``grid`` /
+    ``none``. ``outliers`` takes ``grid`` (default: flying pixels on the depth grid), ``statistical``
+    (Open3D, with ``outlier_neighbors`` / ``outlier_std``) or ``none``.
+    """
 
     stage: ClassVar[str] = "pointcloud"
 
     z_range: tuple[float | None, float | None] | None = None
     min_confidence: float | None = None
     voxel_size: float | None = None
+    outliers: str = "grid"
+    max_depth_jump: float = 0.05
+    hole_border: bool = True
     outlier_neighbors: int = 20
     outlier_std: float = 2.0
-    normals: bool = True
+    normals: str = "grid"
+    normal_window: int = 5
     normal_neighbors: int = 30
 
     def __post_init__(self) -> None:
@@ -375,24 +394,39 @@ class PointCloudConfig(_Config):
             raise _fail(w, "min_confidence", "a number in [0, 1] or null", self.min_confidence)
         if self.voxel_size is not None and not (_is_number(self.voxel_size) and self.voxel_size >= 0):
             raise _fail(w, "voxel_size", "a size in metres >= 0 or null", self.voxel_size)
+        _set(self, "outliers", _choice(w, "outliers", self.outliers, CLOUD_OUTLIERS))
+        if not (_is_number(self.max_depth_jump) and self.max_depth_jump > 0):
+            raise _fail(w, "max_depth_jump", "a relative depth difference > 0 (0.05 = 5 %)", self.max_depth_jump)
+        _set(self, "max_depth_jump", float(self.max_depth_jump))
+        _bool(w, "hole_border", self.hole_border)
         for name in ("outlier_neighbors", "normal_neighbors"):
             if not (_is_int(getattr(self, name)) and getattr(self, name) >= 0):
                 raise _fail(w, name, "an integer >= 0", getattr(self, name))
         if not (_is_number(self.outlier_std) and self.outlier_std > 0):
             raise _fail(w, "outlier_std", "a number > 0", self.outlier_std)
-        _bool(w, "normals", self.normals)
+        if isinstance(self.normals, bool):  # the former on/off switch: on = the default method
+            _set(self, "normals", "grid" if self.normals else "none")
+        _set(self, "normals", _choice(w, "normals", self.normals, CLOUD_NORMALS))
+        if not (_is_int(self.normal_window) and self.normal_window >= 1 and self.normal_window % 2 == 1):
+            raise _fail(w, "normal_window", "a positive odd number of pixels", self.normal_window)
 
 
 @dataclass(frozen=True)
 class MeshConfig(_Config):
-    """Options of :class:`~stereopipe.mesh.MeshStage` (documented there)."""
+    """Options of :class:`~stereopipe.mesh.MeshStage` (documented there).
+
+    ``method`` is ``grid`` (default: the single view's pixel grid triangulated, with the
+    ``max_depth_jump`` / ``max_edge`` discontinuity test), ``poisson`` or ``ball_pivoting``.
+    """
 
     stage: ClassVar[str] = "mesh"
 
-    method: str = "poisson"
+    method: str = "grid"
     poisson_depth: int = 9
     density_quantile: float = 0.05
     radii: tuple[float, ...] | None = None
+    max_depth_jump: float = 0.05
+    max_edge: float | None = None
 
     def __post_init__(self) -> None:
         w = "mesh"
@@ -406,6 +440,13 @@ class MeshConfig(_Config):
                     or not self.radii or not all(_is_number(r) and r > 0 for r in self.radii)):
                 raise _fail(w, "radii", "a list of ball radii in metres > 0, or null", self.radii)
             _set(self, "radii", tuple(float(r) for r in self.radii))
+        if not (_is_number(self.max_depth_jump) and self.max_depth_jump > 0):
+            raise _fail(w, "max_depth_jump", "a relative depth difference > 0 (0.05 = 5 %)", self.max_depth_jump)
+        _set(self, "max_depth_jump", float(self.max_depth_jump))
+        if self.max_edge is not None:
+            if not (_is_number(self.max_edge) and self.max_edge > 0):
+                raise _fail(w, "max_edge", "an edge length in metres > 0, or null", self.max_edge)
+            _set(self, "max_edge", float(self.max_edge))
 
 
 StageConfig = RectifyConfig | DisparityConfig | DepthConfig | PointCloudConfig | MeshConfig
@@ -496,7 +537,13 @@ class ProcessConfig:
         square_size: chessboard square side in ``calib_units`` for a calibration made in squares.
         gt: ground-truth disparity file (single pair) for metrics in the report.
         gt_scale: scale of an 8-bit Middlebury ground-truth image.
-        ascii_ply: write PLY files as ASCII.
+        ascii_ply: write PLY (and PCD) files as ASCII.
+        cloud_format: the point cloud's file, ``cloud.<format>``: "ply" (default, binary float32),
+            "pcd" or "xyz".
+        mesh_format: the mesh's file, ``mesh.<format>``: "ply" (default), "obj" or "glb" (glTF, y up:
+            the camera frame's y and z negated).
+        max_pixels: most pixels (width x height) an input image may declare in its header; larger
+            images are refused before decoding (default 100 megapixels).
     """
 
     pipeline: PipelineConfig = field(default_factory=PipelineConfig.default)
@@ -506,13 +553,20 @@ class ProcessConfig:
     gt: str | None = None
     gt_scale: float | None = None
     ascii_ply: bool = False
+    cloud_format: str = "ply"
+    mesh_format: str = "ply"
+    max_pixels: int = 100_000_000
 
     def __post_init__(self) -> None:
         w = "process"
+        if isinstance(self.max_pixels, bool) or not isinstance(self.max_pixels, int) or self.max_pixels < 64:
+            raise _fail(w, "max_pixels", "an integer >= 64", self.max_pixels)
         if not isinstance(self.pipeline, PipelineConfig):
             raise _fail(w, "pipeline", "a PipelineConfig", self.pipeline)
         _bool(w, "rescale_calibration", self.rescale_calibration)
         _bool(w, "ascii_ply", self.ascii_ply)
+        _set(self, "cloud_format", _choice(w, "cloud_format", self.cloud_format, CLOUD_FORMATS))
+        _set(self, "mesh_format", _choice(w, "mesh_format", self.mesh_format, MESH_FORMATS))
         if self.calib_units is not None and not isinstance(self.calib_units, str):
             raise _fail(w, "calib_units", "a unit name (m, mm, squares) or null", self.calib_units)
         for name in ("square_size", "gt_scale"):
@@ -543,14 +597,28 @@ class ProcessConfig:
 
 
 def load_config(path: str | Path) -> ProcessConfig:
-    """Read a YAML configuration file (see the module docstring), with errors that name the file."""
+    """Read a YAML configuration file (see the module docstring), with errors that name the file.
+
+    The file must be a regular file of at most 1 MiB of UTF-8 text; YAML nested too deeply is refused.
+    """
     import yaml
 
+    from calib.errors import FileReadError
+    from calib.image_file import read_file_bytes
+
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"{p}: no such config file")
     try:
-        data = yaml.safe_load(p.read_text())
+        raw = read_file_bytes(p, "a config", limit=1 << 20)
+    except FileReadError as exc:
+        raise ConfigError(str(exc).replace("no such file", "no such config file")) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start}); save the config as UTF-8") from None
+    try:
+        data = yaml.safe_load(text)
+    except RecursionError:
+        raise ConfigError(f"{p}: YAML nested too deeply") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{p}: not valid YAML ({exc})") from exc
     if not isinstance(data, dict):

@@ -241,9 +241,8 @@ def _evaluate_one(
         "noc_source": meta.get("noc_source"),
     }
     if out_dir is not None and error_maps:
-        safe = str(meta["name"]).replace("/", "__")
         write_error_map(
-            Path(out_dir) / "error_maps" / meta["family"] / f"{safe}.png",
+            error_map_path(out_dir, meta["family"], meta["name"]),
             left,
             pred,
             np.asarray(sample["disparity"]),
@@ -253,6 +252,12 @@ def _evaluate_one(
 
 
 # ---------------------------------------------------------------------------------------- output
+
+
+def error_map_path(out_dir: str | os.PathLike, family: str, scene: str) -> Path:
+    """Where :func:`evaluate` writes a scene's error map: ``out_dir/error_maps/<family>/<scene>.png``
+    (a ``/`` in the scene name becomes ``__``)."""
+    return Path(out_dir) / "error_maps" / family / f"{str(scene).replace('/', '__')}.png"
 
 
 def colour_error(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:

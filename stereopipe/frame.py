@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from calib.model import StereoCalibration
+from stereopipe.cloud import PointCloud, TriangleMesh
 from stereopipe.geometry import RectifiedGeometry
 from stereopipe.results import Comparison
 
@@ -16,7 +17,7 @@ from stereopipe.results import Comparison
 class StereoFrame:
     """Images, calibration and everything the stages compute from them.
 
-    Arrays are numpy at this level (file I/O, OpenCV, Open3D); stages convert to torch internally.
+    Arrays are numpy at this level (file I/O, OpenCV); stages convert to torch or Open3D internally.
 
     Attributes:
         left, right: input images, H x W x 3 uint8 RGB (grayscale inputs are replicated to 3 channels).
@@ -31,8 +32,11 @@ class StereoFrame:
         comparison: both matchers' results and their disagreement map (``--method compare`` only).
         depth: H' x W' float32 depth along the optical axis in metres, NaN where invalid.
         points: H' x W' x 3 float32 3-D points in metres in the rectified left camera frame, NaN invalid.
-        cloud: an ``open3d.geometry.PointCloud`` (coloured, invalid points dropped).
-        mesh: an ``open3d.geometry.TriangleMesh``.
+        cloud: a :class:`~stereopipe.cloud.PointCloud` (numpy: N x 3 float32 ``points`` in metres,
+            N x 3 uint8 ``colors``, N x 3 float32 ``normals`` or None; invalid points dropped);
+            ``cloud.to_open3d()`` gives Open3D's.
+        mesh: a :class:`~stereopipe.cloud.TriangleMesh` (``vertices``, ``triangles``, ``colors``,
+            ``normals``); ``mesh.to_open3d()`` gives Open3D's.
         timings: seconds per stage name.
         warnings: human-readable warnings collected by the stages.
         info: per-stage report entries (e.g. ``info["disparity"] = {"method": "sgm", "why": ...}``).
@@ -51,8 +55,8 @@ class StereoFrame:
     comparison: Comparison | None = None
     depth: np.ndarray | None = None
     points: np.ndarray | None = None
-    cloud: Any = None
-    mesh: Any = None
+    cloud: PointCloud | None = None
+    mesh: TriangleMesh | None = None
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)

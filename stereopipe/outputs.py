@@ -1,15 +1,8 @@
-"""Writing a processed frame's outputs: all into a staging folder, then moved into place.
-
-A failure while writing (disk full, an unwritable folder, an empty result) leaves the output folder
-as it was: no half-written file and no partial set of outputs.
-"""
+"""Writing a processed frame's outputs into a folder (the staging folder of an output transaction:
+:mod:`stereopipe.output_dir` makes them appear together, or not at all)."""
 
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +19,11 @@ def write_json(path: Path, data: Any) -> None:
         tmp.write_text(to_json(data))
 
 
-def _write_all(frame: StereoFrame, report: dict[str, Any], d: Path, ascii_ply: bool) -> None:
+def _write_all(frame: StereoFrame, report: dict[str, Any], d: Path, ascii_ply: bool,
+               gt: np.ndarray | None = None, cloud_format: str = "ply", mesh_format: str = "ply") -> None:
     from stereopipe import export
+    from stereopipe.export.geometry import write_camera_info, write_pinhole_intrinsic, write_rectification_yml
+    from stereopipe.htmlreport import write_frame_report
 
     left = frame.rectified_left if frame.rectified_left is not None else frame.left
     right = frame.rectified_right if frame.rectified_right is not None else frame.right
@@ -43,9 +39,14 @@ def _write_all(frame: StereoFrame, report: dict[str, Any], d: Path, ascii_ply: b
         export.write_depth(frame.depth, d / "depth.npy")
         export.write_depth(frame.depth, d / "depth.png")
     if frame.cloud is not None:
-        export.write_cloud(frame.cloud, d / "cloud.ply", ascii=ascii_ply)
+        export.write_cloud(frame.cloud, d / f"cloud.{cloud_format}", ascii=ascii_ply)
     if frame.mesh is not None:
-        export.write_mesh(frame.mesh, d / "mesh.ply", ascii=ascii_ply)
+        export.write_mesh(frame.mesh, d / f"mesh.{mesh_format}", ascii=ascii_ply)
+    if frame.geometry is not None:  # how to map the outputs back, for other tools
+        write_rectification_yml(frame.geometry, d / "rectification.yml")
+        write_camera_info(frame.geometry, 0, d / "camera_info_left.yaml")
+        write_camera_info(frame.geometry, 1, d / "camera_info_right.yaml")
+        write_pinhole_intrinsic(frame.geometry, d / "camera_intrinsic.json")
     comparison = frame.comparison
     if comparison is not None:
         for name, result in comparison.results.items():
@@ -57,31 +58,30 @@ def _write_all(frame: StereoFrame, report: dict[str, Any], d: Path, ascii_ply: b
             agree[comparison.differs] = (255, 0, 0)
             export.write_image(agree, d / "agreement.png")
     write_json(d / "report.json", report)
+    write_frame_report(frame, report, d / "report.html", gt=gt)
 
 
 def write_frame_outputs(
-    frame: StereoFrame, report: dict[str, Any], out_dir: Path, ascii_ply: bool = False
+    frame: StereoFrame, report: dict[str, Any], folder: Path, ascii_ply: bool = False,
+    gt: np.ndarray | None = None, cloud_format: str = "ply", mesh_format: str = "ply",
 ) -> list[Path]:
-    """Write every output of ``frame`` into ``out_dir`` (created if needed); returns the paths.
+    """Write every output of ``frame`` into ``folder`` (created if needed); returns the paths.
+
+    ``folder`` is normally inside an :class:`~stereopipe.output_dir.OutputTransaction`'s staging folder,
+    which makes the whole set appear in the output folder at once (or not at all).
 
     Files: rectified_left/right.png, disparity.pfm, disparity.png (KITTI uint16), disparity_color.png,
-    depth.npy (float32 m, NaN invalid), depth.png (uint16 mm, 0 invalid), cloud.ply, mesh.ply (when
-    a mesh stage ran), report.json; in compare mode also disparity_<matcher>.pfm/_color.png and agreement.png
-    (green: both agree within the threshold, red: they differ).
+    depth.npy (float32 m, NaN invalid), depth.png (uint16 mm, 0 invalid), cloud.<cloud_format> (ply:
+    binary float32, ``ascii_ply`` for text; pcd; xyz), mesh.<mesh_format> (ply, obj or glb, which is
+    y up; when a mesh stage ran), with a calibration also rectification.yml (OpenCV FileStorage: R1 R2
+    P1 P2 Q, image size, baseline), camera_info_left/right.yaml (ROS, the rectified cameras) and
+    camera_intrinsic.json (Open3D ``PinholeCameraIntrinsic`` of the rectified left camera:
+    :mod:`stereopipe.export.geometry`), report.json, report.html (:func:`stereopipe.htmlreport.write_frame_report`; with
+    ``gt``, the ground-truth disparity, its error maps); in compare mode also
+    disparity_<matcher>.pfm/_color.png and agreement.png (green: both agree within the threshold, red: they
+    differ).
     """
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.staging-", dir=out_dir.parent))
-    try:
-        _write_all(frame, report, staging, ascii_ply)
-        out_dir.mkdir(exist_ok=True)
-        written = []
-        for f in sorted(staging.iterdir()):
-            if f.name.startswith("."):
-                continue
-            os.replace(f, out_dir / f.name)
-            written.append(out_dir / f.name)
-        return written
-    finally:
-        with contextlib.suppress(OSError):
-            shutil.rmtree(staging)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    _write_all(frame, report, folder, ascii_ply, gt, cloud_format, mesh_format)
+    return sorted(folder.iterdir())

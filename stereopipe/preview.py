@@ -58,3 +58,17 @@ def colorize_disparity(
     return colorize(
         disparity, vmin=0.0 if max_disparity is not None else None, vmax=max_disparity, colormap=colormap
     )
+
+
+#: Agreement-map colours (RGB): both matchers valid and within the threshold, both valid and apart.
+AGREE_COLOUR = (0, 160, 0)
+DIFFER_COLOUR = (255, 0, 0)
+
+
+def colorize_agreement(differs: np.ndarray, both_valid: np.ndarray) -> np.ndarray:
+    """H x W x 3 uint8 RGB agreement map of two matchers: :data:`AGREE_COLOUR` where both are valid and
+    agree, :data:`DIFFER_COLOUR` where both are valid and differ, black where either is invalid."""
+    out = np.zeros((*np.shape(differs), 3), np.uint8)
+    out[np.asarray(both_valid, dtype=bool)] = AGREE_COLOUR
+    out[np.asarray(differs, dtype=bool)] = DIFFER_COLOUR
+    return out

@@ -13,17 +13,25 @@ from stereopipe.frame import StereoFrame
 
 
 def versions() -> dict[str, str]:
-    """Versions of stereopipe and the libraries that shape its results."""
+    """Versions of stereopipe and the libraries that shape its results.
+
+    A library the run has not imported is looked up in the installed packages' metadata, not
+    imported (a lean SGM run loads neither torch, Kornia nor Open3D just to report their versions).
+    """
+    import sys
+    from importlib.metadata import PackageNotFoundError, version
+
     out = {"python": platform.python_version()}
     for name in ("stereopipe", "torch", "kornia", "cv2", "open3d", "numpy"):
         try:
-            if name == "stereopipe":
-                from importlib.metadata import version
-
-                out[name] = version("stereopipe")
+            module = sys.modules.get(name)
+            if name == "cv2" and module is None:
+                import cv2 as module
+            if name != "stereopipe" and module is not None:
+                out[name] = str(module.__version__)
             else:
-                out[name] = str(__import__(name).__version__)
-        except Exception:  # a missing optional library is reported as absent, not fatal
+                out[name] = version(name)
+        except (PackageNotFoundError, AttributeError, ImportError):  # absent optional library: not fatal
             out[name] = "absent"
     return out
 
@@ -53,6 +61,8 @@ def calibration_summary(frame: StereoFrame) -> dict[str, Any]:
             "cy": g.cy,
             "doffs_px": g.doffs,
             "vertical": g.vertical,
+            "first_camera": g.first_camera,
+            "mirrored": g.mirrored,
             "passthrough": g.passthrough,
             "image_size": list(g.image_size),
         }
@@ -81,6 +91,11 @@ def ground_truth_metrics(frame: StereoFrame, gt: np.ndarray) -> dict[str, Any]:
 def frame_report(frame: StereoFrame, gt: np.ndarray | None = None) -> dict[str, Any]:
     """Everything worth knowing about how a frame was processed, as JSON-ready data.
 
+    ``valid_fraction`` = ``measured_fraction`` counts the pixels the matcher measured;
+    ``filled_fraction`` those it only filled in (holes), which are finite in the disparity map too.
+    ``calibration.rectified.first_camera`` says where the first camera sits ("left", "right", "top",
+    "bottom"; ``mirrored`` for right and bottom, matched mirrored); ``warnings`` lists every warning.
+
     With ``gt`` (H x W ground-truth disparity) ``report["disparity"]["metrics"]`` holds
     :func:`ground_truth_metrics`.
     """
@@ -94,8 +109,11 @@ def frame_report(frame: StereoFrame, gt: np.ndarray | None = None) -> dict[str, 
     report["timings_s"] = {k: round(v, 4) for k, v in frame.timings.items()}
     report["timings_s"]["total"] = round(sum(frame.timings.values()), 4)
     if frame.disparity is not None:
-        valid = np.isfinite(frame.disparity)
-        report["valid_fraction"] = float(valid.mean())
+        finite = float(np.isfinite(frame.disparity).mean())
+        measured = float(min(disp_info.get("measured_fraction", finite), finite))
+        report["valid_fraction"] = measured  # measured pixels only: filled holes are not "valid"
+        report["measured_fraction"] = measured
+        report["filled_fraction"] = max(finite - measured, 0.0)
         report["disparity_stats_px"] = depth_statistics(frame.disparity)
     if frame.depth is not None:  # the depth stage's own statistics when it recorded them
         report["depth_stats_m"] = frame.info.get("depth") or depth_statistics(frame.depth)

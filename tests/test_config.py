@@ -97,7 +97,7 @@ def test_stage_configs_validate_once_naming_field_and_expectation() -> None:
         (lambda: CFPNetParams(on_memory="swap"), "cfpnet.on_memory: expected one of downscale, refuse, got 'swap'"),
         (lambda: PointCloudConfig(min_confidence=2), "pointcloud.min_confidence: expected a number in [0, 1] or "
                                                      "null, got 2"),
-        (lambda: MeshConfig(method="marching"), "mesh.method: expected one of poisson, ball_pivoting, "
+        (lambda: MeshConfig(method="marching"), "mesh.method: expected one of grid, poisson, ball_pivoting, "
                                                 "got 'marching'"),
         (lambda: ProcessConfig(square_size=-1), "process.square_size: expected a number > 0 or null, got -1"),
     ]

@@ -47,13 +47,13 @@ def mesh() -> o3d.geometry.TriangleMesh:
 )
 def test_cloud_round_trip(tmp_path, cloud, name: str, ascii: bool) -> None:
     path = write_cloud(cloud, tmp_path / name, ascii=ascii)
-    back = read_cloud(path)
-    np.testing.assert_allclose(np.asarray(back.points), np.asarray(cloud.points), atol=1e-5)
+    back = read_cloud(path)  # a stereopipe.cloud.PointCloud (read through Open3D)
+    np.testing.assert_allclose(back.points, np.asarray(cloud.points), atol=1e-5)
     if name.endswith(".ply"):
         head = path.read_bytes()[:300]
         assert (b"format ascii" in head) == ascii and (b"binary_little_endian" in head) == (not ascii)
     if not name.endswith(".xyz"):
-        np.testing.assert_allclose(np.asarray(back.colors), np.asarray(cloud.colors), atol=1 / 255)
+        np.testing.assert_allclose(back.colors / 255.0, np.asarray(cloud.colors), atol=0.5 / 255 + 1e-9)
     assert [p.name for p in tmp_path.iterdir()] == [name]  # no temporary file left behind
 
 
@@ -61,7 +61,8 @@ def test_cloud_round_trip(tmp_path, cloud, name: str, ascii: bool) -> None:
 def test_mesh_round_trip(tmp_path, mesh, name: str) -> None:
     back = read_mesh(write_mesh(mesh, tmp_path / name))
     assert len(back.triangles) == len(mesh.triangles)
-    got = np.sort(np.round(np.asarray(back.vertices), 4), axis=0)
+    flip = [1, -1, -1] if name.endswith(".glb") else [1, 1, 1]  # glTF is y up: (x, -y, -z)
+    got = np.sort(np.round(back.vertices * flip, 4), axis=0)
     want = np.sort(np.round(np.asarray(mesh.vertices), 4), axis=0)
     np.testing.assert_allclose(got, want, atol=2e-4)
 

@@ -72,7 +72,7 @@ def test_detected_corners_are_row_aligned(calibrated, alpha: float) -> None:
 
 def test_rectified_images_redetected_are_row_aligned(calibrated) -> None:
     calib = calibrated.calibration
-    rect = Rectifier(alpha=0.0)
+    rect = Rectifier(alpha=0.0, cache=False)  # counts computations: no maps from earlier runs
     dys, pairs = [], 0
     for lp, rp in calibrated.used_pairs:
         gl, gr = cv2.imread(lp, cv2.IMREAD_GRAYSCALE), cv2.imread(rp, cv2.IMREAD_GRAYSCALE)

@@ -144,3 +144,20 @@ def test_all_coefficient_counts_supported() -> None:
         assert torch.isfinite(m).all()
     with pytest.raises(ValueError):
         undistort_rectify_map(K, torch.zeros(1, 6, dtype=torch.float64), t(np.eye(3)), K, (100, 80))
+
+
+def test_cpu_maps_are_opencvs_and_agree_with_the_torch_maps() -> None:
+    # the CPU path (no torch) takes OpenCV's own maps; the Kornia path builds the same in torch
+    from stereopipe.rectify.maps import undistort_rectify_map_cv2
+
+    for r in rigs(11, 12, SIZE):
+        R1, _, P1, *_ = cv2.stereoRectify(
+            r["K1"], r["D1"], r["K2"], r["D2"], SIZE, r["R"], r["T"].reshape(3, 1), alpha=0.0
+        )
+        cpu = undistort_rectify_map_cv2(r["K1"], r["D1"], R1, P1, SIZE)
+        mx, my = cv2.initUndistortRectifyMap(r["K1"], r["D1"], R1, P1, SIZE, cv2.CV_32FC1)
+        assert cpu.dtype == np.float32 and cpu.shape == (SIZE[1], SIZE[0], 2)
+        np.testing.assert_array_equal(cpu, np.stack([mx, my], -1))
+        torch_maps = undistort_rectify_map(t(r["K1"]), t(r["D1"]), t(R1), t(P1), SIZE)[0].numpy()
+        valid = map_valid_mask(cpu, SIZE)
+        assert np.abs(torch_maps - cpu)[valid].max() < 0.05

@@ -20,6 +20,14 @@ from stereopipe.rectify import Rectifier, RectifyStage
 SIZE = (200, 160)
 
 
+@pytest.fixture(autouse=True)
+def private_maps_cache(tmp_path, monkeypatch):
+    """Each test starts with an empty on-disk maps cache of its own (computations are counted)."""
+    monkeypatch.delenv("STEREOPIPE_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    return tmp_path / "cache" / "stereopipe" / "maps"
+
+
 def calibration(i: int = 0, seed: int = 21) -> StereoCalibration:
     r = rigs(seed, 6, SIZE)[i]
     return StereoCalibration(
@@ -183,3 +191,73 @@ def test_degenerate_rectification_and_bad_device_are_reported() -> None:
     if not torch.cuda.is_available():
         with pytest.raises(ConfigError, match="device"):
             RectifyStage(device="cuda")
+
+
+# ------------------------------------------------------------------------------ on-disk maps cache
+# torch's maps (the Kornia path) are stored on disk; OpenCV's are built faster than they load.
+
+
+def _rectified(stage: RectifyStage, k: int = 0):
+    left, right = pair(k)
+    return stage(StereoFrame(left, right, calibration(0)))
+
+
+def test_a_second_run_loads_the_maps_from_disk_and_rectifies_bit_identically(private_maps_cache) -> None:
+    first = RectifyStage(backend="kornia")  # a run: computes the maps and stores them
+    a = _rectified(first)
+    assert first.rectifier.map_computations == 1 and a.info["rectify"]["maps"] == "computed"
+    assert len(list(private_maps_cache.glob("*.npz"))) == 1
+    second = RectifyStage(backend="kornia")  # the next run (a new process builds a new stage): loads them
+    b = _rectified(second)
+    assert second.rectifier.map_computations == 0 and second.rectifier.map_loads == 1
+    assert b.info["rectify"]["maps"] == "disk" and not b.info["rectify"]["maps_reused"]
+    np.testing.assert_array_equal(a.rectified_left, b.rectified_left)
+    np.testing.assert_array_equal(a.rectified_right, b.rectified_right)
+    np.testing.assert_array_equal(a.rectify_valid[0], b.rectify_valid[0])
+    assert _rectified(second, 1).info["rectify"]["maps"] == "memory"
+    # another alpha or calibration is another entry; OpenCV's maps are not stored
+    RectifyStage(alpha=1.0, backend="kornia")(StereoFrame(*pair(0), calibration(0)))
+    RectifyStage(backend="kornia")(StereoFrame(*pair(0), calibration(1)))
+    assert len(list(private_maps_cache.glob("*.npz"))) == 3
+    cpu = RectifyStage()
+    assert _rectified(cpu).info["rectify"]["maps"] == "computed" and cpu.rectifier.builder == "cv2"
+    assert len(list(private_maps_cache.glob("*.npz"))) == 3
+
+
+def test_corrupted_cache_entries_are_ignored_and_rebuilt(private_maps_cache) -> None:
+    reference = _rectified(RectifyStage(backend="kornia"))
+    (entry,) = private_maps_cache.glob("*.npz")
+    for damage in (b"", b"not an npz file", entry.read_bytes()[: entry.stat().st_size // 2]):
+        entry.write_bytes(damage)
+        stage = RectifyStage(backend="kornia")
+        frame = _rectified(stage)
+        assert stage.rectifier.map_computations == 1 and frame.info["rectify"]["maps"] == "computed"
+        np.testing.assert_array_equal(frame.rectified_left, reference.rectified_left)
+    # an entry holding maps of the wrong shape (e.g. written for another size under this name)
+    np.savez(entry, key=np.array(entry.stem), maps=np.zeros((2, 3, 4, 2), np.float32))
+    stage = RectifyStage(backend="kornia")
+    _rectified(stage)
+    assert stage.rectifier.map_computations == 1
+    assert _rectified(RectifyStage(backend="kornia")).info["rectify"]["maps"] == "disk"  # rewritten: loads
+
+
+def test_cache_location_and_switch(tmp_path, monkeypatch) -> None:
+    from stereopipe.rectify.cache import cache_dir
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "stereopipe" / "maps"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache_dir() == tmp_path / "home" / ".cache" / "stereopipe" / "maps"
+    monkeypatch.setenv("STEREOPIPE_CACHE", "off")
+    assert cache_dir() is None
+    stage = RectifyStage(backend="kornia")
+    _rectified(stage)
+    _rectified(RectifyStage(backend="kornia"))
+    assert not (tmp_path / "home" / ".cache").exists()  # nothing written with the cache off
+    monkeypatch.setenv("STEREOPIPE_CACHE", str(tmp_path / "mine"))
+    _rectified(RectifyStage(backend="kornia"))
+    assert len(list((tmp_path / "mine" / "maps").glob("*.npz"))) == 1
+    stage = RectifyStage(backend="kornia", cache=False)
+    _rectified(stage)
+    assert stage.rectifier.map_computations == 1  # cache=False: computed although an entry exists

@@ -24,6 +24,9 @@ from stereopipe.errors import InputError
               help="YAML configuration (see stereopipe.config) instead of the default stages; the other "
                    "options given here override its fields.")
 @click.option("--mesh", is_flag=True, help="Also reconstruct a mesh (mesh.ply).")
+@click.option("--mesh-method", type=click.Choice(["grid", "poisson", "ball_pivoting"]), default=None,
+              help="How the mesh is built (implies --mesh) [default: grid: the organised depth grid "
+                   "triangulated, no triangle across a depth jump; poisson/ball_pivoting: Open3D].")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default=None, help="[default: cpu]")
 @click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint (.safetensors).")
 @click.option("--max-disparity", type=click.IntRange(min=1), default=None, help="Disparity search bound in pixels.")
@@ -42,7 +45,15 @@ from stereopipe.errors import InputError
               help="Per pixel, take SGM's disparity where the network is unsure and SGM is confident and "
                    "left-right consistent (cfpnet/auto). Default: on when the weights' validation record "
                    "shows that it helps (MODEL_CARD.md).")
-@click.option("--ascii", "ascii_ply", is_flag=True, help="Write PLY files as ASCII instead of binary.")
+@click.option("--ascii", "ascii_ply", is_flag=True, help="Write PLY (and PCD) files as ASCII instead of binary.")
+@click.option("--cloud-format", type=click.Choice(["ply", "pcd", "xyz"]), default=None,
+              help="Point-cloud file cloud.FORMAT [default: ply, binary float32; pcd: PCL; xyz: text x y z].")
+@click.option("--mesh-format", type=click.Choice(["ply", "obj", "glb"]), default=None,
+              help="Mesh file mesh.FORMAT (implies --mesh) [default: ply; glb is glTF, y up: the camera "
+                   "frame's y and z negated].")
+@click.option("--max-pixels", type=click.IntRange(min=64), default=None,
+              help="Refuse input images whose header declares more pixels than this, before decoding "
+                   "[default: 100000000].")
 def process(calib_path: Path, left: str, right: str, out_dir: Path, config_path: Path | None,
             **flags: Any) -> None:
     """Rectify LEFT/RIGHT with CALIB, compute disparity, depth, a point cloud [and a mesh], write to OUT.
@@ -56,21 +67,29 @@ def process(calib_path: Path, left: str, right: str, out_dir: Path, config_path:
     config = apply_flags(config, flags)
     pairs = pair_sequences(left, right)
     summary = process_pairs(calib_path, pairs, out_dir, config)
-    failed = [f for f in summary["frames"] if f["status"] != "ok"]
+    for f in summary["frames"]:
+        prefix = "" if len(pairs) == 1 else f"{f['name']}: "
+        for message in f.get("warnings", []):
+            click.echo(f"stereopipe: warning: {prefix}{message}", err=True)
     if len(pairs) == 1:
         frame = summary["frames"][0]
-        if frame["status"] != "ok":
-            raise click.ClickException(frame["error"])  # unreachable for single pairs: errors propagate
         click.echo(
-            f"{frame['method']}: {frame['valid_fraction'] * 100:.1f}% valid disparity, "
+            f"{frame['method']}: {frame['valid_fraction'] * 100:.1f}% measured disparity"
+            + (f" (+{frame['filled_fraction'] * 100:.1f}% filled)" if frame.get("filled_fraction") else "")
+            + ", "
             f"median depth {frame['median_depth_m']:.3f} m, {frame['cloud_points']} points -> {out_dir}"
         )
         return
+    failed = [f for f in summary["frames"] if f["status"] != "ok"]
     click.echo(f"{len(pairs) - len(failed)}/{len(pairs)} frames processed -> {out_dir}")
     for f in failed:
-        click.echo(f"  skipped {f['name']}: {f['error']}", err=True)
-    if len(failed) == len(pairs):
-        raise click.ClickException("every frame failed")
+        click.echo(f"stereopipe: skipped {f['name']}: {f['error']}", err=True)
+    if failed:  # some frames failed, the others were written: a status of its own
+        raise click.exceptions.Exit(EXIT_SOME_FRAMES_FAILED)
+
+
+#: exit status when some frames of a sequence failed and the others were written
+EXIT_SOME_FRAMES_FAILED = 3
 
 
 #: flag -> the configuration fields it sets: "stage.field" in the pipeline (every stage of that type;
@@ -82,12 +101,16 @@ FLAG_FIELDS: dict[str, tuple[str, ...]] = {
     "max_disparity": ("disparity.max_disparity",),
     "depth_range": ("disparity.depth_range", "depth.z_range"),
     "fusion": ("disparity.fusion",),
+    "mesh_method": ("mesh.method",),
     "gt_path": ("gt",),
     "gt_scale": ("gt_scale",),
     "rescale_calibration": ("rescale_calibration",),
     "calib_units": ("calib_units",),
     "square_size": ("square_size",),
     "ascii_ply": ("ascii_ply",),
+    "cloud_format": ("cloud_format",),
+    "mesh_format": ("mesh_format",),
+    "max_pixels": ("max_pixels",),
 }
 #: on/off flags whose "off" means "not given" (the configuration decides)
 SWITCHES = ("mesh", "rescale_calibration", "ascii_ply")
@@ -104,9 +127,10 @@ def apply_flags(config: ProcessConfig, flags: Mapping[str, Any]) -> ProcessConfi
     for flag, value in flags.items():
         if value is None or (value is False and flag in SWITCHES):
             continue
-        if flag == "mesh":
+        if flag in ("mesh", "mesh_method", "mesh_format"):
             pipeline = pipeline.with_stage(MeshConfig())
-            continue
+            if flag == "mesh":
+                continue
         for target in FLAG_FIELDS[flag]:
             stage, _, name = target.rpartition(".")
             if target == "rectify.device" and value == "cpu":

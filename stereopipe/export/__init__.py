@@ -2,15 +2,18 @@
 
 | what | extensions | function |
 | --- | --- | --- |
-| point cloud | .ply (binary; ``ascii=True`` for text), .pcd, .xyz | :func:`write_cloud` |
-| mesh | .ply, .obj, .glb | :func:`write_mesh` |
+| point cloud | .ply (binary float32; ``ascii=True`` for text), .pcd, .xyz | :func:`write_cloud` |
+| mesh | .ply, .obj, .glb (glTF, y up) | :func:`write_mesh` |
 | disparity (px) | .pfm (float32), .png (KITTI round(d·256), 0 invalid) | :func:`write_disparity` |
 | depth (m, NaN invalid) | .png (uint16 millimetres, 0 invalid), .npy (float32) | :func:`write_depth` |
 | images (RGB uint8) | .png, .jpg, ... | :func:`write_image` |
 | disparity preview | .png, .jpg, ... | :func:`write_disparity_preview` |
+| rectified geometry | OpenCV .yml, ROS camera_info .yaml, Open3D intrinsic .json | :mod:`stereopipe.export.geometry` |
 
-An unsupported extension raises :class:`stereopipe.errors.ConfigError` naming the file and the
-extensions that work.
+Clouds and meshes (:mod:`stereopipe.cloud`, or Open3D's) are written with numpy (:mod:`.ply`,
+:mod:`.pcd`, :mod:`.obj`, :mod:`.glb`): importing or writing needs no Open3D; the readers
+(:func:`read_cloud`, :func:`read_mesh`) use it. An unsupported extension raises
+:class:`stereopipe.errors.ConfigError` naming the file and the extensions that work.
 """
 
 from __future__ import annotations

@@ -50,8 +50,14 @@ def read_depth(path: str | os.PathLike) -> np.ndarray:
         if z.ndim != 2:
             raise InputError(f"{path}: expected a 2-D depth array, got shape {z.shape}")
         return z
-    raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
+    from calib.errors import FileReadError
+    from calib.image_file import read_raw_image_file
+
+    try:
+        raw = read_raw_image_file(p)
+    except FileReadError as exc:
+        raise InputError(str(exc)) from None
+    if raw.dtype != np.uint16 or raw.ndim != 2:
         raise InputError(f"{path}: expected a 1-channel uint16 millimetre depth PNG")
     z = raw.astype(np.float32) / 1000.0
     z[raw == 0] = np.nan

@@ -3,6 +3,11 @@
 Open3D 0.20's own GLB output embeds its buffer as a base64 data URI in the JSON chunk, which its
 own (assimp) reader and other viewers reject, so stereopipe writes GLB itself: POSITION, NORMAL and
 COLOR_0 (float32 VEC3) vertex attributes and uint32 triangle indices, per the glTF 2.0 spec.
+
+**Axes.** glTF is y up, +z toward the viewer, in metres; stereopipe's geometry is in the OpenCV
+camera frame (x right, y down, z forward). :func:`write_glb` therefore writes positions and normals
+as ``(x, -y, -z)``: a 180° rotation about x, so the triangles keep their winding and a viewer shows
+the scene upright, seen from the camera. Negate y and z again to get camera coordinates back.
 """
 
 from __future__ import annotations
@@ -27,8 +32,16 @@ def write_glb(
     triangles: np.ndarray,
     normals: np.ndarray | None = None,
     colors: np.ndarray | None = None,
+    from_camera_frame: bool = True,
 ) -> None:
-    """Write N x 3 ``vertices``, M x 3 ``triangles`` (indices) and optional N x 3 normals / RGB in [0, 1]."""
+    """Write N x 3 ``vertices`` (metres), M x 3 ``triangles`` (indices) and optional N x 3 normals and RGB.
+
+    Args:
+        colors: N x 3 uint8, or float in [0, 1].
+        from_camera_frame: the inputs are in the OpenCV camera frame: write ``(x, -y, -z)`` (glTF's
+            y-up frame, see the module docstring). False: write them as they are.
+    """
+    flip = np.array([1.0, -1.0, -1.0], np.float32) if from_camera_frame else np.ones(3, np.float32)
     blobs: list[bytes] = []
     views: list[dict] = []
     accessors: list[dict] = []
@@ -53,18 +66,21 @@ def write_glb(
         offset += len(padded)
         return len(accessors) - 1
 
-    v = np.asarray(vertices, dtype=np.float32).reshape(-1, 3)
+    v = np.asarray(vertices, dtype=np.float32).reshape(-1, 3) * flip
     t = np.asarray(triangles, dtype=np.uint32).reshape(-1)
     indices = add(t, "SCALAR", _UINT, _ELEMENT_ARRAY_BUFFER)
     attributes = {"POSITION": add(v, "VEC3", _FLOAT, _ARRAY_BUFFER, minmax=True)}
     if normals is not None and len(normals) == len(v):
-        attributes["NORMAL"] = add(np.asarray(normals, np.float32), "VEC3", _FLOAT, _ARRAY_BUFFER)
+        attributes["NORMAL"] = add(np.asarray(normals, np.float32) * flip, "VEC3", _FLOAT, _ARRAY_BUFFER)
     if colors is not None and len(colors) == len(v):
-        attributes["COLOR_0"] = add(
-            np.clip(np.asarray(colors, np.float32), 0, 1), "VEC3", _FLOAT, _ARRAY_BUFFER
-        )
+        col = np.asarray(colors)
+        col = col.astype(np.float32) / 255.0 if col.dtype == np.uint8 else np.clip(col.astype(np.float32), 0, 1)
+        attributes["COLOR_0"] = add(col, "VEC3", _FLOAT, _ARRAY_BUFFER)
     gltf = {
-        "asset": {"version": "2.0", "generator": "stereopipe"},
+        "asset": {"version": "2.0", "generator": "stereopipe", "extras": {
+            "units": "metres",
+            "axes": "glTF y up; camera frame (OpenCV: x right, y down, z forward) = (x, -y, -z)"
+            if from_camera_frame else "as given"}},
         "scene": 0,
         "scenes": [{"nodes": [0]}],
         "nodes": [{"mesh": 0}],

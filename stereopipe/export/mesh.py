@@ -1,54 +1,60 @@
-"""Mesh files: PLY (binary by default, ASCII on request), OBJ, GLB, written atomically."""
+"""Mesh files: PLY (binary float32 by default, ASCII on request), OBJ, GLB; written with numpy.
+
+Every file is written atomically and reads back in Open3D (``open3d.io.read_triangle_mesh``) with the
+same vertices, triangles, normals and colours, except GLB, whose coordinates are glTF's y-up frame:
+the camera frame with y and z negated (:mod:`stereopipe.export.glb`).
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
-import numpy as np
-import open3d as o3d
-
-from stereopipe.errors import InputError, StereopipeError
+from stereopipe.cloud import TriangleMesh, as_triangle_mesh
+from stereopipe.errors import InputError
 from stereopipe.export._suffix import suffix_of
 from stereopipe.export.atomic import atomic_path
 from stereopipe.export.glb import write_glb
+from stereopipe.export.obj import write_obj
+from stereopipe.export.ply import write_ply
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb")
+#: ``--mesh-format`` names
+MESH_FORMATS = tuple(s[1:] for s in MESH_SUFFIXES)
 
 
-def write_mesh(mesh: o3d.geometry.TriangleMesh, path: str | os.PathLike, ascii: bool = False) -> Path:
+def write_mesh(mesh: TriangleMesh | Any, path: str | os.PathLike, ascii: bool = False) -> Path:
     """Write ``mesh`` to ``path``; the format follows the extension (.ply, .obj, .glb).
 
-    Vertex colours and normals are written where the format holds them (PLY, OBJ, GLB). GLB is written
-    by :func:`stereopipe.export.glb.write_glb` (Open3D's own GLB output does not load back).
+    Args:
+        mesh: a :class:`~stereopipe.cloud.TriangleMesh` (or an ``open3d.geometry.TriangleMesh``).
+        ascii: PLY as text instead of binary (OBJ is always text, GLB always binary).
+
+    Vertex colours and normals are written where the mesh has them. GLB is y up (glTF's axes): the
+    camera frame's y and z are negated.
     """
     suffix = suffix_of(path, MESH_SUFFIXES, "a mesh")
-    if len(mesh.triangles) == 0:
+    m = as_triangle_mesh(mesh)
+    if len(m.triangles) == 0:
         raise InputError(f"{path}: refusing to write a mesh without triangles")
     with atomic_path(path) as tmp:
-        if suffix == ".glb":
-            write_glb(
-                tmp,
-                np.asarray(mesh.vertices),
-                np.asarray(mesh.triangles),
-                np.asarray(mesh.vertex_normals) if mesh.has_vertex_normals() else None,
-                np.asarray(mesh.vertex_colors) if mesh.has_vertex_colors() else None,
-            )
-            return Path(path)
-        ok = o3d.io.write_triangle_mesh(
-            str(tmp),
-            mesh,
-            write_ascii=ascii and suffix == ".ply",
-            write_vertex_normals=True,
-            write_vertex_colors=mesh.has_vertex_colors(),
-        )
-        if not ok:
-            raise StereopipeError(f"{path}: Open3D could not write the mesh")
+        if suffix == ".ply":
+            write_ply(tmp, m.vertices, m.normals, m.colors, m.triangles, ascii=ascii)
+        elif suffix == ".obj":
+            write_obj(tmp, m.vertices, m.triangles, m.normals, m.colors)
+        else:
+            write_glb(tmp, m.vertices, m.triangles, m.normals, m.colors)
     return Path(path)
 
 
-def read_mesh(path: str | os.PathLike) -> o3d.geometry.TriangleMesh:
-    """Read a mesh written by :func:`write_mesh` (or any file Open3D reads)."""
+def read_mesh(path: str | os.PathLike) -> TriangleMesh:
+    """Read a mesh written by :func:`write_mesh` (or any file Open3D reads); imports Open3D.
+
+    A GLB is returned as stored, in glTF's y-up axes.
+    """
+    import open3d as o3d
+
     if not Path(path).is_file():
         raise InputError(f"{path}: no such file")
-    return o3d.io.read_triangle_mesh(str(path))
+    return TriangleMesh.from_open3d(o3d.io.read_triangle_mesh(str(path)))

@@ -1,10 +1,13 @@
-"""Undistort-rectify maps in torch (Kornia's ``distort_points``) and the two ways to apply them.
+"""Undistort-rectify maps (OpenCV's, or in torch with Kornia's ``distort_points``) and the two ways
+to apply them.
 
 A map gives, for every pixel of the rectified image, the position to sample in the source
 (distorted, unrectified) image, as ``cv2.initUndistortRectifyMap`` defines it: the rectified pixel is
 back-projected with ``P``, rotated back by ``R^T``, distorted with the source camera's model (Kornia's
 ``distort_points``, which takes 4, 5, 8, 12 or 14 OpenCV coefficients, tilt included; no
-coefficients is treated as 4 zeros) and projected with ``K``.
+coefficients is treated as 4 zeros) and projected with ``K``. :func:`undistort_rectify_map_cv2` is
+OpenCV's own function (the CPU path: no torch); :func:`undistort_rectify_map` the same in torch, batched,
+on any device (the Kornia path). They agree within 1e-5 px (tests/test_rectify_maps.py).
 
 Applying a map:
 
@@ -16,17 +19,20 @@ Applying a map:
   CV_16UC1 fixed-point maps of ``cv2.convertMaps`` (``fixed_point=True``) quantise positions to 1/32
   pixel and halve the map memory. ``benchmarks/bench_remap.py`` measures the speed and error of each
   option (results in ``benchmarks/README.md``).
+
+Only the torch functions import torch and Kornia, when called.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
-import torch
-from kornia.geometry.calibration import distort_points
-from kornia.geometry.transform import remap
+
+if TYPE_CHECKING:
+    import torch
 
 #: interpolation names accepted by the rectifier, with their OpenCV flags and torch modes.
 INTERPOLATIONS = {
@@ -52,6 +58,9 @@ def undistort_rectify_map(
         ``B x H x W x 2`` source pixel coordinates (x, y), in the dtype of the inputs (at least float32;
         pass float64 for OpenCV-identical maps, then cast).
     """
+    import torch
+    from kornia.geometry.calibration import distort_points
+
     dtype = torch.float32
     for tensor in (K, D, R, P):
         dtype = torch.promote_types(dtype, tensor.dtype)
@@ -72,8 +81,27 @@ def undistort_rectify_map(
     return src.reshape(B, h, w, 2)
 
 
-def map_valid_mask(maps: torch.Tensor, source_size: tuple[int, int]) -> torch.Tensor:
-    """``B x H x W`` bool: where a ``B x H x W x 2`` map lands inside the source image's pixel centres."""
+def undistort_rectify_map_cv2(
+    K: np.ndarray, D: np.ndarray, R: np.ndarray, P: np.ndarray, image_size: tuple[int, int]
+) -> np.ndarray:
+    """``cv2.initUndistortRectifyMap`` as one ``H x W x 2`` float32 map of source pixel positions (x, y).
+
+    Args:
+        K: 3 x 3 source camera matrix; D: 0, 4, 5, 8, 12 or 14 OpenCV distortion coefficients.
+        R: 3 x 3 rectifying rotation (R1 or R2); P: 3 x 3 or 3 x 4 new camera (P1 or P2).
+        image_size: (width, height) of the rectified image.
+    """
+    d = np.asarray(D, dtype=np.float64).reshape(-1)
+    m, _ = cv2.initUndistortRectifyMap(
+        np.asarray(K, np.float64), d if d.size else None, np.asarray(R, np.float64),
+        np.asarray(P, np.float64), tuple(int(v) for v in image_size), cv2.CV_32FC2,
+    )  # fmt: skip
+    return m
+
+
+def map_valid_mask(maps: Any, source_size: tuple[int, int]) -> Any:
+    """``B x H x W`` bool: where a ``B x H x W x 2`` map (tensor or array) lands inside the source
+    image's pixel centres."""
     w, h = source_size
     x, y = maps[..., 0], maps[..., 1]
     return (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
@@ -84,6 +112,9 @@ def remap_torch(images: torch.Tensor, maps: torch.Tensor, interpolation: str = "
 
     uint8 images are interpolated in float32 and rounded back to uint8 (Kornia alone would truncate).
     """
+    import torch
+    from kornia.geometry.transform import remap
+
     mode = INTERPOLATIONS[interpolation][1]
     x = images if images.is_floating_point() else images.float()
     maps = maps.to(device=x.device, dtype=x.dtype)
@@ -106,9 +137,11 @@ class CvMaps:
     map2: np.ndarray | None = None
 
 
-def to_cv2_maps(maps: torch.Tensor, fixed_point: bool = False, interpolation: str = "linear") -> CvMaps:
-    """A ``H x W x 2`` map (torch) to OpenCV maps for :func:`remap_cv2` (float32, or fixed point)."""
-    m = np.ascontiguousarray(maps.detach().cpu().to(torch.float32).numpy())
+def to_cv2_maps(maps: Any, fixed_point: bool = False, interpolation: str = "linear") -> CvMaps:
+    """A ``H x W x 2`` map (numpy or torch) to OpenCV maps for :func:`remap_cv2` (float32, or fixed point)."""
+    if hasattr(maps, "detach"):  # a torch tensor
+        maps = maps.detach().cpu().numpy()
+    m = np.ascontiguousarray(maps, dtype=np.float32)
     if not fixed_point:
         return CvMaps(m)
     nearest = interpolation == "nearest"

@@ -1,15 +1,22 @@
 """The rectification stage: Bouguet rectification with cached maps, and pass-through of rectified pairs.
 
 The geometry (R1 R2 P1 P2 Q, ROIs) comes from :func:`calib.rectification.stereo_rectify`, the same
-numpy implementation that ``stereopipe info`` reports; the undistort-rectify maps are built in torch.
+numpy implementation that ``stereopipe info`` reports.
 
-Which remap runs (``backend="auto"``):
+Which maps and which remap (``backend="auto"``):
 
-- numpy images and no device (or ``device="cpu"``): ``cv2.remap`` with the float32 maps built once in
-  torch (the fastest correct CPU option, see ``benchmarks/bench_remap.py`` and
-  :mod:`stereopipe.rectify.maps`);
-- torch tensors, or a non-CPU ``device``: ``kornia.geometry.transform.remap`` on that device, both
-  images in one batched call.
+- no device (or ``device="cpu"``): maps from ``cv2.initUndistortRectifyMap``; numpy images are
+  remapped with ``cv2.remap`` on the float32 maps (the fastest correct CPU option, see
+  ``benchmarks/bench_remap.py`` and :mod:`stereopipe.rectify.maps`). This path imports no torch;
+- a non-CPU ``device`` (or ``backend="kornia"``): maps built in torch on that device, images remapped
+  with ``kornia.geometry.transform.remap``, both in one batched call; torch tensors always take this
+  remap (with whichever maps).
+
+An already rectified rig (``calibration.is_rectified``: identity R, no distortion, the same K) is not
+resampled at all. Maps are computed once per calibration and image size and kept in memory; torch's
+maps (the Kornia path, slow to build) are also stored on disk (:mod:`stereopipe.rectify.cache`,
+``~/.cache/stereopipe/maps/``), so the next run with the same rig loads them instead of building them
+again. OpenCV's maps are built faster than they load (``benchmarks/README.md``), so they are not stored.
 
 ``alpha`` defaults to 0: every rectified pixel then comes from inside both source images, so the
 matcher never sees the black wedges that ``alpha=1`` (or OpenCV's default ``-1``) leaves at the borders
@@ -20,17 +27,21 @@ of distorted images and that turn into spurious matches and points at the image 
 from __future__ import annotations
 
 import hashlib
+import sys
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from calib.model import StereoCalibration
 from calib.rectification import StereoRectification, rectify_calibration
+from stereopipe import sanity
 from stereopipe.errors import ConfigError, InputError
 from stereopipe.frame import StereoFrame
 from stereopipe.geometry import RectifiedGeometry
+from stereopipe.rectify import cache
 from stereopipe.rectify.maps import (
     INTERPOLATIONS,
     CvMaps,
@@ -39,8 +50,12 @@ from stereopipe.rectify.maps import (
     remap_torch,
     to_cv2_maps,
     undistort_rectify_map,
+    undistort_rectify_map_cv2,
 )
 from stereopipe.stage import Stage
+
+if TYPE_CHECKING:
+    import torch
 
 BACKENDS = ("auto", "cv2", "kornia")
 _CACHE_SIZE = 4
@@ -52,22 +67,26 @@ class RectificationMaps:
 
     Attributes:
         geometry: the rectified geometry (numpy).
-        maps: ``2 x H x W x 2`` float32 source positions for the left (0) and right (1) camera.
+        maps: ``2 x H x W x 2`` float32 numpy source positions for the left (0) and right (1) camera.
         valid: ``2 x H x W`` bool numpy masks, where each map lands inside its source image.
+        source: where the maps came from: "computed" or "disk" (the on-disk cache).
         cv_maps: the maps in OpenCV's form, made on first use of the cv2 path.
     """
 
     geometry: RectifiedGeometry
-    maps: torch.Tensor
+    maps: np.ndarray
     valid: np.ndarray
+    source: str = "computed"
     cv_maps: tuple[CvMaps, CvMaps] | None = None
-    _on_device: dict[str, torch.Tensor] = field(default_factory=dict, repr=False)
+    _on_device: dict[str, Any] = field(default_factory=dict, repr=False)
 
-    def maps_on(self, device: torch.device) -> torch.Tensor:
-        """The maps on ``device`` (copied once per device, never recomputed)."""
+    def maps_on(self, device: torch.device | str) -> torch.Tensor:
+        """The maps as a torch tensor on ``device`` (copied once per device, never recomputed)."""
+        import torch
+
         key = str(device)
         if key not in self._on_device:
-            self._on_device[key] = self.maps.to(device)
+            self._on_device[key] = torch.from_numpy(self.maps).to(device)
         return self._on_device[key]
 
 
@@ -82,9 +101,15 @@ def calibration_key(calib: StereoCalibration) -> str:
     return h.hexdigest()
 
 
-def _image_size(image, what: str) -> tuple[int, int]:
+def _is_tensor(image: Any) -> bool:
+    """True for a torch tensor (without importing torch: no tensor exists before torch is imported)."""
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(image, torch.Tensor)
+
+
+def _image_size(image: Any, what: str) -> tuple[int, int]:
     """(width, height) of an H x W [x C] array or a [B x] C x H x W tensor."""
-    if isinstance(image, torch.Tensor):
+    if _is_tensor(image):
         if image.dim() not in (3, 4):
             shape = tuple(image.shape)
             raise InputError(f"{what}: expected a C x H x W or B x C x H x W tensor, got shape {shape}")
@@ -103,12 +128,19 @@ class Rectifier:
             valid pixels, 1 keeps all source pixels, -1 is OpenCV's default scaling.
         interpolation: "linear" (default), "cubic" or "nearest".
         zero_disparity: give both rectified cameras the same principal point (``doffs = 0``).
-        device: torch device for the maps and the Kornia path (None: CPU).
-        backend: "auto" (cv2 for numpy images on the CPU, Kornia otherwise), "cv2" or "kornia".
+        device: torch device for the maps and the Kornia path (None: CPU, no torch).
+        backend: "auto" (cv2 maps and remap on the CPU, Kornia on other devices and for tensors),
+            "cv2" or "kornia".
         fixed_point: use OpenCV's fixed-point maps on the cv2 path (less memory, 1/32 px positions).
+        cache: the on-disk maps cache for the maps that are slow to build (torch's, see
+            :data:`stereopipe.rectify.cache.CACHED_BUILDERS`): True (default:
+            :func:`stereopipe.rectify.cache.cache_dir`, unless ``STEREOPIPE_CACHE=off``), False
+            (none), or a folder.
 
     Attributes:
-        map_computations: how many times maps were computed (one per calibration and image size).
+        map_computations: how many times maps were computed (at most once per calibration and image
+            size; maps loaded from the disk cache are not computed).
+        map_loads: how many times maps were loaded from the disk cache.
     """
 
     def __init__(
@@ -119,6 +151,7 @@ class Rectifier:
         device: str | torch.device | None = None,
         backend: str = "auto",
         fixed_point: bool = False,
+        cache: bool | str | Path = True,
     ) -> None:
         alpha = float(alpha)
         if not (alpha == -1.0 or 0.0 <= alpha <= 1.0):
@@ -132,21 +165,51 @@ class Rectifier:
         self.alpha = alpha
         self.interpolation = interpolation
         self.zero_disparity = bool(zero_disparity)
-        try:
-            self.device = torch.device(device) if device is not None else torch.device("cpu")
-            torch.empty(1, device=self.device)
-        except (RuntimeError, AssertionError) as exc:
-            raise ConfigError(f"rectify.device: {device!r} is not usable here ({exc})") from exc
+        self._device = None if device is None or str(device) == "cpu" else self._check_device(device)
         self.backend = backend
         self.fixed_point = bool(fixed_point)
+        self._cache_setting = cache
         self.map_computations = 0
+        self.map_loads = 0
         self._cache: OrderedDict[str, RectificationMaps] = OrderedDict()
         self._rect_cache: OrderedDict[str, StereoRectification] = OrderedDict()
 
+    @staticmethod
+    def _check_device(device: str | torch.device) -> torch.device:
+        import torch
+
+        try:
+            dev = torch.device(device)
+            torch.empty(1, device=dev)
+        except (RuntimeError, AssertionError) as exc:
+            raise ConfigError(f"rectify.device: {device!r} is not usable here ({exc})") from exc
+        return dev
+
+    @property
+    def device(self) -> torch.device:
+        """The torch device of the Kornia path (imports torch; CPU when none was given)."""
+        import torch
+
+        return self._device if self._device is not None else torch.device("cpu")
+
+    @property
+    def builder(self) -> str:
+        """Who builds the maps: "kornia" (torch, on the device) or "cv2" (OpenCV, on the CPU)."""
+        return "kornia" if self.backend == "kornia" or (self.backend == "auto" and self._device is not None) else "cv2"
+
+    def cache_dir(self) -> Path | None:
+        """The on-disk maps cache folder in use, or None."""
+        if self._cache_setting is False:
+            return None
+        if self._cache_setting is True:
+            return cache.cache_dir()
+        return Path(self._cache_setting)
+
     def __repr__(self) -> str:
+        device = "cpu" if self._device is None else str(self._device)
         return (
             f"Rectifier(alpha={self.alpha}, interpolation={self.interpolation!r}, "
-            f"zero_disparity={self.zero_disparity}, device={str(self.device)!r}, backend={self.backend!r})"
+            f"zero_disparity={self.zero_disparity}, device={device!r}, backend={self.backend!r})"
         )
 
     # ----------------------------------------------------------------- geometry and maps
@@ -161,8 +224,6 @@ class Rectifier:
                 f"calibration.scaled(({size[0]}, {size[1]}))"
             )
 
-    def _tensor(self, a: np.ndarray) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=torch.float64, device=self.device)[None]
 
     def rectification(self, calib: StereoCalibration) -> StereoRectification:
         """The cached :func:`~calib.rectification.rectify_calibration` output of ``calib``."""
@@ -175,26 +236,41 @@ class Rectifier:
                 self._rect_cache.popitem(last=False)
         return rect
 
+    def _build_maps(self, calib: StereoCalibration, rect: StereoRectification) -> np.ndarray:
+        """``2 x H x W x 2`` float32 maps of both cameras, by :attr:`builder`."""
+        cams = ((calib.K1, calib.D1, rect.R1, rect.P1), (calib.K2, calib.D2, rect.R2, rect.P2))
+        if self.builder == "cv2":
+            return np.stack([undistort_rectify_map_cv2(*cam, rect.image_size) for cam in cams])
+        import torch
+
+        def t(a: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=torch.float64, device=self.device)[None]
+
+        maps = torch.cat([undistort_rectify_map(*(t(a) for a in cam), rect.image_size) for cam in cams])
+        return maps.to(torch.float32).cpu().numpy()
+
     def maps(self, calib: StereoCalibration) -> RectificationMaps:
-        """The cached :class:`RectificationMaps` of ``calib`` (computed on first request, on ``device``)."""
+        """The :class:`RectificationMaps` of ``calib``: from memory, else from the disk cache, else
+        computed by :attr:`builder` (and stored in both)."""
         key = calibration_key(calib)
         entry = self._cache.get(key)
         if entry is not None:
             self._cache.move_to_end(key)
             return entry
-        t = self._tensor
         rect = self.rectification(calib)
-        maps = torch.cat(
-            [
-                undistort_rectify_map(t(calib.K1), t(calib.D1), t(rect.R1), t(rect.P1), rect.image_size),
-                undistort_rectify_map(t(calib.K2), t(calib.D2), t(rect.R2), t(rect.P2), rect.image_size),
-            ]
-        )
-        valid = map_valid_mask(maps, tuple(calib.image_size)).cpu().numpy()
-        maps = maps.to(torch.float32)
-        entry = RectificationMaps(self._geometry(calib, rect), maps, valid)
-        entry._on_device[str(maps.device)] = maps
-        self.map_computations += 1
+        folder = self.cache_dir() if self.builder in cache.CACHED_BUILDERS else None
+        disk_key = cache.maps_key(calib, self.alpha, self.zero_disparity, self.builder)
+        maps = cache.load_maps(disk_key, rect.image_size, folder)
+        source = "disk"
+        if maps is None:
+            maps = self._build_maps(calib, rect)
+            self.map_computations += 1
+            cache.save_maps(disk_key, maps, folder)
+            source = "computed"
+        else:
+            self.map_loads += 1
+        valid = map_valid_mask(maps, tuple(calib.image_size))
+        entry = RectificationMaps(self._geometry(calib, rect), maps, valid, source)
         self._cache[key] = entry
         while len(self._cache) > _CACHE_SIZE:
             self._cache.popitem(last=False)
@@ -229,10 +305,10 @@ class Rectifier:
         return self._geometry(calib, self.rectification(calib))
 
     # ----------------------------------------------------------------- images
-    def _use_kornia(self, image) -> bool:
+    def _use_kornia(self, image: Any) -> bool:
         if self.backend != "auto":
             return self.backend == "kornia"
-        return isinstance(image, torch.Tensor) or self.device.type != "cpu"
+        return _is_tensor(image) or self._device is not None
 
     def rectify(self, left, right, calib: StereoCalibration):
         """Rectify one pair.
@@ -258,10 +334,9 @@ class Rectifier:
             return (*self._rectify_torch(left, right, calib), self.maps(calib).geometry)
         entry = self.maps(calib)
         if entry.cv_maps is None:
-            maps = entry.maps_on(torch.device("cpu"))
             entry.cv_maps = (
-                to_cv2_maps(maps[0], self.fixed_point, self.interpolation),
-                to_cv2_maps(maps[1], self.fixed_point, self.interpolation),
+                to_cv2_maps(entry.maps[0], self.fixed_point, self.interpolation),
+                to_cv2_maps(entry.maps[1], self.fixed_point, self.interpolation),
             )
         out = [
             remap_cv2(np.ascontiguousarray(img), m, self.interpolation)
@@ -269,8 +344,10 @@ class Rectifier:
         ]
         return out[0], out[1], entry.geometry
 
-    def _rectify_torch(self, left, right, calib: StereoCalibration):
-        as_numpy = not isinstance(left, torch.Tensor)
+    def _rectify_torch(self, left: Any, right: Any, calib: StereoCalibration) -> tuple[Any, Any]:
+        import torch
+
+        as_numpy = not _is_tensor(left)
         device = self.device if as_numpy else left.device
         maps_all = self.maps(calib).maps_on(device)
         if as_numpy:
@@ -305,6 +382,9 @@ class RectifyStage(Stage):
     resampling. Frames without a calibration pass through too, with a warning and no geometry.
     ``frame.rectify_valid`` holds the (left, right) H x W bool masks of pixels that come from
     inside the source images (None when nothing was resampled). Arguments as :class:`Rectifier`.
+
+    Warnings (:mod:`stereopipe.sanity`): blank or identical input images, a calibration without metric
+    units, and a rig whose first camera is on the right (below), which is matched mirrored.
     """
 
     name = "rectify"
@@ -317,10 +397,11 @@ class RectifyStage(Stage):
         device: str | torch.device | None = None,
         backend: str = "auto",
         fixed_point: bool = False,
+        cache: bool | str | Path = True,
         rectifier: Rectifier | None = None,
     ) -> None:
         if rectifier is None:
-            rectifier = Rectifier(alpha, interpolation, zero_disparity, device, backend, fixed_point)
+            rectifier = Rectifier(alpha, interpolation, zero_disparity, device, backend, fixed_point, cache)
         self.rectifier = rectifier
 
     def __repr__(self) -> str:
@@ -332,28 +413,40 @@ class RectifyStage(Stage):
         if frame.left is None or frame.right is None:
             raise InputError(f"{what}the rectify stage needs both a left and a right image")
         if calib is None:
+            for w in sanity.pair_warnings(frame.left, frame.right):
+                frame.warn(w)
             frame.rectified_left, frame.rectified_right = frame.left, frame.right
             frame.warn(f"{what}no calibration: images used as they are, no metric geometry")
             frame.info[self.name] = {"passthrough": True, "calibrated": False}
             frame.rectify_valid = None
             return frame
-        computed_before = self.rectifier.map_computations
+        for w in [*sanity.pair_warnings(frame.left, frame.right), *sanity.units_warnings(calib.source_units)]:
+            if w not in frame.warnings:
+                frame.warn(w)
+        r = self.rectifier
+        prepared_before = r.map_computations + r.map_loads
         try:
             left, right, geometry = self.rectifier.rectify(frame.left, frame.right, calib)
         except InputError as exc:
             raise InputError(f"{what}{exc}") from exc
         frame.rectified_left, frame.rectified_right, frame.geometry = left, right, geometry
-        frame.rectify_valid = self.rectifier.valid_masks(calib)
-        r = self.rectifier
+        frame.rectify_valid = r.valid_masks(calib)
+        reused = r.map_computations + r.map_loads == prepared_before
         frame.info[self.name] = {
             "passthrough": geometry.passthrough,
             "alpha": r.alpha,
             "interpolation": r.interpolation,
             "backend": "none" if geometry.passthrough else ("kornia" if r._use_kornia(frame.left) else "cv2"),
             "vertical": geometry.vertical,
+            "first_camera": geometry.first_camera,
+            "mirrored": geometry.mirrored,
             "focal_px": geometry.focal,
             "roi_left": list(geometry.roi1),
             "roi_right": list(geometry.roi2),
-            "maps_reused": self.rectifier.map_computations == computed_before,
+            "maps_reused": reused,
+            # where the maps came from: none (pass-through), memory (this run), disk cache, computed
+            "maps": "none" if geometry.passthrough else ("memory" if reused else r.maps(calib).source),
         }
+        for w in sanity.orientation_warnings(geometry.first_camera):
+            frame.warn(f"{what}{w}")
         return frame
