@@ -1,32 +1,47 @@
-"""Running the pipeline over one pair or a sequence and writing the outputs (what the CLI calls)."""
+"""Running the pipeline over frames and writing the outputs (what the CLI calls).
+
+One loop, :func:`process_sources`, runs over :class:`stereopipe.sources.FrameSource` objects from any
+producer (image file pairs, a ROS bag, a video); :func:`process_pairs` is that loop over image files.
+"""
 
 from __future__ import annotations
 
+import shutil
+import sys
 import time
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from calib.image_file import DEFAULT_MAX_PIXELS
 from calib.model import StereoCalibration
 from stereopipe.config import ProcessConfig
 from stereopipe.errors import InputError
 from stereopipe.frame import StereoFrame
 from stereopipe.images import read_image
 from stereopipe.pipeline import Pipeline
+from stereopipe.sources import FrameSource
+from stereopipe.sources.files import RESERVED_NAMES, file_pair_sources, frame_folders
+
+__all__ = ["RESERVED_NAMES", "first_image_size", "frame_folders", "frame_from_images", "is_user_error",
+           "load_frame", "process_pairs", "process_sources"]
 
 
-def load_frame(
-    calibration: StereoCalibration, left_path: Path, right_path: Path, rescale: bool = False
+def frame_from_images(
+    calibration: StereoCalibration, left: np.ndarray, right: np.ndarray, name: str, rescale: bool = False,
+    labels: tuple[str, str] = ("the left image", "the right image"),
 ) -> StereoFrame:
-    """Read a pair and check it against the calibration.
+    """A :class:`StereoFrame` of two decoded images, checked against each other and the calibration.
 
     Raises:
-        InputError: unreadable images, images of different sizes, or a size that does not match
-            the calibration (unless ``rescale``, which applies ``StereoCalibration.scaled``).
+        InputError: images of different sizes, or a size that does not match the calibration (unless
+            ``rescale``, which applies ``StereoCalibration.scaled``); ``labels`` name the images.
     """
-    left, right = read_image(left_path), read_image(right_path)
     if left.shape != right.shape:
         raise InputError(
-            f"{left_path} is {left.shape[1]}x{left.shape[0]} but {right_path} is "
+            f"{labels[0]} is {left.shape[1]}x{left.shape[0]} but {labels[1]} is "
             f"{right.shape[1]}x{right.shape[0]}: a stereo pair needs images of the same size"
         )
     size = (left.shape[1], left.shape[0])
@@ -34,91 +49,190 @@ def load_frame(
         if not rescale:
             cw, ch = calibration.image_size
             raise InputError(
-                f"{left_path} is {size[0]}x{size[1]} but the calibration ({calibration.source or 'CALIB'}) is "
+                f"{labels[0]} is {size[0]}x{size[1]} but the calibration ({calibration.source or 'CALIB'}) is "
                 f"for {cw}x{ch} images: pass --rescale-calibration to scale the intrinsics "
                 f"(StereoCalibration.scaled) if the images were only resized"
             )
         calibration = calibration.scaled(size)
-    frame = StereoFrame(left=left, right=right, calibration=calibration, name=Path(left_path).stem)
-    if calibration.source_units == "squares":
-        frame.warn(
-            "the calibration has no metric scale (translations in chessboard squares): depth and points "
-            "are in squares; pass --square-size (and --calib-units) to get metres"
-        )
-    return frame
+    return StereoFrame(left=left, right=right, calibration=calibration, name=name)
 
 
-def _frame_summary(frame: StereoFrame, report: dict[str, Any]) -> dict[str, Any]:
+def load_frame(
+    calibration: StereoCalibration, left_path: Path, right_path: Path, rescale: bool = False,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
+) -> StereoFrame:
+    """Read a pair and check it against the calibration (:func:`frame_from_images`).
+
+    Raises:
+        InputError: unreadable images, images of different sizes, or a size that does not match
+            the calibration (unless ``rescale``, which applies ``StereoCalibration.scaled``).
+    """
+    left, right = read_image(left_path, max_pixels), read_image(right_path, max_pixels)
+    return frame_from_images(calibration, left, right, Path(left_path).stem, rescale,
+                             labels=(str(left_path), str(right_path)))
+
+
+def _frame_summary(frame: StereoFrame, report: dict[str, Any], folder: str | None = None,
+                   info: Mapping[str, Any] | None = None) -> dict[str, Any]:
     depth = report.get("depth_stats_m") or {}
-    return {
+    summary = {
         "name": frame.name,
         "status": "ok",
         "method": report.get("method"),
         "valid_fraction": report.get("valid_fraction", 0.0),
+        "filled_fraction": report.get("filled_fraction", 0.0),
         "median_depth_m": depth.get("median", float("nan")),
         "cloud_points": report.get("cloud_points", 0),
+        "warnings": list(frame.warnings),
     }
+    if folder is not None:
+        summary["folder"] = folder
+    summary.update(info or {})
+    return summary
+
+
+def first_image_size(pairs: list[tuple[Path, Path]]) -> tuple[int, int] | None:
+    """(width, height) from the header of the first left image that has a readable one (None if none)."""
+    from calib.image_file import header_size_of
+
+    for left, _right in pairs:
+        size = header_size_of(left)
+        if size is not None:
+            return size
+    return None
 
 
 def process_pairs(
     calib_path: Path, pairs: list[tuple[Path, Path]], out_dir: Path, config: ProcessConfig | None = None
 ) -> dict[str, Any]:
-    """Process pairs with one pipeline built from ``config`` (rectification maps are computed once).
+    """Process pairs of image files with one pipeline built from ``config`` (:func:`process_sources`).
 
-    A single pair writes into ``out_dir``; a sequence writes one sub-folder per frame (named after
-    the left image) plus ``out_dir/report.json`` with each frame's status. In a sequence a failing
-    frame is reported and skipped; a single pair's error propagates. With ``config.gt`` (single pair
-    only) the report holds the disparity's metrics against that ground truth.
+    A single pair writes into ``out_dir`` and its errors propagate; a sequence writes one sub-folder per
+    frame, named after the left image and made distinct by :func:`frame_folders`, plus
+    ``out_dir/report.json``. Each image is decoded once.
+
+    Returns:
+        ``{"frames": [...], "processed": n, "failed": n, ...}``.
     """
     from calib.io import load_calibration
-    from stereopipe.outputs import write_frame_outputs, write_json
-    from stereopipe.report import frame_report
 
     config = config if config is not None else ProcessConfig()
     if config.gt is not None and len(pairs) > 1:
         raise InputError("--gt applies to a single pair, not a sequence")
-    first = read_image(pairs[0][0])
-    calibration = load_calibration(
-        calib_path,
-        image_size=(first.shape[1], first.shape[0]),
-        units=config.calib_units,
-        square_size=config.square_size,
-    )
-    pipeline = Pipeline.from_config(config.pipeline)
-    gt = None
-    if config.gt is not None:
-        from cfpnet.data.disparity_io import read_disparity
 
-        gt = read_disparity(config.gt, scale=config.gt_scale)
+    def calibration() -> StereoCalibration:
+        return load_calibration(calib_path, image_size=first_image_size(pairs), units=config.calib_units,
+                                square_size=config.square_size)
 
-    if len(pairs) == 1:
-        frame = load_frame(calibration, *pairs[0], rescale=config.rescale_calibration)
-        frame = pipeline(frame)
-        report = frame_report(frame, gt=gt)
-        write_frame_outputs(frame, report, out_dir, ascii_ply=config.ascii_ply)
-        return {"frames": [_frame_summary(frame, report)]}
+    return process_sources(calibration, file_pair_sources(pairs, config.max_pixels), out_dir, config,
+                           single=len(pairs) == 1, total=len(pairs), run_info={"calibration": str(calib_path)})
 
-    from tqdm import tqdm
 
-    frames: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
-    for left_path, right_path in tqdm(pairs, desc="stereopipe", unit="frame"):
-        name = Path(left_path).stem
-        try:
-            frame = load_frame(calibration, left_path, right_path, rescale=config.rescale_calibration)
+def process_sources(
+    calibration: StereoCalibration | Callable[[], StereoCalibration],
+    sources: Iterable[FrameSource],
+    out_dir: Path,
+    config: ProcessConfig | None = None,
+    *,
+    single: bool = False,
+    total: int | Callable[[], int | None] | None = None,
+    run_info: Mapping[str, Any] | Callable[[], Mapping[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Run one pipeline, built from ``config``, over frames from any producer (rectification maps are
+    computed once).
+
+    The outputs are written all-or-nothing (:mod:`stereopipe.output_dir`): the output folder is checked
+    and locked before any work (``calibration`` is called, and ``sources`` iterated, only then), and the
+    run's files appear in it together when the run succeeds. With ``single`` the one frame writes into
+    ``out_dir`` and its error propagates. Otherwise each frame writes into ``out_dir/<source.folder>``
+    and ``out_dir/report.json`` holds each frame's status: a failing frame (unreadable, a size the
+    calibration does not fit, a matcher failure) is reported and skipped; when every frame fails, or there
+    is none, nothing is written and :class:`InputError` is raised.
+
+    Args:
+        calibration: the rig, or a function returning it (called inside the transaction).
+        sources: the frames; iterated once, lazily (a producer may read its input as it goes).
+        total: the number of frames for the progress bar, or a function returning it (called after
+            ``calibration``; default: ``len(sources)`` where it has one).
+        run_info: fields added to the summary (a function is called after the last frame, so a producer
+            can report what it counted while iterating).
+
+    Returns:
+        ``{"frames": [...], "processed": n, "failed": n, "total_s": s, **run_info}``.
+    """
+    from stereopipe.output_dir import OutputTransaction
+    from stereopipe.outputs import write_frame_outputs, write_json
+    from stereopipe.report import frame_report
+
+    config = config if config is not None else ProcessConfig()
+    transaction = OutputTransaction(out_dir)  # -o problems are found here, before any work
+    with transaction as staging:
+        calib = calibration() if callable(calibration) else calibration
+        pipeline = Pipeline.from_config(config.pipeline)
+        rescale = config.rescale_calibration
+
+        if single:
+            gt = None
+            if config.gt is not None:
+                from cfpnet.data.disparity_io import read_disparity
+
+                gt = read_disparity(config.gt, scale=config.gt_scale)
+            source = next(iter(sources))
+            frame = frame_from_images(calib, *source.read(), source.name, rescale, source.labels)
             frame = pipeline(frame)
-            report = frame_report(frame)
-            write_frame_outputs(frame, report, out_dir / name, ascii_ply=config.ascii_ply)
-            frames.append(_frame_summary(frame, report))
-        except Exception as exc:  # one bad frame must not lose the sequence; reported below
-            frames.append({"name": name, "status": "failed", "error": f"{type(exc).__name__}: {exc}",
-                           "left": str(left_path), "right": str(right_path)})
-    summary = {
-        "frames": frames,
-        "processed": sum(f["status"] == "ok" for f in frames),
-        "failed": sum(f["status"] != "ok" for f in frames),
-        "total_s": time.perf_counter() - t0,
-        "calibration": str(calib_path),
-    }
-    write_json(out_dir / "report.json", summary)
+            report = frame_report(frame, gt=gt)
+            write_frame_outputs(frame, report, staging, ascii_ply=config.ascii_ply, gt=gt,
+                                cloud_format=config.cloud_format, mesh_format=config.mesh_format)
+            return {"frames": [_frame_summary(frame, report)], "processed": 1, "failed": 0}
+        if config.gt is not None:
+            raise InputError("--gt applies to a single pair, not a sequence")
+
+        from tqdm import tqdm
+
+        if callable(total):
+            total = total()
+        elif total is None and hasattr(sources, "__len__"):
+            total = len(sources)  # type: ignore[arg-type]
+        frames: list[dict[str, Any]] = []
+        t0 = time.perf_counter()
+        for source in tqdm(sources, total=total, desc="stereopipe", unit="frame"):
+            try:
+                frame = frame_from_images(calib, *source.read(), source.name, rescale, source.labels)
+                frame = pipeline(frame)
+                report = frame_report(frame)
+                write_frame_outputs(frame, report, staging / source.folder, ascii_ply=config.ascii_ply,
+                                    cloud_format=config.cloud_format, mesh_format=config.mesh_format)
+                frames.append(_frame_summary(frame, report, folder=source.folder, info=source.info))
+            except Exception as exc:  # one bad frame must not lose the sequence; reported below
+                shutil.rmtree(staging / source.folder, ignore_errors=True)  # no half-written frame folder
+                frames.append({"name": source.name, "folder": None, "status": "failed",
+                               "error": str(exc) if is_user_error(exc) else f"{type(exc).__name__}: {exc}",
+                               **source.info})
+        extra = run_info() if callable(run_info) else run_info
+        summary = {
+            "frames": frames,
+            "processed": sum(f["status"] == "ok" for f in frames),
+            "failed": sum(f["status"] != "ok" for f in frames),
+            "total_s": time.perf_counter() - t0,
+            **(extra or {}),
+        }
+        if not frames:
+            raise InputError("no frames to process")
+        if summary["processed"] == 0:
+            details = "; ".join(f"{f['name']}: {f['error']}" for f in frames[:3])
+            raise InputError(f"every frame of the sequence failed ({details}{'; ...' if len(frames) > 3 else ''})")
+        write_json(staging / "report.json", summary)
+        from stereopipe.htmlreport import write_sequence_index
+        write_sequence_index(summary, staging / "index.html")  # links each frame's report.html
     return summary
+
+
+def is_user_error(exc: BaseException) -> bool:
+    """True for the project's own error types and OSErrors (a user can cause them)."""
+    from calib.errors import CalibrationError, FileReadError
+    from stereopipe.errors import StereopipeError
+
+    if isinstance(exc, (StereopipeError, CalibrationError, FileReadError, OSError)):
+        return True
+    cfp = sys.modules.get("cfpnet.errors")
+    return cfp is not None and isinstance(exc, cfp.CFPNetError)

@@ -10,8 +10,10 @@ import click
 
 from stereopipe.cli.calibrate import calibrate
 from stereopipe.cli.eval import eval_cmd
+from stereopipe.cli.export_onnx import export_onnx
 from stereopipe.cli.info import info
 from stereopipe.cli.process import process
+from stereopipe.cli.process_bag import process_bag
 from stereopipe.cli.train import train
 
 
@@ -21,5 +23,6 @@ def cli() -> None:
     """Stereo vision: calibration + image pair -> rectified images, disparity, depth, point cloud, mesh."""
 
 
-for _command in (process, calibrate, info, eval_cmd, train):
+for _command in (process, process_bag, calibrate, info, eval_cmd, train):
     cli.add_command(_command)
+cli.add_command(export_onnx)
