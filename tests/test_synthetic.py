@@ -123,3 +123,55 @@ def test_jitter_and_occlusion() -> None:
     assert torch.equal(occ["disparity"], s["disparity"]) and torch.equal(occ["left"] * 255, s["left"].float())
     out = training_augmentation(64, 64, generator=g)(s)
     assert out["left"].shape == (3, 64, 64) and out["disparity"].shape == (64, 64)
+
+
+# -- the realistic style -------------------------------------------------------------------------------
+
+REALISTIC = {"style": "realistic", "photometric": False, "height": 128, "width": 160, "max_disparity": 64.0}
+
+
+@pytest.mark.parametrize("index", [0, 1, 2, 3, 4, 5])
+def test_realistic_scenes_warp_to_the_left_view(index: int) -> None:
+    """Curved, thin, road and textureless layers keep exact GT: the GT warp reproduces the left view on
+    non-occluded pixels up to bilinear texture interpolation, far better than the GT shifted by 1 px."""
+    ds = SyntheticStereo(seed=21, config=SyntheticConfig(**REALISTIC))
+    sc = ds.scene(index)
+    err = _warp_error(sc.right, sc.left, sc.disparity, sc.noc)
+    err_shift = _warp_error(sc.right, sc.left, sc.disparity + 1.0, sc.noc)
+    assert err.mean() < 0.012 and np.percentile(err, 90) < 0.03
+    assert err.mean() < 0.5 * err_shift.mean()
+    assert np.isfinite(sc.disparity).all()
+    assert sc.disparity.min() >= 0.5 and sc.disparity.max() < 64.0
+
+
+def test_curved_layer_inverse_mapping_is_exact() -> None:
+    """A quadric layer's right-view inverse ``x_l - d(x_l, y) = x_r`` is solved to float64 rounding."""
+    from cfpnet.data.synthetic import Layer
+
+    layer = Layer(0.05, -0.02, 30.0, "ellipse", {"cx": 80.0, "cy": 60.0, "rx": 40.0, "ry": 30.0, "theta": 0.0},
+                  quadric=(6.0, 0.5, -0.3, 0.2, 80.0, 60.0, 40.0))
+    ys, xs = np.mgrid[30:90, 40:120].astype(np.float64)
+    xr = xs - layer.disparity(xs, ys)
+    np.testing.assert_allclose(layer.to_left(xr, ys), xs, atol=1e-6)
+
+
+def test_realistic_style_has_its_features_and_planar_is_the_default() -> None:
+    assert SyntheticConfig().style == "planar" and SyntheticConfig().road_prob == 0.0
+    cfg = SyntheticConfig(**{**REALISTIC, "road_prob": 0.5})
+    ds = SyntheticStereo(seed=5, config=cfg)
+    kinds = {"road": 0, "curved": 0, "thin": 0, "specular": 0}
+    top = []
+    for i in range(12):
+        layers = ds.scene(i).layers
+        road = any(layer.kind == "plane" for layer in layers)
+        kinds["road"] += road
+        kinds["curved"] += any(layer.quadric is not None for layer in layers)
+        kinds["specular"] += any(layer.specular for layer in layers)
+        kinds["thin"] += any(layer.kind == "polygon" and min(np.ptp(layer.params["vx"]), np.ptp(layer.params["vy"])) < 9
+                             for layer in layers)
+        if road:
+            top.append(float(ds.scene(i).disparity.max()))
+    assert all(v > 0 for v in kinds.values()), kinds
+    assert max(top) > 0.7 * 64  # the ground plane reaches far into the disparity range
+    s = ds[0]  # photometric, specular and vignetting paths run
+    assert s["left"].shape == (3, 128, 160)

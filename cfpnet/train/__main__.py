@@ -1,4 +1,5 @@
-"""``python -m cfpnet.train CONFIG.yaml [--resume CKPT] [--out DIR] [--max-steps N] [--stop-at STEP]``.
+"""``python -m cfpnet.train CONFIG.yaml [--resume CKPT] [--out DIR] [--max-steps N] [--stop-at STEP]
+[--time-budget-s S] [--export-dir DIR]``.
 
 Works the same under ``torchrun --nproc-per-node N -m cfpnet.train CONFIG.yaml`` (DDP).
 """
@@ -27,12 +28,20 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="stop after this step, keeping the schedule of max_steps (resume later)",
     )
+    parser.add_argument("--time-budget-s", type=float, default=None,
+                        help="override train.time_budget_s (wall-clock seconds; the schedule is fitted to it)")
+    parser.add_argument("--export-dir", default=None,
+                        help="override train.export_dir (float16 weights and logs with each checkpoint)")
     args = parser.parse_args(argv)
     from cfpnet.train.config import load_config
     from cfpnet.train.loop import run_training
 
     try:
         cfg = load_config(args.config)
+        if args.time_budget_s is not None:
+            cfg.train.time_budget_s = args.time_budget_s
+        if args.export_dir is not None:
+            cfg.train.export_dir = args.export_dir
         result = run_training(
             cfg, args.out, resume=args.resume, max_steps=args.max_steps, stop_at=args.stop_at
         )

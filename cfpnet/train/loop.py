@@ -20,9 +20,11 @@ so the resumed run computes the same losses step for step as an uninterrupted on
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import random
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -57,7 +59,7 @@ from cfpnet.train.mix import (
     synthetic_generator,
     to_training_tensors,
 )
-from cfpnet.train.schedule import build_optimizer, build_scheduler
+from cfpnet.train.schedule import LRFactor, build_optimizer, build_scheduler
 
 ModelFactory = Callable[[dict[str, Any]], torch.nn.Module]
 LossFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -278,7 +280,11 @@ class Trainer:
         self.model_config = getattr(model, "config", None)
         self.max_disparity = model_max_disparity(model, cfg.model)
         self.raw_model = model.to(self.device)
+        if hasattr(self.raw_model, "fast_training"):
+            self.raw_model.fast_training = bool(t.fast)
         self.model = dist_utils.wrap_model(self.raw_model, self.dist, self.device, t.sync_bn)
+        if t.compile:
+            self.model = torch.compile(self.model)
         self.optimizer = build_optimizer(self.raw_model.parameters(), cfg.optimizer)
         self.scheduler = build_scheduler(self.optimizer, cfg.schedule, cfg.optimizer.lr, t.max_steps)
         use_scaler = self.amp_dtype == torch.float16
@@ -307,6 +313,7 @@ class Trainer:
         ):
             self.validator = Validator.from_config(cfg, self.max_disparity)
         self.last_val: dict[str, float] = {}
+        self._fitted = False  # max_steps was fitted to train.time_budget_s (may then grow again)
 
         if self.resume_from is not None:
             self._restore(self.resume_from)
@@ -375,7 +382,20 @@ class Trainer:
         self._prune(ck_dir, keep=name)
         if final:
             save_checkpoint(self.out_dir / "final", self.raw_model, self.model_config, meta)
+        if self.cfg.train.export_dir:
+            self._export(Path(self.cfg.train.export_dir), meta)
         return st
+
+    def _export(self, export_dir: Path, meta: dict[str, Any]) -> None:
+        """float16 weights without training state, and the logs, into ``export_dir`` (latest two kept)."""
+        export_dir.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(export_dir / f"weights_step_{self.step:07d}", self.raw_model, self.model_config,
+                        meta, dtype=torch.float16, sidecar=False)
+        for old in sorted(export_dir.glob("weights_step_*.safetensors"))[:-2]:
+            old.unlink()
+        for log in ("train.csv", "val.csv"):
+            if (self.out_dir / log).is_file():
+                shutil.copyfile(self.out_dir / log, export_dir / log)
 
     def _prune(self, ck_dir: Path, keep: str) -> None:
         n = self.cfg.train.keep_checkpoints
@@ -443,6 +463,24 @@ class Trainer:
         self.step += 1
         return total
 
+    def _fit_to_budget(self, start: float, t0: float, steps: int, stop_at: int | None) -> int:
+        """Set ``train.max_steps`` (and the lr schedule) to the steps that fit the time budget at the speed
+        of the ``steps`` steps measured since ``t0``; returns the new end step (at most ``stop_at``)."""
+        t = self.cfg.train
+        now = time.perf_counter()
+        per_step = (now - t0) / steps
+        left = t.time_budget_s - (now - start) - t.reserve_s
+        fit = self.step + max(0, int(left / per_step))
+        if fit > t.max_steps and not self._fitted:  # the configured steps fit: keep them
+            return t.max_steps if stop_at is None else min(stop_at, t.max_steps)
+        self._fitted = True
+        self._log(f"time budget {t.time_budget_s:g} s at {per_step:.3f} s/step: max_steps {t.max_steps} -> {fit}")
+        t.max_steps = fit
+        lambdas = getattr(self.scheduler, "lr_lambdas", None)
+        if lambdas and isinstance(lambdas[0], LRFactor):
+            lambdas[0] = dataclasses.replace(lambdas[0], max_steps=fit)
+        return fit if stop_at is None else min(stop_at, fit)
+
     def validate(self) -> dict[str, float]:
         """Validation metrics on rank 0 (other ranks wait); also logged as ``last_val``."""
         metrics: dict[str, float] = {}
@@ -475,6 +513,7 @@ class Trainer:
         batches = self._batches()
         self.model.train()
         start = time.perf_counter()
+        last_save, first_step, plan_t0 = start, self.step, None
         window_t, window_n, window_loss = time.perf_counter(), 0, 0.0
         try:
             if self.step == 0 and cfg.validation.at_start and end > 0:
@@ -483,6 +522,10 @@ class Trainer:
                     result.validations[0] = metrics
                     logger.log_val(0, metrics)
             while self.step < end:
+                if t.time_budget_s is not None and time.perf_counter() - start >= t.time_budget_s:
+                    self._log(f"time budget of {t.time_budget_s:g} s spent at step {self.step}: stopping")
+                    end = self.step
+                    break
                 loss = self.train_step(batches)
                 result.losses[self.step] = loss
                 window_n += 1
@@ -509,8 +552,16 @@ class Trainer:
                     if metrics:
                         result.validations[self.step] = metrics
                         logger.log_val(self.step, metrics)
-                ck = t.checkpoint_every
-                if (ck and self.step % ck == 0) or self.step == end:
+                if t.time_budget_s is not None:  # fit the run (and its schedule) to the time budget
+                    done = self.step - first_step
+                    if done == 2:
+                        plan_t0 = time.perf_counter()  # the first steps (allocator, autotuning) excluded
+                    elif plan_t0 is not None and done in (2 + t.plan_steps, 2 + 10 * t.plan_steps):
+                        end = self._fit_to_budget(start, plan_t0, done - 2, stop_at)  # early, refined
+                ck, ck_s = t.checkpoint_every, t.checkpoint_every_s
+                timed = ck_s is not None and time.perf_counter() - last_save >= ck_s
+                if (ck and self.step % ck == 0) or self.step == end or timed:
+                    last_save = time.perf_counter()
                     dist_utils.sync_buffers(self.model, self.dist)  # all ranks = the saved state
                     path = self.save(final=self.step == t.max_steps)
                     if path is not None:
@@ -518,6 +569,10 @@ class Trainer:
                     dist_utils.barrier(self.dist)
         finally:
             logger.close()
+        if t.time_budget_s is not None and self.step > first_step and self.step < t.max_steps:
+            path = self.save(final=True)  # stopped by the budget: the weights reached so far
+            if path is not None:
+                result.checkpoints.append(path)
         result.step = self.step
         result.seconds = time.perf_counter() - start
         if self.dist.is_main:
