@@ -7,14 +7,37 @@
 - :func:`rig_summary` (``calib.summary``): plain numbers for sanity checks.
 - ``calib.chessboard``: calibration from chessboard pairs (OpenCV; import it explicitly).
 
-``import calib`` loads numpy and PyYAML, not OpenCV.
+``import calib`` loads nothing heavy: the public names below load their modules on first use (numpy and
+PyYAML for most, never OpenCV), so that a command's ``--help`` starts fast.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
 from calib.errors import CalibrationError
-from calib.io import detect_format, load_calibration, save_calibration
-from calib.model import StereoCalibration, q_from_projections
-from calib.rectification import StereoRectification, stereo_rectify
-from calib.summary import rig_summary
+
+#: public name -> the submodule defining it (loaded on first use)
+_EXPORTS = {
+    "detect_format": "io", "load_calibration": "io", "save_calibration": "io",
+    "StereoCalibration": "model", "q_from_projections": "model",
+    "StereoRectification": "rectification", "stereo_rectify": "rectification", "rig_summary": "summary",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'calib' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"calib.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})
+
 
 __all__ = [
     "CalibrationError",

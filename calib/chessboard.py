@@ -10,7 +10,7 @@ Example:
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -111,6 +111,7 @@ def calibrate_stereo_chessboard(
     rational_model: bool = False,
     fix_intrinsic: bool = False,
     subpix_window: tuple[int, int] = SUBPIX_WINDOW,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ChessboardCalibrationResult:
     """Calibrate a stereo rig from chessboard image pairs.
 
@@ -127,6 +128,7 @@ def calibrate_stereo_chessboard(
         rational_model: use OpenCV's 8-coefficient rational distortion model.
         fix_intrinsic: keep each camera's own intrinsics and estimate only R, T.
         subpix_window: ``winSize`` for ``cv2.cornerSubPix`` (default (11, 11), as OpenCV's sample).
+        progress: called as ``progress(done, total)`` before each pair's board detection and at the end.
 
     Returns:
         :class:`ChessboardCalibrationResult` with the calibration, RMS errors, the used and skipped
@@ -166,7 +168,9 @@ def calibrate_stereo_chessboard(
     skipped: list[tuple[str, str, str]] = []
     corners_l: list[np.ndarray] = []
     corners_r: list[np.ndarray] = []
-    for lp, rp in zip(left, right, strict=True):
+    for index, (lp, rp) in enumerate(zip(left, right, strict=True)):
+        if progress is not None:
+            progress(index, len(left))
         imgs = []
         reason = ""
         for p in (lp, rp):
@@ -200,6 +204,8 @@ def calibrate_stereo_chessboard(
         used.append((lp, rp))
         corners_l.append(cl)
         corners_r.append(cr)
+    if progress is not None:
+        progress(len(left), len(left))
 
     if len(used) < MIN_PAIRS:
         why = "; ".join(r for _, _, r in skipped[:5])

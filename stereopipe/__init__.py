@@ -15,9 +15,27 @@ Each stage (``stereopipe.rectify.RectifyStage``, ``stereopipe.matchers.Disparity
 can also be used alone.
 """
 
-from stereopipe.frame import StereoFrame
-from stereopipe.images import read_image
-from stereopipe.pipeline import Pipeline
-from stereopipe.stage import Stage
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+#: public name -> the submodule defining it, loaded on first use: ``stereopipe --help`` and the CLI's
+#: start-up import none of numpy, calib's readers or the stages.
+_EXPORTS = {"Pipeline": "pipeline", "Stage": "stage", "StereoFrame": "frame", "read_image": "images"}
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'stereopipe' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"stereopipe.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})
+
 
 __all__ = ["Pipeline", "Stage", "StereoFrame", "read_image"]

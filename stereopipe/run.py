@@ -84,6 +84,9 @@ def _frame_summary(frame: StereoFrame, report: dict[str, Any], folder: str | Non
         "median_depth_m": depth.get("median", float("nan")),
         "cloud_points": report.get("cloud_points", 0),
         "warnings": list(frame.warnings),
+        "timings": dict(frame.timings),
+        "reason": (report.get("disparity") or {}).get("reason") if isinstance(report.get("disparity"), dict)
+        else None,
     }
     if folder is not None:
         summary["folder"] = folder

@@ -7,6 +7,7 @@ The real data is ``../shared/data`` next to the repository, or the folder ``STER
 from __future__ import annotations
 
 import os
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -41,3 +42,18 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+def run_main(capsys, *args: object) -> subprocess.CompletedProcess:
+    """``stereopipe.cli.main`` in this process (the console script's code path, no start-up cost): the exit
+    status and what it printed, as a CompletedProcess."""
+    from stereopipe.cli import main
+
+    capsys.readouterr()
+    code = 0
+    try:
+        main([str(a) for a in args])
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    captured = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, captured.out, captured.err)

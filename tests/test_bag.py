@@ -16,6 +16,7 @@ from tests.conftest import EXAMPLE
 
 rosbags = pytest.importorskip("rosbags", reason="the ros extra (rosbags) is not installed")
 
+from conftest import run_main  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from cfpnet.data.disparity_io import read_pfm  # noqa: E402
@@ -191,17 +192,6 @@ def standard_bag(kind: str, pair: tuple[np.ndarray, np.ndarray], infos: tuple[di
 # ----------------------------------------------------------------------------------------- helpers
 
 
-def run_main(capsys, *args: object) -> subprocess.CompletedProcess:
-    from stereopipe.cli import main
-
-    capsys.readouterr()
-    code = 0
-    try:
-        main([str(a) for a in args])
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    captured = capsys.readouterr()
-    return subprocess.CompletedProcess(args, code, captured.out, captured.err)
 
 
 @pytest.fixture(scope="module")

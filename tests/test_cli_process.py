@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import run_main
 
 from cfpnet.data.disparity_io import read_kitti_png, read_pfm
 from tests.conftest import EXAMPLE, data_path
@@ -35,18 +36,6 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
     )
 
 
-def run_main(capsys, *args: str) -> subprocess.CompletedProcess:
-    """``stereopipe.cli.main`` in this process (same code path as the console script, no start-up cost)."""
-    from stereopipe.cli import main
-
-    capsys.readouterr()
-    code = 0
-    try:
-        main([str(a) for a in args])
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    captured = capsys.readouterr()
-    return subprocess.CompletedProcess(args, code, captured.out, captured.err)
 
 
 def middlebury_calib_values(calib_txt: Path) -> dict[str, float]:

@@ -4,12 +4,12 @@ OpenCV's VideoWriter (lossless FFV1 where the build has it), processed like the 
 from __future__ import annotations
 
 import json
-import subprocess
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from conftest import run_main
 
 from cfpnet.data.disparity_io import read_pfm
 from tests.conftest import EXAMPLE
@@ -40,17 +40,6 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float = 10.0) -> bool
     pytest.skip("OpenCV's build writes neither FFV1 nor MJPG video")
 
 
-def run_main(capsys, *args: object) -> subprocess.CompletedProcess:
-    from stereopipe.cli import main
-
-    capsys.readouterr()
-    code = 0
-    try:
-        main([str(a) for a in args])
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    captured = capsys.readouterr()
-    return subprocess.CompletedProcess(args, code, captured.out, captured.err)
 
 
 @pytest.fixture(scope="module")

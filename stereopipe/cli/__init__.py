@@ -60,6 +60,9 @@ def main(argv: list[str] | None = None) -> None:
             stream.reconfigure(errors="backslashreplace")
     signal.signal(signal.SIGTERM, _terminated)
     warnings.showwarning = _show_warning
+    from stereopipe.cli import console
+
+    console.set_level(console.NORMAL)  # -q / -v set it again for this invocation
     try:
         code = cli.main(args=argv, prog_name="stereopipe", standalone_mode=False)
         if isinstance(code, int) and code:  # click returns an Exit's status in this mode

@@ -9,6 +9,7 @@ from __future__ import annotations
 import click
 
 from stereopipe.cli.calibrate import calibrate
+from stereopipe.cli.console import verbosity_options
 from stereopipe.cli.eval import eval_cmd
 from stereopipe.cli.export_onnx import export_onnx
 from stereopipe.cli.info import info
@@ -19,6 +20,7 @@ from stereopipe.cli.train import train
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="stereopipe")
+@verbosity_options
 def cli() -> None:
     """Stereo vision: calibration + image pair -> rectified images, disparity, depth, point cloud, mesh."""
 

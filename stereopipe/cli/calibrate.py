@@ -6,6 +6,9 @@ from pathlib import Path
 
 import click
 
+from stereopipe.cli import console
+from stereopipe.cli.console import verbosity_options
+
 
 def parse_pattern(text: str) -> tuple[int, int]:
     """ "9x6" -> (9, 6) inner corners (columns x rows)."""
@@ -56,6 +59,9 @@ def parse_pattern(text: str) -> tuple[int, int]:
 )
 @click.option("--rational", is_flag=True, help="Use OpenCV's 8-coefficient rational distortion model.")
 @click.option("--fix-intrinsic", is_flag=True, help="Keep each camera's own intrinsics; estimate only R, T.")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print a JSON summary on stdout (pairs used and skipped, RMS, baseline, K1 K2 R T, output).")
+@verbosity_options
 def calibrate(
     left: str,
     right: str,
@@ -66,6 +72,7 @@ def calibrate(
     fmt: str | None,
     rational: bool,
     fix_intrinsic: bool,
+    as_json: bool,
 ) -> None:
     """Calibrate a stereo rig from chessboard pairs and write CALIB (-o).
 
@@ -102,42 +109,61 @@ def calibrate(
     if fmt is None:
         fmt = "opencv" if out_path.suffix.lower() in (".xml", ".yml") else "stereopipe"
 
-    res = calibrate_stereo_chessboard(
-        lefts,
-        rights,
-        pattern_size=(cols, rows),
-        square_size=square,
-        units=units,
-        rational_model=rational,
-        fix_intrinsic=fix_intrinsic,
-    )
+    bar = console.ProgressCallback("chessboard", "pair")
+    try:
+        res = calibrate_stereo_chessboard(
+            lefts,
+            rights,
+            pattern_size=(cols, rows),
+            square_size=square,
+            units=units,
+            rational_model=rational,
+            fix_intrinsic=fix_intrinsic,
+            progress=bar,
+        )
+    finally:
+        bar.close()
     calib = res.calibration
-    click.echo(
+    with atomic_path(out_path) as tmp:
+        save_calibration(calib, tmp, fmt=fmt)
+    geometry = rectified_geometry(calib)
+    if as_json:
+        console.emit_json({
+            "pairs": len(lefts), "used": [list(map(str, p)) for p in res.used_pairs],
+            "skipped": [{"left": str(lp), "right": str(rp), "why": why} for lp, rp, why in res.skipped_pairs],
+            "rms_stereo_px": res.rms_stereo, "rms_left_px": res.rms_left, "rms_right_px": res.rms_right,
+            "image_size": list(res.image_size), "units": "squares" if units == "squares" else "m",
+            "baseline": calib.baseline, "K1": calib.K1, "D1": calib.D1, "K2": calib.K2, "D2": calib.D2,
+            "R": calib.R, "T": calib.T, "first_camera": geometry["first_camera"],
+            "rotation_deg": rotation_angle_deg(calib.R), "output": str(out_path), "format": fmt,
+        })
+        if res.rms_stereo > 1.0:
+            console.warn("RMS above 1 px; check the pattern size, blurred images or a moving board")
+        return
+    console.say(
         f"pairs: {len(res.used_pairs)} of {len(lefts)} used (chessboard {cols}x{rows} inner corners, "
         f"images {res.image_size[0]}x{res.image_size[1]})"
     )
     for lp, rp, why in res.skipped_pairs:
-        click.echo(f"  skipped {Path(lp).name} / {Path(rp).name}: {why}")
-    click.echo(
+        console.say(f"  skipped {Path(lp).name} / {Path(rp).name}: {why}")
+    console.say(
         f"RMS reprojection error: {res.rms_stereo:.3f} px stereo "
         f"(left camera {res.rms_left:.3f} px, right camera {res.rms_right:.3f} px)"
     )
     if res.rms_stereo > 1.0:
-        click.echo("  warning: RMS above 1 px; check the pattern size, blurred images or a moving board")
+        console.warn("RMS above 1 px; check the pattern size, blurred images or a moving board")
     t = ", ".join(f"{v:.6g}" for v in calib.T)
     if units == "squares":
-        click.echo(
+        console.say(
             f"baseline: {calib.baseline:.4f} squares (T = [{t}]); no metric scale: "
             "pass --square and --units for metres"
         )
     else:
-        click.echo(f"baseline: {calib.baseline:.6g} m (T = [{t}] m)")
-    click.echo(camera_order(rectified_geometry(calib)["first_camera"]))
+        console.say(f"baseline: {calib.baseline:.6g} m (T = [{t}] m)")
+    console.say(camera_order(geometry["first_camera"]))
     angle = rotation_angle_deg(calib.R)
-    click.echo(
+    console.say(
         f"rotation between the cameras: {angle:.3f} deg; focal lengths {calib.K1[0, 0]:.2f} / "
         f"{calib.K2[0, 0]:.2f} px"
     )
-    with atomic_path(out_path) as tmp:
-        save_calibration(calib, tmp, fmt=fmt)
-    click.echo(f"wrote {out_path} ({fmt} format)")
+    console.say(f"wrote {out_path} ({fmt} format)")

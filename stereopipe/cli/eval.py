@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
 import click
+
+from stereopipe.cli import console
+from stereopipe.cli.console import verbosity_options
 
 
 @click.command("eval")
@@ -48,6 +50,9 @@ import click
               help="The network fused per pixel with SGM (cfpnet/auto). Default: on when the weights' "
                    "validation record shows that it helps.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@click.option("--json", "as_json", is_flag=True,
+              help="Print the metrics as JSON on stdout (means, per family, per scene, failures, outputs).")
+@verbosity_options
 def eval_cmd(
     dataset_paths: tuple[Path, ...],
     method: str,
@@ -58,6 +63,7 @@ def eval_cmd(
     error_maps: bool,
     fusion: bool | None,
     device: str,
+    as_json: bool,
 ) -> None:
     """Evaluate a matcher on DATASET_PATH... (scene folders, dataset roots or list files).
 
@@ -80,14 +86,18 @@ def eval_cmd(
         with OutputTransaction(out) as staging:
             datasets, problems = open_datasets(list(dataset_paths))
             for p in problems:
-                click.echo(f"skipped: {p}", err=True)
+                console.warn(f"skipped: {p}")
             n = sum(len(d) for d in datasets)
             matcher, reason = select_matcher(DisparityConfig(
                 method=method, weights=str(weights) if weights else None, device=device, fusion=fusion))
-            click.echo(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}", err=True)
+            console.detail(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}")
+            bar = console.ProgressCallback("eval", "scene")
+            done = [0]
 
             def progress(row: dict) -> None:
-                click.echo(f"  {row['family']}/{row['scene']}: {row['time_s']:.2f} s", err=True)
+                done[0] += 1
+                bar(done[0], n)
+                console.detail(f"  {row['family']}/{row['scene']}: {row['time_s']:.2f} s")
 
             report = evaluate(
                 matcher,
@@ -96,11 +106,12 @@ def eval_cmd(
                 invalid_as_bad=invalid_as_bad,
                 out_dir=staging,
                 error_maps=error_maps,
-                progress=progress if sys.stderr.isatty() else None,
+                progress=progress,
                 on_error="skip",
             )
+            bar.close()
             for e in report.errors:
-                click.echo(f"failed: {e}", err=True)
+                click.echo(f"stereopipe: failed: {e}", err=True)
             if not report.rows:
                 raise click.ClickException(f"no scene could be evaluated ({len(report.errors)} failed)")
             csv_path, json_path = (out / p.name for p in write_report(report, staging))
@@ -108,10 +119,16 @@ def eval_cmd(
             write_eval_report(report, staging / "report.html")
     except (StereopipeError, CFPNetError) as exc:
         raise click.ClickException(str(exc)) from exc
-    click.echo(format_table(report))
+    if as_json:
+        import json
+
+        console.emit_json({"metrics": json.loads(json_path.read_text()), "errors": list(report.errors),
+                           "csv": str(csv_path), "json": str(json_path), "seconds": time.perf_counter() - t0})
+        return
+    console.say(format_table(report))
     if report.errors:
-        click.echo(f"{len(report.errors)} scene(s) failed and are not in the means (see above)")
-    click.echo(
+        console.say(f"{len(report.errors)} scene(s) failed and are not in the means (see above)")
+    console.say(
         f"wrote {csv_path}, {json_path}"
         + (f", {out / 'error_maps'}/" if error_maps else "")
         + f" in {time.perf_counter() - t0:.1f} s"

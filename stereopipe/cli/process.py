@@ -8,6 +8,8 @@ from typing import Any
 
 import click
 
+from stereopipe.cli import console
+from stereopipe.cli.console import verbosity_options
 from stereopipe.config import MeshConfig, ProcessConfig, load_config
 from stereopipe.errors import InputError
 
@@ -54,7 +56,10 @@ from stereopipe.errors import InputError
 @click.option("--max-pixels", type=click.IntRange(min=64), default=None,
               help="Refuse input images whose header declares more pixels than this, before decoding "
                    "[default: 100000000].")
-def process(calib_path: Path, left: str, right: str, out_dir: Path, config_path: Path | None,
+@click.option("--json", "as_json", is_flag=True,
+              help="Print a JSON summary on stdout (every frame's status, method, fractions, depth, warnings).")
+@verbosity_options
+def process(calib_path: Path, left: str, right: str, out_dir: Path, config_path: Path | None, as_json: bool,
             **flags: Any) -> None:
     """Rectify LEFT/RIGHT with CALIB, compute disparity, depth, a point cloud [and a mesh], write to OUT.
 
@@ -67,21 +72,33 @@ def process(calib_path: Path, left: str, right: str, out_dir: Path, config_path:
     config = apply_flags(config, flags)
     pairs = pair_sequences(left, right)
     summary = process_pairs(calib_path, pairs, out_dir, config)
-    for f in summary["frames"]:
-        prefix = "" if len(pairs) == 1 else f"{f['name']}: "
+    report_summary(summary, out_dir, single=len(pairs) == 1, as_json=as_json)
+
+
+def report_summary(summary: dict[str, Any], out_dir: Path, single: bool, as_json: bool) -> None:
+    """Tell the user what a run did: warnings on stderr, one line per pair or sequence (or the JSON
+    summary with ``--json``), skipped frames on stderr; exit status 3 when some frames failed."""
+    frames = summary["frames"]
+    for f in frames:
+        prefix = "" if single else f"{f['name']}: "
+        if f.get("reason"):
+            console.detail(f"{prefix}matcher: {f['method']} ({f['reason']})")
         for message in f.get("warnings", []):
-            click.echo(f"stereopipe: warning: {prefix}{message}", err=True)
-    if len(pairs) == 1:
-        frame = summary["frames"][0]
-        click.echo(
+            console.warn(f"{prefix}{message}")
+        for stage, seconds in (f.get("timings") or {}).items():
+            console.detail(f"{prefix}{stage}: {seconds:.3f} s")
+    failed = [f for f in frames if f["status"] != "ok"]
+    if as_json:
+        console.emit_json({**summary, "out_dir": str(out_dir)})
+    elif single:
+        frame = frames[0]
+        console.say(
             f"{frame['method']}: {frame['valid_fraction'] * 100:.1f}% measured disparity"
             + (f" (+{frame['filled_fraction'] * 100:.1f}% filled)" if frame.get("filled_fraction") else "")
-            + ", "
-            f"median depth {frame['median_depth_m']:.3f} m, {frame['cloud_points']} points -> {out_dir}"
+            + f", median depth {frame['median_depth_m']:.3f} m, {frame['cloud_points']} points -> {out_dir}"
         )
-        return
-    failed = [f for f in summary["frames"] if f["status"] != "ok"]
-    click.echo(f"{len(pairs) - len(failed)}/{len(pairs)} frames processed -> {out_dir}")
+    else:
+        console.say(f"{len(frames) - len(failed)}/{len(frames)} frames processed -> {out_dir}")
     for f in failed:
         click.echo(f"stereopipe: skipped {f['name']}: {f['error']}", err=True)
     if failed:  # some frames failed, the others were written: a status of its own

@@ -10,12 +10,14 @@ from typing import Any
 
 import click
 
+from stereopipe.cli import console
 from stereopipe.cli.process import EXIT_SOME_FRAMES_FAILED, apply_flags, process
 from stereopipe.config import ProcessConfig, load_config
 
 #: options of ``stereopipe process`` that mean the same here (shared, not redefined)
 SHARED_OPTIONS = ("method", "mesh", "device", "weights", "max_disparity", "depth_range", "rescale_calibration",
-                  "calib_units", "square_size", "fusion", "ascii_ply", "max_pixels")
+                  "calib_units", "square_size", "fusion", "ascii_ply", "max_pixels", "mesh_method", "cloud_format",
+                  "mesh_format", "as_json", "quiet", "verbose")
 
 
 @click.command("process-bag")
@@ -65,6 +67,8 @@ def process_bag(bag: Path | None, left_topic: str | None, right_topic: str | Non
     written, report.json lists why).
     """
     from stereopipe.run import process_sources
+
+    as_json = bool(flags.pop("as_json", False))
 
     videos = sbs_video is not None or left_video is not None or right_video is not None
     if bag is not None and videos:
@@ -124,25 +128,28 @@ def process_bag(bag: Path | None, left_topic: str | None, right_topic: str | Non
 
             summary = process_sources(video_calibration, frames, out_dir, config, total=frames.expected_count,
                                       run_info=video_info)
-    _echo(summary, out_dir)
+    _echo(summary, out_dir, as_json)
 
 
-def _echo(summary: dict[str, Any], out_dir: Path) -> None:
-    """The run in a few lines: warnings and skipped frames on stderr, the count on stdout; exit 3 if some
-    frames failed."""
+def _echo(summary: dict[str, Any], out_dir: Path, as_json: bool = False) -> None:
+    """The run in a few lines (or the JSON summary with --json): warnings and skipped frames on stderr, the
+    count on stdout; exit 3 if some frames failed."""
     frames = summary["frames"]
     for message in summary.get("warnings", []):
-        click.echo(f"stereopipe: warning: {message}", err=True)
+        console.warn(message)
     for f in frames:
         for message in f.get("warnings", []):
-            click.echo(f"stereopipe: warning: {f['name']}: {message}", err=True)
+            console.warn(f"{f['name']}: {message}")
     failed = [f for f in frames if f["status"] != "ok"]
+    if as_json:
+        console.emit_json({**summary, "out_dir": str(out_dir)})
     line = f"{len(frames) - len(failed)}/{len(frames)} frames processed"
     if "synchronised" in summary:
         unmatched = summary["unmatched"]
         line += (f" ({summary['synchronised']} synchronised; unmatched: {unmatched['left']} left, "
                  f"{unmatched['right']} right; {summary['unreadable']} unreadable messages)")
-    click.echo(f"{line} -> {out_dir}")
+    if not as_json:
+        console.say(f"{line} -> {out_dir}")
     for f in failed:
         click.echo(f"stereopipe: skipped {f['name']}: {f['error']}", err=True)
     if failed:
