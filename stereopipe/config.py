@@ -35,7 +35,7 @@ RECTIFY_INTERPOLATIONS = ("linear", "cubic", "nearest")
 RECTIFY_BACKENDS = ("auto", "cv2", "kornia")
 DISPARITY_METHODS = ("sgm", "cfpnet", "auto", "compare")
 SGM_MODES = ("sgbm", "hh", "sgbm_3way", "hh4")
-CFPNET_DTYPES = ("float32", "fp32", "float16", "fp16", "bfloat16", "bf16")
+CFPNET_DTYPES = ("auto", "float32", "fp32", "float16", "fp16", "bfloat16", "bf16")
 MESH_METHODS = ("grid", "poisson", "ball_pivoting")
 CLOUD_NORMALS = ("grid", "knn", "none")
 CLOUD_OUTLIERS = ("grid", "statistical", "none")
@@ -271,7 +271,8 @@ class DisparityConfig(_Config):
         max_disparity: search bound in pixels (None: derived from the rig, ``depth_range`` or width).
         depth_range: ``(z_min, z_max)`` in metres that sets the search range.
         weights: CFP-Net checkpoint path or shipped name (None: the shipped default).
-        device, dtype: where and in what precision the network runs.
+        device, dtype: where and in what precision the network runs (``auto``: bfloat16 on CPUs with
+            native bf16, float32 elsewhere; see :class:`~stereopipe.matchers.cfpnet.CFPNetMatcher`).
         fusion: per-pixel fusion of the network with SGM (None: on exactly when the weights'
             validation record shows that it helps).
         fallback: fall back to SGM when CFP-Net fails (None: yes for ``auto``, no for ``cfpnet``).
@@ -286,7 +287,7 @@ class DisparityConfig(_Config):
     depth_range: tuple[float, float] | None = None
     weights: str | None = None
     device: str = "cpu"
-    dtype: str = "float32"
+    dtype: str = "auto"
     fusion: bool | None = None
     fallback: bool | None = None
     sgm: SGMParams = field(default_factory=SGMParams)

@@ -20,7 +20,8 @@ def write_json(path: Path, data: Any) -> None:
 
 
 def _write_all(frame: StereoFrame, report: dict[str, Any], d: Path, ascii_ply: bool,
-               gt: np.ndarray | None = None, cloud_format: str = "ply", mesh_format: str = "ply") -> None:
+               gt: np.ndarray | None = None, cloud_format: str = "ply", mesh_format: str = "ply",
+               plotly_js: str | None = None) -> None:
     from stereopipe import export
     from stereopipe.export.geometry import write_camera_info, write_pinhole_intrinsic, write_rectification_yml
     from stereopipe.htmlreport import write_frame_report
@@ -58,12 +59,13 @@ def _write_all(frame: StereoFrame, report: dict[str, Any], d: Path, ascii_ply: b
             agree[comparison.differs] = (255, 0, 0)
             export.write_image(agree, d / "agreement.png")
     write_json(d / "report.json", report)
-    write_frame_report(frame, report, d / "report.html", gt=gt)
+    write_frame_report(frame, report, d / "report.html", gt=gt, plotly_js=plotly_js)
 
 
 def write_frame_outputs(
     frame: StereoFrame, report: dict[str, Any], folder: Path, ascii_ply: bool = False,
     gt: np.ndarray | None = None, cloud_format: str = "ply", mesh_format: str = "ply",
+    plotly_js: str | None = None,
 ) -> list[Path]:
     """Write every output of ``frame`` into ``folder`` (created if needed); returns the paths.
 
@@ -79,9 +81,10 @@ def write_frame_outputs(
     :mod:`stereopipe.export.geometry`), report.json, report.html (:func:`stereopipe.htmlreport.write_frame_report`; with
     ``gt``, the ground-truth disparity, its error maps); in compare mode also
     disparity_<matcher>.pfm/_color.png and agreement.png (green: both agree within the threshold, red: they
-    differ).
+    differ). ``plotly_js``: the relative URL of a shared plotly.js that report.html loads (a sequence's
+    one copy); by default report.html embeds it.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    _write_all(frame, report, folder, ascii_ply, gt, cloud_format, mesh_format)
+    _write_all(frame, report, folder, ascii_ply, gt, cloud_format, mesh_format, plotly_js)
     return sorted(folder.iterdir())

@@ -196,6 +196,9 @@ def process_sources(
             total = total()
         elif total is None and hasattr(sources, "__len__"):
             total = len(sources)  # type: ignore[arg-type]
+        from stereopipe.htmlreport import PLOTLY_JS_NAME, write_plotly_js
+
+        write_plotly_js(staging)  # one plotly.js for every frame's report.html, loaded by a relative URL
         frames: list[dict[str, Any]] = []
         t0 = time.perf_counter()
         for source in tqdm(sources, total=total, desc="stereopipe", unit="frame"):
@@ -204,7 +207,8 @@ def process_sources(
                 frame = pipeline(frame)
                 report = frame_report(frame)
                 write_frame_outputs(frame, report, staging / source.folder, ascii_ply=config.ascii_ply,
-                                    cloud_format=config.cloud_format, mesh_format=config.mesh_format)
+                                    cloud_format=config.cloud_format, mesh_format=config.mesh_format,
+                                    plotly_js="../" * len(Path(source.folder).parts) + PLOTLY_JS_NAME)
                 frames.append(_frame_summary(frame, report, folder=source.folder, info=source.info))
             except Exception as exc:  # one bad frame must not lose the sequence; reported below
                 shutil.rmtree(staging / source.folder, ignore_errors=True)  # no half-written frame folder

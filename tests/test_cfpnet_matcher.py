@@ -160,6 +160,18 @@ def test_peak_confidence_on_known_distributions():
     assert c[2].item() == pytest.approx(0.6)
 
 
+def test_auto_dtype_is_bfloat16_where_the_cpu_computes_in_it(model):
+    """The pipeline's default precision (``DisparityConfig.dtype="auto"``): bf16 on CPUs with native bf16
+    (measured as accurate on the held-out scenes: benchmarks/bf16_decision.py), float32 elsewhere."""
+    from stereopipe.config import DisparityConfig
+    from stereopipe.matchers.cfpnet import default_dtype
+
+    native = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    assert default_dtype(torch.device("cpu")) == (torch.bfloat16 if native else torch.float32)
+    assert CFPNetMatcher(model=model, dtype="auto").dtype == default_dtype(torch.device("cpu"))
+    assert DisparityConfig().dtype == "auto" and CFPNetMatcher(model=model).dtype == torch.float32
+
+
 def test_bfloat16_agrees_with_float32(model):
     left, right = texture_pair()
     a = CFPNetMatcher(model=model).match(left, right).disparity

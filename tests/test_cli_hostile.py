@@ -121,7 +121,7 @@ def test_sequence_corrupt_first_frame_and_mixed_sizes_are_skipped(tmp_path: Path
     report = json.loads((out / "report.json").read_text())
     status = {f["name"]: f["status"] for f in report["frames"]}
     assert status == {"00": "failed", "01": "ok", "02": "failed", "03": "ok"}
-    assert outputs(out) == {"01", "03", "report.json", "index.html"}
+    assert outputs(out) == {"01", "03", "report.json", "index.html", "plotly.min.js"}
     assert (out / "01" / "disparity.pfm").is_file()
     # every frame failing: an error, nothing written
     for f in left.iterdir():

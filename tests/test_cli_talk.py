@@ -56,7 +56,8 @@ def test_warnings_reach_stderr(tmp_path: Path, capsys, small_pair) -> None:
     assert report["warnings"]
 
 
-def test_eval_json_and_progress(tmp_path: Path, capsys) -> None:
+def test_eval_json_and_progress(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)  # bars are drawn on terminals only
     res = run_main(capsys, "eval", "--method", "sgm", "-o", tmp_path / "e", EXAMPLE, "--json")
     assert res.returncode == 0, res.stderr
     doc = json.loads(res.stdout)
@@ -64,8 +65,11 @@ def test_eval_json_and_progress(tmp_path: Path, capsys) -> None:
     assert "eval" in res.stderr and "scene" in res.stderr  # the progress bar
 
 
-def test_calibrate_json(tmp_path: Path, capsys) -> None:
+def test_calibrate_json(tmp_path: Path, capsys, monkeypatch) -> None:
     chess = data_path("calibration", "opencv_chessboard_9x6")
+    res = run_main(capsys, "calibrate", chess, chess, "--pattern", "9x6", "-o", tmp_path / "q.yaml", "--json")
+    assert "chessboard" not in res.stderr  # no bar into a pipe or a log
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
     res = run_main(capsys, "calibrate", chess, chess, "--pattern", "9x6", "-o", tmp_path / "c.yaml", "--json")
     assert res.returncode == 0, res.stderr
     doc = json.loads(res.stdout)

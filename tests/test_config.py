@@ -136,7 +136,9 @@ def test_cli_flags_override_the_loaded_config(tmp_path: Path) -> None:
     # every flag of `stereopipe process` maps to config fields (no option forwarded around the config)
     from stereopipe.cli.process import process
 
-    flags = {p.name for p in process.params} - {"calib_path", "left", "right", "out_dir", "config_path", "mesh"}
+    # (output options that are not configuration: --json, -q, -v)
+    flags = {p.name for p in process.params} - {"calib_path", "left", "right", "out_dir", "config_path", "mesh",
+                                                 "as_json", "quiet", "verbose"}
     assert flags == set(FLAG_FIELDS)
 
 
@@ -160,7 +162,7 @@ def test_config_choices_match_the_stages() -> None:
 
     assert set(SGM_MODES) == set(MODES) and set(MESH_METHODS) == set(METHODS)
     assert set(RECTIFY_INTERPOLATIONS) == set(INTERPOLATIONS) and set(RECTIFY_BACKENDS) == set(BACKENDS)
-    assert set(CFPNET_DTYPES) == set(cfpnet_matcher._DTYPES)
+    assert set(CFPNET_DTYPES) == {*cfpnet_matcher._DTYPES, "auto"}
     # every config field is an argument of the stage / matcher it configures
     cfp_args = set(inspect.signature(cfpnet_matcher.CFPNetMatcher).parameters)
     assert {f.name for f in dataclasses.fields(CFPNetParams)} <= cfp_args

@@ -3,9 +3,12 @@ rendered by headless Chromium (Debian's ``chromium``; those tests skip with a re
 
 from __future__ import annotations
 
+import base64
+import json
 import re
 import shutil
 import subprocess
+import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -82,6 +85,50 @@ def figure_ids(text: str) -> set[str]:
     return set(re.findall(r'<div id="(fig-[^"]+)" class="plotly-graph-div"', text))
 
 
+def page_figures(text: str) -> dict[str, tuple[list, dict]]:
+    """Each figure's (data, layout), parsed from its ``Plotly.newPlot(id, data, layout, config)`` call."""
+    decoder = json.JSONDecoder()
+    comma = re.compile(r"\s*,\s*")
+    figs = {}
+    for m in re.finditer(r"Plotly\.newPlot\(\s*", text):
+        i = m.end()
+        args = []
+        for _ in range(4):
+            value, i = decoder.raw_decode(text, i)
+            args.append(value)
+            if len(args) < 4:
+                i = comma.match(text, i).end()
+        figs[args[0]] = (args[1], args[2])
+    return figs
+
+
+def typed(value: dict | list, dtype: str = "<f4") -> np.ndarray:
+    """A plotly.js typed array (``{"dtype", "bdata"}``) or a plain list as a numpy array."""
+    if isinstance(value, dict):
+        names = {"f4": "<f4", "f8": "<f8", "i4": "<i4", "i2": "<i2", "u1": "u1"}
+        return np.frombuffer(base64.b64decode(value["bdata"]), dtype=names[value["dtype"]])
+    return np.asarray(value, dtype=dtype)
+
+
+def read_ply_vertices(path: Path) -> np.ndarray:
+    """The vertex element of a binary little-endian PLY as a structured array (what stereopipe writes)."""
+    raw = path.read_bytes()
+    end = raw.index(b"end_header\n") + len(b"end_header\n")
+    header = raw[:end].decode("ascii").splitlines()
+    assert "format binary_little_endian 1.0" in header
+    types = {"float": "<f4", "uchar": "u1", "int": "<i4"}
+    fields, n, in_vertex = [], 0, False
+    for line in header:
+        words = line.split()
+        if words[:2] == ["element", "vertex"]:
+            n, in_vertex = int(words[2]), True
+        elif words[:1] == ["element"]:
+            in_vertex = False
+        elif words[:1] == ["property"] and in_vertex:
+            fields.append((words[2], types[words[1]]))
+    return np.frombuffer(raw, dtype=np.dtype(fields), count=n, offset=end)
+
+
 def render(page: Path, out: Path, size: tuple[int, int] = (1400, 2400)) -> tuple[str, np.ndarray]:
     """Render ``page`` in headless Chromium with DNS disabled (nothing remote can load): the DOM after
     the scripts ran, and the screenshot (H x W x 3 BGR)."""
@@ -153,9 +200,26 @@ def test_process_writes_a_self_contained_report(teddy_out: Path) -> None:
     page = teddy_out / "report.html"
     assert page.is_file()
     text = page.read_text(encoding="utf-8")
-    res = assert_self_contained(text)
+    assert_self_contained(text)
     assert len(PLOTLYJS_HEADER.findall(text)) == 1, "plotly.js must be embedded exactly once"
-    assert any(u.startswith("data:image/png;base64,") for u in res.urls) or "data:image\\u002fpng;base64" in text
+    assert '<script src=' not in text, "a single pair's page embeds plotly.js"
+    figs = page_figures(text)
+    assert set(figs) == figure_ids(text)
+    # photographs are JPEG (the rectified pair, the grey image under the filled-hole mask); maps whose
+    # colours mean something stay PNG (lossless), the mask as a transparent layer over its photograph
+    assert figs["fig-rectified"][0][0]["source"].startswith("data:image/jpeg;base64,")
+    for fid in ("fig-disparity", "fig-depth", "fig-confidence", "fig-gt", "fig-error-0"):
+        assert figs[fid][0][0]["source"].startswith("data:image/png;base64,"), fid
+    base, mask = figs["fig-filled"][0][:2]
+    assert base["source"].startswith("data:image/jpeg;base64,")
+    assert mask["source"].startswith("data:image/png;base64,") and mask["type"] == "image"
+    rgba = cv2.imdecode(np.frombuffer(base64.b64decode(mask["source"].split(",", 1)[1]), np.uint8),
+                        cv2.IMREAD_UNCHANGED)
+    assert rgba.shape[2] == 4 and 0 < (rgba[..., 3] > 0).mean() < 1
+    # plotly's default template styles the 2-D figures, as go.Figure would
+    assert figs["fig-hist-disp"][1]["template"]["layout"]["plot_bgcolor"] == "#E5ECF6"
+    # the histogram's counts add up to the finite pixels in the 0.1-99.9 percentile range
+    assert typed(figs["fig-hist-disp"][0][0]["y"]).sum() > 0
     ids = figure_ids(text)
     for fid in ("fig-rectified", "fig-disparity", "fig-depth", "fig-confidence", "fig-filled", "fig-gt",
                 "fig-error-0", "fig-hist-disp", "fig-hist-depth", "fig-timings", "fig-cloud"):
@@ -175,6 +239,56 @@ def test_report_of_a_single_frame_lists_its_files(teddy_out: Path) -> None:
     text = (teddy_out / "report.html").read_text(encoding="utf-8")
     for name in ("disparity.pfm", "depth.npy", "cloud.ply", "report.json"):
         assert f'href="{name}"' in text
+
+
+def test_cloud_view_shows_the_clouds_own_colours(teddy_out: Path) -> None:
+    """The 3-D view's points are points of cloud.ply with that point's uint8 colour (not rescaled)."""
+    data, _ = page_figures((teddy_out / "report.html").read_text(encoding="utf-8"))["fig-cloud"]
+    trace = data[0]
+    xyz = np.stack([typed(trace[k]) for k in "xyz"], axis=1)
+    colours = trace["marker"]["color"]
+    assert len(colours) == len(xyz) > 1000
+    vertices = read_ply_vertices(teddy_out / "cloud.ply")
+    ply_xyz = np.stack([vertices[k] for k in "xyz"], axis=1).astype("<f4")
+    ply_rgb = np.stack([vertices[k] for k in ("red", "green", "blue")], axis=1)
+    assert ply_rgb.dtype == np.uint8 and ply_rgb.max() > 1, "the cloud's colours are uint8 RGB"
+    where = {row.tobytes(): i for i, row in enumerate(ply_xyz)}
+    picks = np.linspace(0, len(xyz) - 1, 25).round().astype(int)
+    for k in picks:
+        i = where.get(xyz[k].astype("<f4").tobytes())
+        assert i is not None, f"point {xyz[k]} of the 3-D view is not in cloud.ply"
+        r, g, b = (int(v) for v in ply_rgb[i])
+        assert colours[k] == f"#{r:02x}{g:02x}{b:02x}", (k, colours[k], (r, g, b))
+    assert len({c for c in colours[:2000]}) > 50, "the 3-D view's colours are not the image's"
+
+
+def test_writing_reports_does_not_import_plotly(tmp_path: Path) -> None:
+    """process (single pair) and eval write their pages without the plotly Python package."""
+    commands = [
+        ["process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png", "-o", tmp_path / "p",
+         "--method", "sgm", "--gt", EXAMPLE / "disp0GT.pfm"],
+        ["eval", "--method", "sgm", "-o", tmp_path / "e", EXAMPLE],
+    ]
+    code = ("import json, sys\nfrom stereopipe.cli import main\n"
+            "for args in json.loads(sys.argv[1]):\n"
+            "    try:\n        main(args)\n    except SystemExit as exc:\n        assert not exc.code, args\n"
+            "print(json.dumps(sorted(sys.modules)), file=sys.stderr)\n")
+    res = subprocess.run([sys.executable, "-c", code, json.dumps([[str(a) for a in c] for c in commands])],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    modules = json.loads(res.stderr.strip().splitlines()[-1])
+    assert "stereopipe.htmlreport" in modules
+    assert not [m for m in modules if m.split(".")[0] == "plotly"], "writing a report imported plotly"
+    assert (tmp_path / "p" / "report.html").is_file() and (tmp_path / "e" / "report.html").is_file()
+
+
+def test_bundled_plotly_js_reads_typed_arrays() -> None:
+    """The cloud and histograms use plotly.js typed arrays ({"dtype", "bdata"}), read since plotly.js 2.28."""
+    from stereopipe.htmlreport.page import plotly_js
+
+    head = plotly_js()[:400].decode("ascii", "replace")
+    major, minor = map(int, re.search(r"plotly\.js v(\d+)\.(\d+)", head).groups())
+    assert (major, minor) >= (2, 28), head
 
 
 @pytest.mark.slow
@@ -240,8 +354,24 @@ def test_sequence_writes_an_index_linking_each_frame(small_teddy: Path, tmp_path
     assert "script" not in res.tags  # a plain table
     links = [u for u in res.urls if u.endswith("report.html")]
     assert links == ["a/report.html", "b/report.html"]
+    from stereopipe.htmlreport.page import plotly_js
+
+    # one plotly.js at the sequence's root, which each frame's page loads by a relative URL (offline)
+    assert (out / "plotly.min.js").read_bytes() == plotly_js()
     for link in links:
-        assert (out / link).is_file()
+        page = out / link
+        assert page.is_file()
+        text = page.read_text(encoding="utf-8")
+        res = assert_self_contained(text)
+        assert not PLOTLYJS_HEADER.findall(text), "a frame's page embeds plotly.js again"
+        assert [u for u in res.urls if u.endswith(".js")] == ["../plotly.min.js"]
+        assert figure_ids(text) >= {"fig-rectified", "fig-disparity", "fig-cloud"}
+        assert page.stat().st_size < 2_500_000
+    if CHROMIUM is not None:
+        dom, shot = render(out / "a" / "report.html", tmp_path)
+        text = (out / "a" / "report.html").read_text(encoding="utf-8")
+        assert drawn_figures(dom) == figure_ids(text), "plotly.js was not loaded from ../plotly.min.js"
+        assert shot.std() > 20
 
 
 # ---------------------------------------------------------------------------------------- eval
@@ -290,6 +420,37 @@ def test_epipolar_lines_follow_the_baseline() -> None:
     pair = epipolar_pair(left, left, vertical=True, lines=4)
     assert pair.shape == (120, 80, 3)
     assert len(np.flatnonzero(pair.any(axis=2).all(axis=0))) == 4  # full-height columns
+
+
+def test_filled_layers_flatten_to_the_filled_image() -> None:
+    from stereopipe.htmlreport.frame import FILLED_COLOUR, NO_DISPARITY_COLOUR, filled_image, filled_layers
+
+    left = np.full((2, 3, 3), 100, np.uint8)
+    d = np.array([[1.0, 2.0, np.nan], [1.0, 1.0, 1.0]], np.float32)
+    filled = np.array([[False, True, False], [False, False, False]])
+    base, mask = filled_layers(left, d, filled)
+    assert base.shape == (2, 3, 3) and mask.shape == (2, 3, 4)
+    assert mask[..., 3].tolist() == [[0, 255, 255], [0, 0, 0]]
+    flat = filled_image(left, d, filled)
+    assert tuple(flat[0, 1]) == FILLED_COLOUR and tuple(flat[0, 2]) == NO_DISPARITY_COLOUR
+    assert (flat[1] == base[1]).all() and (flat[0, 0] == base[0, 0]).all()
+
+
+def test_colour_scale_gives_the_preview_colours() -> None:
+    """The report's table look-up colours are exactly :func:`stereopipe.preview.colorize`'s."""
+    from stereopipe.htmlreport.figures import ColourScale
+    from stereopipe.preview import colorize
+
+    rng = np.random.default_rng(3)
+    v = (rng.random((60, 80)) * 50 - 5).astype(np.float32)
+    v[rng.random(v.shape) < 0.2] = np.nan
+    v[0, :2] = np.inf, -np.inf
+    for cmap in ("turbo", "viridis", "magma"):
+        for scale in (ColourScale.of(v, "px", cmap), ColourScale.of(v, "px", cmap, zero=True),
+                      ColourScale(0.0, 1.0, "", cmap)):
+            with np.errstate(all="ignore"):
+                expected = colorize(v, scale.vmin, scale.vmax, cmap)
+            assert (scale.colorize(v) == expected).all(), (cmap, scale)
 
 
 def test_filled_mask_is_the_finite_pixels_without_confidence() -> None:

@@ -25,7 +25,7 @@ def set_level(level: int) -> None:
 
     global _level
     _level = level
-    if level == QUIET:  # every tqdm bar, the library's too, honours this (tqdm >= 4.66)
+    if not _bars():  # every tqdm bar, the library's too, honours this (tqdm >= 4.66)
         os.environ["TQDM_DISABLE"] = "1"
         _set_by_us.append(True)
     elif _set_by_us:
@@ -35,6 +35,12 @@ def set_level(level: int) -> None:
 
 def level() -> int:
     return _level
+
+
+def _bars() -> bool:
+    """Progress bars are drawn at normal verbosity on a terminal (not into a log or a pipe, where they
+    would add lines to what should be one line per message)."""
+    return _level >= NORMAL and sys.stderr.isatty()
 
 
 def _apply(ctx: click.Context, param: click.Parameter, value: bool) -> bool:
@@ -79,14 +85,15 @@ def emit_json(document: Any) -> None:
 
 def progress(items: Iterable[T], total: int | None = None, desc: str = "stereopipe", unit: str = "frame"
              ) -> Iterator[T]:
-    """``items`` with a tqdm progress bar on stderr (none with -q)."""
+    """``items`` with a tqdm progress bar on stderr (none with -q or off a terminal)."""
     from tqdm import tqdm
 
-    yield from tqdm(items, total=total, desc=desc, unit=unit, disable=_level < NORMAL, file=sys.stderr)
+    yield from tqdm(items, total=total, desc=desc, unit=unit, disable=not _bars(), file=sys.stderr)
 
 
 class ProgressCallback:
-    """``callback(done, total)`` drawing a progress bar on stderr (none with -q); ``close()`` at the end."""
+    """``callback(done, total)`` drawing a progress bar on stderr (none with -q or off a terminal);
+    ``close()`` at the end."""
 
     def __init__(self, desc: str, unit: str) -> None:
         self.desc, self.unit, self.bar = desc, unit, None
@@ -95,7 +102,7 @@ class ProgressCallback:
         from tqdm import tqdm
 
         if self.bar is None:
-            self.bar = tqdm(total=total, desc=self.desc, unit=self.unit, disable=_level < NORMAL, file=sys.stderr)
+            self.bar = tqdm(total=total, desc=self.desc, unit=self.unit, disable=not _bars(), file=sys.stderr)
         self.bar.n = done
         self.bar.refresh()
 

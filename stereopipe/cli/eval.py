@@ -50,6 +50,8 @@ from stereopipe.cli.console import verbosity_options
               help="The network fused per pixel with SGM (cfpnet/auto). Default: on when the weights' "
                    "validation record shows that it helps.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default="auto",
+              show_default=True, help="Precision of the network (auto: bfloat16 on CPUs with native bf16).")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the metrics as JSON on stdout (means, per family, per scene, failures, outputs).")
 @verbosity_options
@@ -63,6 +65,7 @@ def eval_cmd(
     error_maps: bool,
     fusion: bool | None,
     device: str,
+    dtype: str,
     as_json: bool,
 ) -> None:
     """Evaluate a matcher on DATASET_PATH... (scene folders, dataset roots or list files).
@@ -89,7 +92,8 @@ def eval_cmd(
                 console.warn(f"skipped: {p}")
             n = sum(len(d) for d in datasets)
             matcher, reason = select_matcher(DisparityConfig(
-                method=method, weights=str(weights) if weights else None, device=device, fusion=fusion))
+                method=method, weights=str(weights) if weights else None, device=device, dtype=dtype,
+                fusion=fusion))
             console.detail(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}")
             bar = console.ProgressCallback("eval", "scene")
             done = [0]

@@ -31,6 +31,9 @@ from stereopipe.errors import InputError
                    "triangulated, no triangle across a depth jump; poisson/ball_pivoting: Open3D].")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default=None, help="[default: cpu]")
 @click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint (.safetensors).")
+@click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default=None,
+              help="Precision of the network [default: auto: bfloat16 on CPUs with native bf16 (measured as "
+                   "accurate, benchmarks/README.md), else float32].")
 @click.option("--max-disparity", type=click.IntRange(min=1), default=None, help="Disparity search bound in pixels.")
 @click.option("--depth-range", type=(float, float), default=None, metavar="ZMIN ZMAX",
               help="Depth range in metres; sets the disparity search range and drops points outside it.")
@@ -115,6 +118,7 @@ FLAG_FIELDS: dict[str, tuple[str, ...]] = {
     "method": ("disparity.method",),
     "device": ("disparity.device", "rectify.device"),
     "weights": ("disparity.weights",),
+    "dtype": ("disparity.dtype",),
     "max_disparity": ("disparity.max_disparity",),
     "depth_range": ("disparity.depth_range", "depth.z_range"),
     "fusion": ("disparity.fusion",),

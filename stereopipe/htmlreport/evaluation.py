@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from stereopipe.htmlreport.frame import error_legend
-from stereopipe.htmlreport.page import Markup, Page, esc, href, png_data_uri, table
+from stereopipe.htmlreport.page import Markup, Page, esc, href, plotly_figure, png_data_uri, table
 
 if TYPE_CHECKING:
     from stereopipe.evaluate import EvalReport
@@ -115,11 +115,9 @@ def write_eval_report(report: EvalReport, path: str | os.PathLike, maps_dir: str
     return path
 
 
-def _bad2_figure(rows: list[dict[str, Any]]) -> Any:
+def _bad2_figure(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Grouped bars: bad-2 (%) per scene, one colour per family (``all`` region, else ``noc``)."""
-    import plotly.graph_objects as go
-
-    fig = go.Figure()
+    data = []
     for fam in sorted({r["family"] for r in rows}):
         sel = [r for r in rows if r["family"] == fam]
         vals = []
@@ -128,6 +126,7 @@ def _bad2_figure(rows: list[dict[str, Any]]) -> Any:
             if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
                 v = r.get("bad-2_noc")
             vals.append(100 * float(v) if isinstance(v, (int, float)) and math.isfinite(float(v)) else None)
-        fig.add_trace(go.Bar(x=[str(r["scene"]) for r in sel], y=vals, name=fam))
-    fig.update_layout(margin=dict(l=50, r=10, t=20, b=100), yaxis_title="bad-2 %", xaxis_tickangle=-45)
-    return fig
+        data.append({"type": "bar", "x": [str(r["scene"]) for r in sel], "y": vals, "name": str(fam)})
+    layout = {"margin": {"l": 50, "r": 10, "t": 20, "b": 100}, "yaxis": {"title": {"text": "bad-2 %"}},
+              "xaxis": {"tickangle": -45}}
+    return plotly_figure(data, layout)

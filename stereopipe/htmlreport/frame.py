@@ -10,7 +10,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from stereopipe.cloud import colors_to_uint8
+from stereopipe.cloud import colors_to_uint8, finite_points
 from stereopipe.frame import StereoFrame
 from stereopipe.htmlreport import figures as F
 from stereopipe.htmlreport.page import Page, esc, href, legend, table
@@ -56,12 +56,22 @@ def filled_mask(disparity: np.ndarray, confidence: np.ndarray | None, filled_fra
 
 def filled_image(left: np.ndarray, disparity: np.ndarray, filled: np.ndarray) -> np.ndarray:
     """The dimmed grey left image, :data:`FILLED_COLOUR` where filled, :data:`NO_DISPARITY_COLOUR` where no
-    disparity."""
+    disparity (:func:`filled_layers` flattened into one H x W x 3 RGB image)."""
+    base, mask = filled_layers(left, disparity, filled)
+    covered = mask[..., 3] > 0
+    base[covered] = mask[covered, :3]
+    return base
+
+
+def filled_layers(left: np.ndarray, disparity: np.ndarray, filled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`filled_image` as two layers: the dimmed grey left image (H x W x 3, a photograph, for JPEG)
+    and the H x W x 4 RGBA mask over it (exact colours, for PNG; transparent where measured)."""
     grey = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY) // 2 + 40
-    out = np.repeat(grey[..., None], 3, axis=2)
-    out[filled] = FILLED_COLOUR
-    out[~np.isfinite(disparity)] = NO_DISPARITY_COLOUR
-    return out
+    base = cv2.cvtColor(grey, cv2.COLOR_GRAY2RGB)
+    mask = np.zeros((*disparity.shape, 4), np.uint8)
+    mask[filled] = (*FILLED_COLOUR, 255)
+    mask[~np.isfinite(disparity)] = (*NO_DISPARITY_COLOUR, 255)
+    return base, mask
 
 
 def error_legend() -> str:
@@ -134,7 +144,7 @@ def metrics_table(metrics: Mapping[str, Any], name: str = "disparity") -> str:
 
 
 def write_frame_report(frame: StereoFrame, report: Mapping[str, Any], path: str | os.PathLike,
-                       gt: np.ndarray | None = None) -> Path:
+                       gt: np.ndarray | None = None, plotly_js: str | None = None) -> Path:
     """Write ``report.html`` for a processed frame; returns its path.
 
     Shows the summary and warnings, the rectified pair with epipolar lines, disparity (px) and depth (m)
@@ -142,11 +152,14 @@ def write_frame_report(frame: StereoFrame, report: Mapping[str, Any], path: str 
     mode, with ``gt`` (H x W ground-truth disparity, NaN unknown) the error maps and the metrics of
     ``report["disparity"]["metrics"]``, histograms, per-stage timings and a 3-D view of the cloud
     (at most :data:`~stereopipe.htmlreport.figures.MAX_CLOUD_POINTS` points). Self-contained: images are
-    embedded, plotly.js once, nothing is loaded from the network.
+    embedded (the rectified pair as JPEG, maps as PNG), plotly.js once, nothing is loaded from the
+    network; with ``plotly_js`` (the relative URL of a local copy, e.g. ``"../plotly.min.js"`` in a
+    sequence: :func:`stereopipe.htmlreport.page.write_plotly_js`) the page loads plotly.js from there.
     """
     path = Path(path)
     name = frame.name or report.get("name") or "frame"
-    page = Page(f"stereopipe: {name}", f"method {report.get('method')} - {report.get('method_reason') or ''}")
+    page = Page(f"stereopipe: {name}", f"method {report.get('method')} - {report.get('method_reason') or ''}",
+                plotly_js=plotly_js)
     left = frame.rectified_left if frame.rectified_left is not None else frame.left
     right = frame.rectified_right if frame.rectified_right is not None else frame.right
     fig_h = F.figure_height(left.shape[1], left.shape[0])
@@ -184,7 +197,7 @@ def _pair_section(page: Page, left: np.ndarray, right: np.ndarray, vertical: boo
     pair = epipolar_pair(left, right, vertical)
     direction = "columns (vertical rig)" if vertical else "rows"
     page.section("rectified", "Rectified pair", page.figure(
-        F.image_figure(pair, "rectified first / second" if vertical else "rectified left | right"),
+        F.image_figure(pair, "rectified first / second" if vertical else "rectified left | right", photo=True),
         "fig-rectified", height=F.figure_height(pair.shape[1], pair.shape[0], 1100),
         caption=f"Epipolar lines along image {direction}: a point lies on the same line in both images.",
     ))
@@ -206,8 +219,9 @@ def _maps_section(page: Page, frame: StereoFrame, report: Mapping[str, Any], lef
                                 "fig-confidence", fig_h, caption="Matcher confidence in [0, 1] (not a probability)."))
     if frame.disparity is not None:
         filled = filled_mask(frame.disparity, frame.confidence, float(report.get("filled_fraction") or 0.0))
+        base, mask = filled_layers(left, frame.disparity, filled)
         maps.append(page.figure(
-            F.image_figure(filled_image(left, frame.disparity, filled), "filled-hole mask"), "fig-filled", fig_h,
+            F.image_figure(base, "filled-hole mask", photo=True, overlay=mask), "fig-filled", fig_h,
             caption=f"{100 * filled.mean():.1f} % filled in from neighbours (no measured match).",
             extra=legend([(FILLED_COLOUR, "filled in"), (NO_DISPARITY_COLOUR, "no disparity"),
                           ((128, 128, 128), "measured")])))
@@ -280,7 +294,7 @@ def _cloud_section(page: Page, frame: StereoFrame, left: np.ndarray) -> None:
     pts, cols = F.subsample_cloud(points, colours)
     if not len(pts):
         return
-    total = int(np.isfinite(points).all(axis=1).sum())
+    total = int(finite_points(points).sum())
     page.section("cloud", "Point cloud", page.figure(
         F.cloud_figure(pts, cols, f"{len(pts):,} of {total:,} points"), "fig-cloud", 640,
         caption="Drag to rotate, scroll to zoom; metres in the rectified left camera's frame "
@@ -308,7 +322,7 @@ def _cloud_points(frame: StereoFrame, left: np.ndarray) -> tuple[np.ndarray | No
         cols = colors_to_uint8(cloud.colors) if cloud.colors is not None and len(cloud.colors) else None
         return pts, cols
     if frame.points is not None:
-        return frame.points.reshape(-1, 3), left.reshape(-1, 3)
+        return frame.points.reshape(-1, 3), colors_to_uint8(left.reshape(-1, 3))
     return None, None
 
 

@@ -63,6 +63,18 @@ _DTYPES = {"float32": torch.float32, "fp32": torch.float32, "bfloat16": torch.bf
 CONFIDENCE_DEFINITION = "softmax peak mass within +-{r} px of the most likely disparity"
 
 
+def default_dtype(device: torch.device) -> torch.dtype:
+    """The network's precision for ``dtype="auto"``: bfloat16 on a CPU with native bf16 arithmetic
+    (oneDNN reports it: AVX512-BF16 or AMX), float32 on other CPUs and on CUDA (bf16 not measured there)."""
+    if device.type == "cpu" and torch.backends.mkldnn.is_available():
+        try:
+            if torch.ops.mkldnn._is_mkldnn_bf16_supported():
+                return torch.bfloat16
+        except (AttributeError, RuntimeError):
+            pass
+    return torch.float32
+
+
 def as_rgb(image: np.ndarray, what: str) -> np.ndarray:
     """``image`` as H x W x 3 uint8 (grayscale replicated); :class:`InputError` otherwise."""
     if not isinstance(image, np.ndarray):
@@ -112,7 +124,12 @@ class CFPNetMatcher:
         model: an already-built network to use instead of loading ``weights`` (``model.config``
             must be set; ``model.metadata`` is used when present).
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"``.
-        dtype: ``"float32"`` or ``"bfloat16"``/``"float16"`` (autocast).
+        dtype: ``"float32"``, ``"bfloat16"``/``"float16"`` (autocast), or ``"auto"``: bfloat16 on a CPU
+            with native bf16 arithmetic (AVX512-BF16 / AMX, :func:`default_dtype`), float32 elsewhere. On
+            the 17 held-out scenes bf16 moved bad-2 by at most 0.05 points and EPE by at most 0.007 px per
+            scene, at 11x the speed (``benchmarks/bf16_decision.py``, benchmarks/README.md); not yet
+            measured on CUDA, where ``auto`` stays float32. The class defaults to float32 (exactly the
+            network's own forward); the pipeline's configuration (``DisparityConfig.dtype``) to ``auto``.
         memory_limit_bytes: memory the network may use; default ``memory_fraction`` of what is free.
         on_memory: ``"downscale"`` or ``"refuse"`` when the estimate exceeds the limit.
         max_downscale: largest down-scaling factor accepted before refusing.
@@ -144,8 +161,8 @@ class CFPNetMatcher:
         outside_right: str = "keep",
         range_downscale: bool = False,
     ) -> None:
-        if dtype not in _DTYPES:
-            raise MatcherError(f"cfpnet: dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
+        if dtype not in (*_DTYPES, "auto"):
+            raise MatcherError(f"cfpnet: dtype must be one of {sorted(_DTYPES)} or 'auto', got {dtype!r}")
         if outside_right not in ("keep", "drop"):
             raise MatcherError(f"cfpnet: outside_right must be 'keep' or 'drop', got {outside_right!r}")
         self.outside_right = outside_right
@@ -153,7 +170,7 @@ class CFPNetMatcher:
         if on_memory not in ("downscale", "refuse"):
             raise MatcherError(f"cfpnet: on_memory must be 'downscale' or 'refuse', got {on_memory!r}")
         self.device = self._check_device(device)
-        self.dtype = _DTYPES[dtype]
+        self.dtype = default_dtype(self.device) if dtype == "auto" else _DTYPES[dtype]
         self.memory_limit_bytes = memory_limit_bytes
         self.memory_fraction = memory_fraction
         self.on_memory = on_memory

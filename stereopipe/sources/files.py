@@ -12,7 +12,7 @@ from stereopipe.images import read_image
 from stereopipe.sources import FrameSource
 
 #: names a sequence frame's folder may not take (the run's own files)
-RESERVED_NAMES = frozenset({"report.json", "report.html", "index.html", ".stereopipe"})
+RESERVED_NAMES = frozenset({"report.json", "report.html", "index.html", "plotly.min.js", ".stereopipe"})
 
 
 def distinct_folders(bases: list[str]) -> list[str]:
