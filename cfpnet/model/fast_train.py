@@ -9,7 +9,9 @@ rounding); :class:`cfpnet.model.network.CFPNet` runs this path in training mode 
    product of three fixed interpolation matrices, one per axis (:func:`interp_matrix`); it runs as three
    float32 matrix products. The softmax over D and the expectation follow on the same buffer, and the
    backward pass is written out: ``dL/dc_d = g * p_d * (d - disp)``, then the three transposed matrix
-   products back to 1/4 resolution. No D x H x W tensor is kept for autograd except the probabilities.
+   products back to 1/4 resolution. The D interpolation, softmax and expectation run on blocks of
+   :data:`CHUNK` pixels that stay in cache, and the backward pass recomputes the probabilities per block:
+   no D x H x W tensor is ever held (the plain path keeps two for autograd).
    (The plain path runs ``upsample_trilinear3d`` forward and backward, a softmax, its backward, and two
    D x H x W products: about a quarter of a step on the CPU.)
 2. **BatchNorm in training on the physical M x C view** (:func:`batch_norm_train`): a B x C x D x H x W
@@ -48,40 +50,53 @@ def interp_matrix(n_out: int, n_in: int, device: torch.device | str = "cpu") -> 
     return m.float().to(device)
 
 
-def _resize(low: torch.Tensor, ud: torch.Tensor, uh: torch.Tensor, uw: torch.Tensor) -> torch.Tensor:
-    """B x D4 x H4 x W4 -> B x D x H x W by the three interpolation matrices (W first, then H, then D)."""
-    b, d4, _, _ = low.shape
-    t = torch.matmul(low, uw.t())  # B x D4 x H4 x W
-    t = torch.matmul(uh, t)  # B x D4 x H x W
-    h, w = t.shape[-2:]
-    return torch.matmul(ud, t.reshape(b, d4, h * w)).view(b, ud.shape[0], h, w)
+#: columns (pixels) of the full-resolution volume handled at once: a D x CHUNK float32 block (1.5 MB at
+#: D = 96) stays in cache through the matrix product, the softmax and the expectation
+CHUNK = 4096
+#: run the 2-D feature extractor on channels-last images (under CPU bf16 autocast)
+CHANNELS_LAST_2D = True
+
+
+def _resize_hw(low: torch.Tensor, uh: torch.Tensor, uw: torch.Tensor) -> torch.Tensor:
+    """B x D4 x H4 x W4 -> B x D4 x (H*W): the W and H interpolations (the D one is done per chunk)."""
+    b, d4 = low.shape[:2]
+    t = torch.matmul(uh, torch.matmul(low, uw.t()))  # B x D4 x H x W
+    return t.reshape(b, d4, -1)
+
+
+def _chunk_softmax(ud: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """Probabilities of one chunk: softmax over D of ``ud @ t`` (B x D4 x n -> B x D x n)."""
+    return torch.softmax(torch.matmul(ud, t), dim=1)
 
 
 class _UpsampledSoftArgmin(torch.autograd.Function):
     @staticmethod
     def forward(ctx, low: torch.Tensor, ud: torch.Tensor, uh: torch.Tensor,  # type: ignore[override]
                 uw: torch.Tensor) -> torch.Tensor:
-        cost = _resize(low, ud, uh, uw)  # B x D x H x W, a fresh buffer
-        cost -= cost.amax(dim=1, keepdim=True)
-        cost.exp_()
-        cost /= cost.sum(dim=1, keepdim=True)  # probabilities p
-        b, d, h, w = cost.shape
-        values = torch.arange(d, device=cost.device, dtype=cost.dtype).view(1, d)
-        disp = torch.matmul(values, cost.view(b, d, h * w)).view(b, h, w)  # no D x H x W temporary
-        ctx.save_for_backward(cost, disp, ud, uh, uw)
-        return disp
+        b, _, _, _ = low.shape
+        h, w = uh.shape[0], uw.shape[0]
+        t = _resize_hw(low, uh, uw)
+        values = torch.arange(ud.shape[0], device=low.device, dtype=low.dtype).view(1, 1, -1)
+        disp = torch.cat([torch.matmul(values, _chunk_softmax(ud, t[:, :, i: i + CHUNK]))
+                          for i in range(0, h * w, CHUNK)], dim=2)  # B x 1 x HW
+        ctx.save_for_backward(t, disp, ud, uh, uw)
+        return disp.view(b, h, w)
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):  # type: ignore[override]
-        prob, disp, ud, uh, uw = ctx.saved_tensors
-        b, d, h, w = prob.shape
-        values = torch.arange(d, device=prob.device, dtype=prob.dtype).view(1, d, 1, 1)
-        # d disp / d c_k = p_k (k - disp)
-        gc = (values - disp.unsqueeze(1)) * prob
-        gc *= grad.float().unsqueeze(1)
-        t = torch.matmul(ud.t(), gc.view(b, d, h * w)).view(b, ud.shape[1], h, w)  # B x D4 x H x W
-        t = torch.matmul(uh.t(), t)  # B x D4 x H4 x W
-        return torch.matmul(t, uw), None, None, None
+        t, disp, ud, uh, uw = ctx.saved_tensors
+        b, d4, n = t.shape
+        h, w = uh.shape[0], uw.shape[0]
+        values = torch.arange(ud.shape[0], device=t.device, dtype=t.dtype).view(1, -1, 1)
+        g = grad.float().reshape(b, 1, n)
+        parts = []
+        for i in range(0, n, CHUNK):  # probabilities recomputed per chunk (nothing D x H x W kept)
+            p = _chunk_softmax(ud, t[:, :, i: i + CHUNK])
+            # d disp / d c_k = p_k (k - disp)
+            gc = p * (values - disp[:, :, i: i + CHUNK]) * g[:, :, i: i + CHUNK]
+            parts.append(torch.matmul(ud.t(), gc))  # B x D4 x n_chunk
+        gt = torch.cat(parts, dim=2).view(b, d4, h, w)
+        return torch.matmul(torch.matmul(uh.t(), gt), uw), None, None, None
 
 
 def upsampled_soft_argmin(low: torch.Tensor, size: tuple[int, int, int], max_disparity: int) -> torch.Tensor:
@@ -155,6 +170,11 @@ def _path(path: nn.Module, costs: tuple[torch.Tensor, ...]) -> torch.Tensor:
     return _run(path.classif, _cat([s1, s2, s3, s4]))
 
 
+def _cpu_bf16_autocast(x: torch.Tensor) -> bool:
+    return (x.device.type == "cpu" and torch.is_autocast_enabled("cpu")
+            and torch.get_autocast_dtype("cpu") == torch.bfloat16)
+
+
 def fast_train_disparity(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """The training forward of :class:`cfpnet.model.network.CFPNet` on padded inputs.
 
@@ -170,6 +190,11 @@ def fast_train_disparity(model: nn.Module, left: torch.Tensor, right: torch.Tens
     from cfpnet.model.regression import disparity_regression
 
     cfg = model.config
+    if CHANNELS_LAST_2D and _cpu_bf16_autocast(left):
+        # the 2-D extractor in channels-last too (oneDNN's fast layout; same function). Only under CPU bf16
+        # autocast, where it is measured (~5 % of a step) and tested: torch 2.13's float32 channels-last
+        # backward crashed (SIGSEGV) on the narrowest test networks (width 0.25).
+        left, right = (x.contiguous(memory_format=torch.channels_last) for x in (left, right))
     fl, fr = model.features(left, right)
     dv = cfg.volume_disparities
     size = (dv, int(left.shape[-2]), int(left.shape[-1]))
