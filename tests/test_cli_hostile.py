@@ -167,7 +167,13 @@ def test_sigterm_and_sigint_mid_run_keep_the_previous_outputs(tmp_path: Path) ->
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 # a test run in the background inherits SIGINT ignored; a terminal's is not
                                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        time.sleep(2.5)  # inside start-up (torch, weights) or the network
+        # wait until the run has taken the folder (its staging folder exists: main() and its handlers are
+        # in place), then signal it inside the pipeline's start-up (torch, weights) or the network
+        runs, deadline = out / META / "runs", time.monotonic() + 120
+        while len(list(runs.iterdir())) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert proc.poll() is None, "the run ended before it could be signalled"
+        time.sleep(0.3)
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
         assert proc.returncode == code, (sig, proc.returncode, err)
