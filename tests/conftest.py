@@ -7,6 +7,7 @@ The real data is ``../shared/data`` next to the repository, or the folder ``STER
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -57,3 +58,25 @@ def run_main(capsys, *args: object) -> subprocess.CompletedProcess:
         code = exc.code if isinstance(exc.code, int) else 1
     captured = capsys.readouterr()
     return subprocess.CompletedProcess(args, code, captured.out, captured.err)
+
+
+@pytest.fixture
+def tmpfs(tmp_path: Path):
+    """``mount(size, name="mnt") -> Path``: a fresh tmpfs of ``size`` (e.g. "1m") mounted at
+    ``tmp_path/name`` (mount points and disk-full tests); unmounted afterwards. Skips without root."""
+    mounted: list[Path] = []
+
+    def mount(size: str, name: str = "mnt") -> Path:
+        where = tmp_path / name
+        where.mkdir(parents=True, exist_ok=True)
+        if os.getuid() != 0 or shutil.which("mount") is None:
+            pytest.skip("mounting a tmpfs needs root (mount points and disk-full are tested with one)")
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)], capture_output=True)
+        if r.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
+        mounted.append(where)
+        return where
+
+    yield mount
+    for m in reversed(mounted):
+        subprocess.run(["umount", str(m)], check=False, capture_output=True)

@@ -4,7 +4,6 @@ output folder holding the previous run's outputs or the new run's, never a mix."
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -13,7 +12,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 
 from stereopipe.output_dir import META, OutputTransaction
 
@@ -182,28 +180,14 @@ def test_sigterm_and_sigint_mid_run_keep_the_previous_outputs(tmp_path: Path) ->
         assert len(list((out / META / "runs").iterdir())) == 1  # the run's staging folder is gone
 
 
-def _tmpfs(where: Path, size: str) -> None:
-    where.mkdir(parents=True, exist_ok=True)
-    if os.getuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a tmpfs needs root")
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)], capture_output=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
-
-
-def test_mount_point_and_disk_full(tmp_path: Path) -> None:
-    mnt, tiny = tmp_path / "mnt", tmp_path / "tiny"
-    _tmpfs(mnt, "64m")
-    try:
-        res = cli("process", CALIB, LEFT, RIGHT, "-o", mnt, "--method", "sgm")
-        assert res.returncode == 0, res.stderr  # staging inside the mount point: no EXDEV
-        assert "disparity.pfm" in outputs(mnt)
-        _tmpfs(tiny, "1m")
-        (tiny / "keep.txt").write_text("x")
-        line = one_line_error(cli("process", CALIB, LEFT, RIGHT, "-o", tiny, "--method", "sgm"), str(tiny),
-                              "no space left")
-        assert META not in line
-        assert outputs(tiny) == {"keep.txt"}
-    finally:
-        for m in (tiny, mnt):
-            subprocess.run(["umount", str(m)], check=False, capture_output=True)
+def test_mount_point_and_disk_full(tmpfs) -> None:
+    mnt = tmpfs("64m")
+    res = cli("process", CALIB, LEFT, RIGHT, "-o", mnt, "--method", "sgm")
+    assert res.returncode == 0, res.stderr  # staging inside the mount point: no EXDEV
+    assert "disparity.pfm" in outputs(mnt)
+    tiny = tmpfs("1m", "tiny")
+    (tiny / "keep.txt").write_text("x")
+    line = one_line_error(cli("process", CALIB, LEFT, RIGHT, "-o", tiny, "--method", "sgm"), str(tiny),
+                          "no space left")
+    assert META not in line
+    assert outputs(tiny) == {"keep.txt"}

@@ -99,30 +99,6 @@ def test_output_path_problems_are_found_first(tmp_path: Path) -> None:
             check_output_dir(ro)
 
 
-def _mount_tmpfs(where: Path, size: str) -> None:
-    where.mkdir(parents=True, exist_ok=True)
-    if os.getuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a tmpfs needs root (mount points and disk-full are tested with one)")
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)], capture_output=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
-
-
-@pytest.fixture
-def tmpfs(tmp_path: Path):
-    where = tmp_path / "mnt"
-    mounted: list[Path] = []
-
-    def mount(size: str) -> Path:
-        _mount_tmpfs(where, size)
-        mounted.append(where)
-        return where
-
-    yield mount
-    for m in mounted:
-        subprocess.run(["umount", str(m)], check=False)
-
-
 def test_output_folder_that_is_a_mount_point(tmpfs) -> None:
     out = tmpfs("4m")
     write(out, "1", "a,b")
