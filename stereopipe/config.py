@@ -33,7 +33,7 @@ from stereopipe.errors import ConfigError
 # Choices of the stages' string options (tests/test_config.py checks them against the stages).
 RECTIFY_INTERPOLATIONS = ("linear", "cubic", "nearest")
 RECTIFY_BACKENDS = ("auto", "cv2", "kornia")
-DISPARITY_METHODS = ("sgm", "cfpnet", "auto", "compare")
+DISPARITY_METHODS = ("sgm", "cfpnet", "fusion", "auto", "compare")
 SGM_MODES = ("sgbm", "hh", "sgbm_3way", "hh4")
 CFPNET_DTYPES = ("auto", "float32", "fp32", "float16", "fp16", "bfloat16", "bf16")
 MESH_METHODS = ("grid", "poisson", "ball_pivoting")
@@ -267,14 +267,16 @@ class DisparityConfig(_Config):
     """The disparity stage: which matcher (see :func:`stereopipe.matchers.select.select_matcher`) and how.
 
     Attributes:
-        method: "sgm", "cfpnet", "auto" (CFP-Net only when its weights beat SGM) or "compare".
+        method: "sgm", "cfpnet", "fusion" (both, combined per pixel by the learned fusion model), "auto"
+            (the best of these by the shipped validation records) or "compare".
         max_disparity: search bound in pixels (None: derived from the rig, ``depth_range`` or width).
         depth_range: ``(z_min, z_max)`` in metres that sets the search range.
         weights: CFP-Net checkpoint path or shipped name (None: the shipped default).
         device, dtype: where and in what precision the network runs (``auto``: bfloat16 on CPUs with
             native bf16, float32 elsewhere; see :class:`~stereopipe.matchers.cfpnet.CFPNetMatcher`).
-        fusion: per-pixel fusion of the network with SGM (None: on exactly when the weights'
-            validation record shows that it helps).
+        fusion: for ``cfpnet``: the confidence-threshold rule that takes SGM where the network is
+            unsure (None: on exactly when the weights' validation record shows that it helps).
+        fusion_weights: the learned fusion model of ``method: fusion`` (None: the shipped one).
         fallback: fall back to SGM when CFP-Net fails (None: yes for ``auto``, no for ``cfpnet``).
         sgm, cfpnet: the matchers' own options. In YAML, options of the matcher that ``method``
             names may also be given flat (``{method: sgm, mode: hh}``).
@@ -289,6 +291,7 @@ class DisparityConfig(_Config):
     device: str = "cpu"
     dtype: str = "auto"
     fusion: bool | None = None
+    fusion_weights: str | None = None
     fallback: bool | None = None
     sgm: SGMParams = field(default_factory=SGMParams)
     cfpnet: CFPNetParams = field(default_factory=CFPNetParams)
@@ -305,6 +308,10 @@ class DisparityConfig(_Config):
             _set(self, "weights", str(self.weights))
         if self.weights is not None and not isinstance(self.weights, str):
             raise _fail(w, "weights", "a checkpoint path or shipped name, or null", self.weights)
+        if isinstance(self.fusion_weights, Path):
+            _set(self, "fusion_weights", str(self.fusion_weights))
+        if self.fusion_weights is not None and not isinstance(self.fusion_weights, str):
+            raise _fail(w, "fusion_weights", "a fusion model path (.safetensors), or null", self.fusion_weights)
         if not isinstance(self.device, str) or not self.device:
             raise _fail(w, "device", "a torch device name (cpu, cuda, cuda:1)", self.device)
         _set(self, "dtype", _choice(w, "dtype", self.dtype, CFPNET_DTYPES))
@@ -376,7 +383,7 @@ class PointCloudConfig(_Config):
     stage: ClassVar[str] = "pointcloud"
 
     z_range: tuple[float | None, float | None] | None = None
-    min_confidence: float | None = None
+    min_confidence: float | str | None = None
     voxel_size: float | None = None
     outliers: str = "grid"
     max_depth_jump: float = 0.05
@@ -390,9 +397,9 @@ class PointCloudConfig(_Config):
     def __post_init__(self) -> None:
         w = "pointcloud"
         _set(self, "z_range", _range(w, "z_range", self.z_range, open_ends=True))
-        if self.min_confidence is not None and not (_is_number(self.min_confidence)
-                                                    and 0 <= self.min_confidence <= 1):
-            raise _fail(w, "min_confidence", "a number in [0, 1] or null", self.min_confidence)
+        if self.min_confidence not in (None, "auto") and not (_is_number(self.min_confidence)
+                                                              and 0 <= self.min_confidence <= 1):
+            raise _fail(w, "min_confidence", "a number in [0, 1], 'auto' or null", self.min_confidence)
         if self.voxel_size is not None and not (_is_number(self.voxel_size) and self.voxel_size >= 0):
             raise _fail(w, "voxel_size", "a size in metres >= 0 or null", self.voxel_size)
         _set(self, "outliers", _choice(w, "outliers", self.outliers, CLOUD_OUTLIERS))
@@ -482,8 +489,9 @@ class PipelineConfig:
             RectifyConfig(),
             DisparityConfig(method=method),
             DepthConfig(),
-            # the cloud holds measured pixels only: hole-filled or unmatched ones have confidence 0
-            PointCloudConfig(min_confidence=0.01),
+            # the matcher's advised threshold: SGM's hole-filled pixels (confidence 0) are dropped, the
+            # fusion keeps pixels whose probability of being within 1 px is high enough
+            PointCloudConfig(min_confidence="auto"),
         ]
         if mesh:
             stages.append(MeshConfig())
@@ -545,6 +553,9 @@ class ProcessConfig:
             the camera frame's y and z negated).
         max_pixels: most pixels (width x height) an input image may declare in its header; larger
             images are refused before decoding (default 100 megapixels).
+        overlap: process a sequence's frames overlapped: decoding and each stage in a thread of its own,
+            while the frame before is written (:mod:`stereopipe.streaming`; the same outputs as one frame
+            after another).
     """
 
     pipeline: PipelineConfig = field(default_factory=PipelineConfig.default)
@@ -557,6 +568,7 @@ class ProcessConfig:
     cloud_format: str = "ply"
     mesh_format: str = "ply"
     max_pixels: int = 100_000_000
+    overlap: bool = True
 
     def __post_init__(self) -> None:
         w = "process"
@@ -566,6 +578,7 @@ class ProcessConfig:
             raise _fail(w, "pipeline", "a PipelineConfig", self.pipeline)
         _bool(w, "rescale_calibration", self.rescale_calibration)
         _bool(w, "ascii_ply", self.ascii_ply)
+        _bool(w, "overlap", self.overlap)
         _set(self, "cloud_format", _choice(w, "cloud_format", self.cloud_format, CLOUD_FORMATS))
         _set(self, "mesh_format", _choice(w, "mesh_format", self.mesh_format, MESH_FORMATS))
         if self.calib_units is not None and not isinstance(self.calib_units, str):

@@ -34,6 +34,7 @@ from stereopipe.jsonsafe import to_json
 from stereopipe.matchers.base import Matcher
 from stereopipe.matchers.range import disparity_range
 from stereopipe.preview import colorize_disparity
+from stereopipe.sparsification import FRACTIONS, sparsification
 
 REGIONS = ("noc", "all")
 #: Search bounds (number of disparities) by family where the dataset states none per scene.
@@ -240,6 +241,9 @@ def _evaluate_one(
         **score_scene(pred, sample, invalid_as_bad),
         "noc_source": meta.get("noc_source"),
     }
+    sp = sparsification(pred, np.asarray(result.confidence, dtype=np.float32), np.asarray(sample["disparity"]),
+                        np.asarray(sample["valid"]).astype(bool))
+    row.update(sparsification_auc=sp["auc"], sparsification_ause=sp["ause"], sparsification=sp["curve"])
     if out_dir is not None and error_maps:
         write_error_map(
             error_map_path(out_dir, meta["family"], meta["name"]),
@@ -351,14 +355,26 @@ def format_table(report: EvalReport) -> str:
         out.append(fmt(row))
     rule = "invalid predictions count as bad" if report.invalid_as_bad else "invalid predictions left out"
     out.append(f"method {report.method}; {rule}; EPE over valid predictions; means weight scenes equally")
+    curve = mean_sparsification(report.rows)
+    if curve:
+        pts = ", ".join(f"{round(100 * f)}% {curve[i]:.1f}" for i, f in enumerate(FRACTIONS) if i in (0, 4, 9, 14, 19))
+        out.append(f"sparsification (bad-2 % of pixels kept by confidence, scene mean): {pts}; "
+                   f"AUC {report.mean.get('sparsification_auc', math.nan):.2f}, "
+                   f"AUSE {report.mean.get('sparsification_ause', math.nan):.2f} (0: a perfect ranking)")
     return "\n".join(out)
+
+
+def mean_sparsification(rows: list[dict[str, Any]]) -> list[float]:
+    """The scene-mean sparsification curve (bad-2 % at each of ``FRACTIONS``), [] if no row has one."""
+    curves = [r["sparsification"] for r in rows if len(r.get("sparsification") or []) == len(FRACTIONS)]
+    return [float(v) for v in np.mean(curves, axis=0)] if curves else []
 
 
 def write_report(report: EvalReport, out_dir: str | os.PathLike) -> tuple[Path, Path]:
     """Write ``metrics.csv`` (one row per scene, then the means) and ``metrics.json``; returns both paths."""
     out = Path(out_dir)
     csv_path, json_path = out / "metrics.csv", out / "metrics.json"
-    fields = list(report.rows[0]) if report.rows else ["scene"]
+    fields = [k for k in report.rows[0] if k != "sparsification"] if report.rows else ["scene"]
     with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
@@ -375,6 +391,8 @@ def write_report(report: EvalReport, out_dir: str | os.PathLike) -> tuple[Path, 
         "scenes": report.rows,
         "family_means": report.family_means,
         "mean": report.mean,
+        "sparsification": {"fractions": list(FRACTIONS), "mean_curve": mean_sparsification(report.rows),
+                           "error": "bad-2 % of the ground-truth pixels kept, most confident first"},
     }
     with atomic_path(json_path) as tmp:
         tmp.write_text(to_json(doc))

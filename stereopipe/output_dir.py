@@ -201,6 +201,18 @@ class OutputTransaction:
                         p.unlink()
 
 
+def committed_run(out_dir: str | os.PathLike) -> Path | None:
+    """The folder of the last complete run written into ``out_dir`` (where its output links point), or None
+    when no run was ever committed there (a folder never written, or only by runs that were killed or
+    failed). This is what makes a run resumable: a committed run is a complete one. Takes no lock."""
+    meta = Path(out_dir) / META
+    try:
+        target = meta / os.readlink(meta / CURRENT)
+    except OSError:
+        return None
+    return target if target.is_dir() else None
+
+
 @contextlib.contextmanager
 def output_transaction(out_dir: str | os.PathLike) -> Iterator[Path]:
     """``with output_transaction(OUT) as staging:`` — see :class:`OutputTransaction`."""

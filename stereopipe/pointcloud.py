@@ -101,6 +101,10 @@ def knn_normals(cloud: PointCloud, neighbors: int, camera: np.ndarray | None = N
     return orient_normals_to_camera(normals, cloud.points, camera)
 
 
+#: ``min_confidence="auto"`` without a matcher's advice: SGM's filled pixels (confidence 0) are dropped.
+DEFAULT_MIN_CONFIDENCE = 0.01
+
+
 class PointCloudStage(Stage):
     """Builds ``frame.cloud`` (a :class:`~stereopipe.cloud.PointCloud`) from ``frame.points`` (an
     ``H x W x 3`` grid) and the rectified left colours.
@@ -111,7 +115,9 @@ class PointCloudStage(Stage):
 
     Args:
         z_range: optional ``(z_min, z_max)`` in metres; points outside are dropped.
-        min_confidence: drop points whose ``frame.confidence`` is below this (None: keep all).
+        min_confidence: drop points whose ``frame.confidence`` is below this (None: keep all;
+            ``"auto"``: the threshold the matcher advises in ``info["cloud_min_confidence"]``, else
+            :data:`DEFAULT_MIN_CONFIDENCE`, which keeps SGM's measured pixels and drops its filled ones).
         voxel_size: voxel down-sampling size in metres (None or 0: none); colours and normals are
             averaged per voxel.
         outliers: ``"grid"`` (default): drop pixels whose relative depth jump to an 8-neighbour
@@ -138,7 +144,7 @@ class PointCloudStage(Stage):
     def __init__(
         self,
         z_range: tuple[float | None, float | None] | None = None,
-        min_confidence: float | None = None,
+        min_confidence: float | str | None = None,
         voxel_size: float | None = None,
         outliers: str = "grid",
         max_depth_jump: float = 0.05,
@@ -149,8 +155,9 @@ class PointCloudStage(Stage):
         normal_window: int = 5,
         normal_neighbors: int = 30,
     ) -> None:
-        if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
-            raise ConfigError(f"min_confidence must be in [0, 1], got {min_confidence}")
+        if min_confidence != "auto" and min_confidence is not None and not (
+                isinstance(min_confidence, (int, float)) and 0.0 <= min_confidence <= 1.0):
+            raise ConfigError(f"min_confidence must be in [0, 1], 'auto' or None, got {min_confidence!r}")
         if voxel_size is not None and voxel_size < 0:
             raise ConfigError(f"voxel_size must be >= 0, got {voxel_size}")
         if not isinstance(outliers, str) or outliers.lower() not in OUTLIERS:
@@ -177,6 +184,13 @@ class PointCloudStage(Stage):
             f"voxel_size={self.voxel_size}, outliers={self.outliers!r}, normals={self.normals!r})"
         )
 
+    def confidence_threshold(self, frame: StereoFrame) -> float | None:
+        """The confidence threshold applied to ``frame`` (resolves ``"auto"``)."""
+        if self.min_confidence != "auto":
+            return self.min_confidence  # type: ignore[return-value]
+        advised = (frame.info.get("disparity") or {}).get("cloud_min_confidence")
+        return float(advised) if advised is not None else DEFAULT_MIN_CONFIDENCE
+
     def run(self, frame: StereoFrame) -> StereoFrame:
         if frame.points is None:
             raise ConfigError("the point-cloud stage needs 3-D points: run the depth stage first")
@@ -190,8 +204,9 @@ class PointCloudStage(Stage):
             image = np.repeat(image[..., None], 3, axis=2)
         mask = finite_points(pts)
         n_valid = int(mask.sum())
-        if self.min_confidence is not None and frame.confidence is not None:
-            mask &= np.nan_to_num(frame.confidence, nan=0.0) >= self.min_confidence
+        min_conf = self.confidence_threshold(frame)
+        if min_conf is not None and frame.confidence is not None:
+            mask &= np.nan_to_num(frame.confidence, nan=0.0) >= min_conf
         n_flying = 0
         if self.outliers == "grid":
             flying = flying_pixels(np.where(mask, pts[..., 2], np.nan), self.max_depth_jump, self.hole_border)
@@ -233,7 +248,7 @@ class PointCloudStage(Stage):
             "points_after_voxel": n_voxel,
             "points": len(cloud),
             "voxel_size": self.voxel_size,
-            "min_confidence": self.min_confidence,
+            "min_confidence": min_conf,
             "outliers": self.outliers,
             "flying_pixels": n_flying if self.outliers == "grid" else None,
             "max_depth_jump": self.max_depth_jump if self.outliers == "grid" else None,

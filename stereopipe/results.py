@@ -21,11 +21,14 @@ class MatchResult:
             NaN where invalid. Never fixed point.
         confidence: H x W float32 in [0, 1] (1 = most reliable), NaN or 0 where invalid.
         info: facts for the report (method, parameters, disparity range, timing breakdown, ...).
+        layers: auxiliary H x W maps for later stages (e.g. SGM's raw and right-view disparities, which
+            the fusion stage reads); never written to the report.
     """
 
     disparity: np.ndarray
     confidence: np.ndarray
     info: dict[str, Any] = field(default_factory=dict)
+    layers: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass

@@ -24,6 +24,7 @@ from stereopipe.images import read_image
 from stereopipe.pipeline import Pipeline
 from stereopipe.sources import FrameSource
 from stereopipe.sources.files import RESERVED_NAMES, file_pair_sources, frame_folders
+from stereopipe.streaming import FrameStream, Step, usable_cpus
 
 __all__ = ["RESERVED_NAMES", "first_image_size", "frame_folders", "frame_from_images", "is_user_error",
            "load_frame", "process_pairs", "process_sources"]
@@ -106,13 +107,14 @@ def first_image_size(pairs: list[tuple[Path, Path]]) -> tuple[int, int] | None:
 
 
 def process_pairs(
-    calib_path: Path, pairs: list[tuple[Path, Path]], out_dir: Path, config: ProcessConfig | None = None
+    calib_path: Path, pairs: list[tuple[Path, Path]], out_dir: Path, config: ProcessConfig | None = None,
+    *, pipeline: Pipeline | None = None,
 ) -> dict[str, Any]:
     """Process pairs of image files with one pipeline built from ``config`` (:func:`process_sources`).
 
     A single pair writes into ``out_dir`` and its errors propagate; a sequence writes one sub-folder per
     frame, named after the left image and made distinct by :func:`frame_folders`, plus
-    ``out_dir/report.json``. Each image is decoded once.
+    ``out_dir/report.json``. Each image is decoded once. ``pipeline``: as in :func:`process_sources`.
 
     Returns:
         ``{"frames": [...], "processed": n, "failed": n, ...}``.
@@ -128,7 +130,8 @@ def process_pairs(
                                 square_size=config.square_size)
 
     return process_sources(calibration, file_pair_sources(pairs, config.max_pixels), out_dir, config,
-                           single=len(pairs) == 1, total=len(pairs), run_info={"calibration": str(calib_path)})
+                           single=len(pairs) == 1, total=len(pairs), run_info={"calibration": str(calib_path)},
+                           pipeline=pipeline)
 
 
 def process_sources(
@@ -140,6 +143,7 @@ def process_sources(
     single: bool = False,
     total: int | Callable[[], int | None] | None = None,
     run_info: Mapping[str, Any] | Callable[[], Mapping[str, Any]] | None = None,
+    pipeline: Pipeline | None = None,
 ) -> dict[str, Any]:
     """Run one pipeline, built from ``config``, over frames from any producer (rectification maps are
     computed once).
@@ -152,6 +156,11 @@ def process_sources(
     calibration does not fit, a matcher failure) is reported and skipped; when every frame fails, or there
     is none, nothing is written and :class:`InputError` is raised.
 
+    A sequence's frames overlap (``config.overlap``, the default, where the process may use more than one
+    CPU): decoding and each stage run in threads of their own (:class:`stereopipe.streaming.FrameStream`)
+    while this thread writes the frame before, frames in order, with the same outputs and report as one
+    frame after another; the summary gives ``frames_per_second``.
+
     Args:
         calibration: the rig, or a function returning it (called inside the transaction).
         sources: the frames; iterated once, lazily (a producer may read its input as it goes).
@@ -159,19 +168,25 @@ def process_sources(
             ``calibration``; default: ``len(sources)`` where it has one).
         run_info: fields added to the summary (a function is called after the last frame, so a producer
             can report what it counted while iterating).
+        pipeline: a pipeline built from ``config.pipeline`` to use instead of building one (a batch
+            worker builds one for all its rows; its stages keep their caches and loaded networks).
 
     Returns:
-        ``{"frames": [...], "processed": n, "failed": n, "total_s": s, **run_info}``.
+        ``{"frames": [...], "processed": n, "failed": n, "total_s": s, "frames_per_second": f,
+        "overlap": bool, **run_info}`` (a single pair: ``frames``, ``processed``, ``failed``).
     """
     from stereopipe.output_dir import OutputTransaction
     from stereopipe.outputs import write_frame_outputs, write_json
     from stereopipe.report import frame_report
+    from stereopipe.signals import deferred_signals
 
     config = config if config is not None else ProcessConfig()
     transaction = OutputTransaction(out_dir)  # -o problems are found here, before any work
     with transaction as staging:
         calib = calibration() if callable(calibration) else calibration
-        pipeline = Pipeline.from_config(config.pipeline)
+        if pipeline is None:
+            with deferred_signals():  # torch and the weights load here; a signal waits until they have
+                pipeline = Pipeline.from_config(config.pipeline)
         rescale = config.rescale_calibration
 
         if single:
@@ -200,27 +215,39 @@ def process_sources(
 
         write_plotly_js(staging)  # one plotly.js for every frame's report.html, loaded by a relative URL
         frames: list[dict[str, Any]] = []
+
+        def decode(source: FrameSource) -> StereoFrame:
+            return frame_from_images(calib, *source.read(), source.name, rescale, source.labels)
+
+        steps: list[Step] = [("decode", decode), *((stage.name, stage) for stage in pipeline)]
+        overlap = config.overlap and usable_cpus() > 1  # one CPU: nothing to overlap on
         t0 = time.perf_counter()
-        for source in tqdm(sources, total=total, desc="stereopipe", unit="frame"):
-            try:
-                frame = frame_from_images(calib, *source.read(), source.name, rescale, source.labels)
-                frame = pipeline(frame)
-                report = frame_report(frame)
-                write_frame_outputs(frame, report, staging / source.folder, ascii_ply=config.ascii_ply,
-                                    cloud_format=config.cloud_format, mesh_format=config.mesh_format,
-                                    plotly_js="../" * len(Path(source.folder).parts) + PLOTLY_JS_NAME)
-                frames.append(_frame_summary(frame, report, folder=source.folder, info=source.info))
-            except Exception as exc:  # one bad frame must not lose the sequence; reported below
-                shutil.rmtree(staging / source.folder, ignore_errors=True)  # no half-written frame folder
-                frames.append({"name": source.name, "folder": None, "status": "failed",
-                               "error": str(exc) if is_user_error(exc) else f"{type(exc).__name__}: {exc}",
-                               **source.info})
+        with FrameStream(sources, steps, overlap=overlap) as jobs:
+            for job in tqdm(jobs, total=total, desc="stereopipe", unit="frame"):
+                source = job.item
+                try:
+                    if job.error is not None:
+                        raise job.error
+                    frame = job.value
+                    report = frame_report(frame)
+                    write_frame_outputs(frame, report, staging / source.folder, ascii_ply=config.ascii_ply,
+                                        cloud_format=config.cloud_format, mesh_format=config.mesh_format,
+                                        plotly_js="../" * len(Path(source.folder).parts) + PLOTLY_JS_NAME)
+                    frames.append(_frame_summary(frame, report, folder=source.folder, info=source.info))
+                except Exception as exc:  # one bad frame must not lose the sequence; reported below
+                    shutil.rmtree(staging / source.folder, ignore_errors=True)  # no half-written frame folder
+                    frames.append({"name": source.name, "folder": None, "status": "failed",
+                                   "error": str(exc) if is_user_error(exc) else f"{type(exc).__name__}: {exc}",
+                                   **source.info})
+        total_s = time.perf_counter() - t0
         extra = run_info() if callable(run_info) else run_info
         summary = {
             "frames": frames,
             "processed": sum(f["status"] == "ok" for f in frames),
             "failed": sum(f["status"] != "ok" for f in frames),
-            "total_s": time.perf_counter() - t0,
+            "total_s": total_s,
+            "frames_per_second": len(frames) / total_s if total_s > 0 else None,
+            "overlap": overlap,
             **(extra or {}),
         }
         if not frames:

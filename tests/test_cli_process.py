@@ -14,6 +14,7 @@ import pytest
 from conftest import run_main
 
 from cfpnet.data.disparity_io import read_kitti_png, read_pfm
+from stereopipe.matchers.select import select_matcher
 from tests.conftest import EXAMPLE, data_path
 
 OUTPUTS = [
@@ -66,8 +67,10 @@ def test_process_writes_every_output(scene_run):
     leftovers = [p for p in (*out.iterdir(), *out.parent.iterdir()) if ".staging-" in p.name]
     assert not leftovers, f"staging leftovers: {leftovers}"
     report = json.loads((out / "report.json").read_text())
-    assert report["method"] == "sgm"  # no shipped weights that beat SGM yet
-    assert report["method_reason"]
+    # auto takes what the shipped validation records say is best (the learned fusion today) and says why
+    _, why = select_matcher("auto")
+    assert report["method"] == why.split(":", 1)[0]
+    assert report["method_reason"] == why
     assert set(report["timings_s"]) >= {"rectify", "disparity", "depth", "pointcloud"}
     assert 0.5 < report["valid_fraction"] <= 1.0
     baseline_mm = middlebury_calib_values(scene / "calib.txt")["baseline"]
@@ -77,7 +80,9 @@ def test_process_writes_every_output(scene_run):
     disp_pfm = read_pfm(out / "disparity.pfm")
     disp_png = read_kitti_png(out / "disparity.png")
     both = np.isfinite(disp_pfm) & np.isfinite(disp_png)
-    assert np.abs(disp_pfm[both] - disp_png[both]).max() <= 1 / 512 + 1e-6
+    tiny = both & (disp_pfm < 1 / 256)  # positive disparities below the PNG's step keep its smallest value
+    assert np.abs(disp_pfm[both & ~tiny] - disp_png[both & ~tiny]).max() <= 1 / 512 + 1e-6
+    assert (disp_png[tiny] == 1 / 256).all()
     depth = np.load(out / "depth.npy")
     assert depth.dtype == np.float32 and depth.shape == disp_pfm.shape
     depth_mm = cv2.imread(str(out / "depth.png"), cv2.IMREAD_UNCHANGED)

@@ -30,7 +30,8 @@ from stereopipe.config import (
 from stereopipe.errors import ConfigError
 from stereopipe.pipeline import Pipeline
 
-DISPARITY_FIELDS = "method, max_disparity, depth_range, weights, device, dtype, fusion, fallback, sgm, cfpnet"
+DISPARITY_FIELDS = (
+    "method, max_disparity, depth_range, weights, device, dtype, fusion, fusion_weights, fallback, sgm, cfpnet")
 
 
 def _yaml(tmp_path: Path, text: str) -> Path:
@@ -84,8 +85,8 @@ def test_stage_configs_validate_once_naming_field_and_expectation() -> None:
     cases = [
         (lambda: RectifyConfig(alpha=2), "rectify.alpha: expected -1 or a value in [0, 1], got 2"),
         (lambda: RectifyConfig(backend="gl"), "rectify.backend: expected one of auto, cv2, kornia, got 'gl'"),
-        (lambda: DisparityConfig(method="best"), "disparity.method: expected one of sgm, cfpnet, auto, compare, "
-                                                 "got 'best'"),
+        (lambda: DisparityConfig(method="best"), "disparity.method: expected one of sgm, cfpnet, fusion, auto, "
+                                                 "compare, got 'best'"),
         (lambda: DisparityConfig(max_disparity=0), "disparity.max_disparity: expected a positive integer "
                                                    "(pixels) or null, got 0"),
         (lambda: DisparityConfig(depth_range=(5, 1)), "disparity.depth_range: expected [z_min, z_max] in metres "
@@ -95,8 +96,8 @@ def test_stage_configs_validate_once_naming_field_and_expectation() -> None:
                                                                  "method 'auto' (it always falls back to SGM), "
                                                                  "got False"),
         (lambda: CFPNetParams(on_memory="swap"), "cfpnet.on_memory: expected one of downscale, refuse, got 'swap'"),
-        (lambda: PointCloudConfig(min_confidence=2), "pointcloud.min_confidence: expected a number in [0, 1] or "
-                                                     "null, got 2"),
+        (lambda: PointCloudConfig(min_confidence=2), "pointcloud.min_confidence: expected a number in [0, 1], "
+                                                     "'auto' or null, got 2"),
         (lambda: MeshConfig(method="marching"), "mesh.method: expected one of grid, poisson, ball_pivoting, "
                                                 "got 'marching'"),
         (lambda: ProcessConfig(square_size=-1), "process.square_size: expected a number > 0 or null, got -1"),
@@ -145,7 +146,7 @@ def test_cli_flags_override_the_loaded_config(tmp_path: Path) -> None:
 def test_default_pipeline_config_is_the_standard_flow() -> None:
     config = PipelineConfig.default(method="sgm", mesh=True)
     assert [s.stage for s in config.stages] == ["rectify", "disparity", "depth", "pointcloud", "mesh"]
-    assert config.get("pointcloud").min_confidence == 0.01
+    assert config.get("pointcloud").min_confidence == "auto"
     assert ProcessConfig().pipeline == PipelineConfig.default()
     assert PipelineConfig.default().override("disparity", method="sgm") == PipelineConfig.default(method="sgm")
 

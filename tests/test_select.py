@@ -85,9 +85,9 @@ def test_explicit_methods(weights_dir, model):
     assert isinstance(m, SGMMatcher) and "requested" in reason
     with pytest.raises(MatcherError, match="no trained CFP-Net weights.*stereopipe train"):
         select_matcher("cfpnet")
-    with pytest.raises(ConfigError, match="disparity.method: expected one of sgm, cfpnet, auto, compare"):
+    with pytest.raises(ConfigError, match="disparity.method: expected one of sgm, cfpnet, fusion, auto, compare"):
         select_matcher("magic")
-    assert set(MATCHER_BUILDERS) == {"sgm", "cfpnet", "auto", "compare"}
+    assert set(MATCHER_BUILDERS) == {"sgm", "cfpnet", "fusion", "auto", "compare"}
     path = save_checkpoint(weights_dir / "default", model)
     m, _ = select_matcher("cfpnet")
     assert isinstance(m, CFPNetMatcher) and m.weights == str(path)
@@ -234,7 +234,7 @@ def test_fusion_matcher_end_to_end(weights_dir, model):
     matcher, _ = select_matcher(config("auto", fusion=True))
     left, right = texture_pair()
     result = matcher.match(left, right, max_disparity=16)
-    assert result.info["method"] == "fusion" and result.info["requested"] == "auto"
+    assert result.info["method"] == "threshold-fusion" and result.info["requested"] == "auto"
     fusion = matcher.primary
     src = fusion.last_source
     assert src.shape == (48, 96)
@@ -255,8 +255,8 @@ def test_fusion_default_follows_the_validation_record(weights_dir, model):
     assert isinstance(m, CFPNetMatcher)
     save_checkpoint(weights_dir / "default", model, metadata={"validation": {**base, "fusion_mean": 0.15}})
     m, reason = select_matcher("cfpnet")
-    assert m.name == "fusion" and reason.endswith("fused per pixel with SGM")
+    assert m.name == "threshold-fusion" and reason.endswith("fused per pixel with SGM")
     m, reason = select_matcher(config("auto"))
-    assert m.primary.name == "fusion" and "fused per pixel" in reason
+    assert m.primary.name == "threshold-fusion" and "fused per pixel" in reason
     m, _ = select_matcher(config("cfpnet", fusion=False))  # an explicit choice wins
     assert isinstance(m, CFPNetMatcher)

@@ -158,7 +158,7 @@ def test_disparity_stage_and_factory(venus) -> None:
     frame = DisparityStage(matcher, max_disparity=20)(StereoFrame(left=left, right=right))
     assert frame.disparity.shape == gt.shape and frame.info["disparity"]["method"] == "sgm"
     assert frame.confidence.shape == gt.shape and "disparity" in frame.timings
-    with pytest.raises(ConfigError, match="method: expected one of sgm, cfpnet, auto, compare, got 'nope'"):
+    with pytest.raises(ConfigError, match="method: expected one of sgm, cfpnet, fusion, auto, compare, got 'nope'"):
         make_matcher("nope")
     with pytest.raises(ConfigError, match="unknown option 'blocksize'.*or an option of sgm: mode, block_size"):
         make_matcher("sgm", blocksize=5)

@@ -51,7 +51,7 @@ def test_ship_evaluate_record_and_auto(tmp_path: Path, monkeypatch: pytest.Monke
         res = CliRunner().invoke(cli, ["eval", *args, "--no-error-maps", "-o", str(outs[name]), str(scene)])
         assert res.exit_code == 0, res.output
     fused = json.loads((outs["fusion"] / "metrics.json").read_text())
-    assert fused["method"] == "fusion"
+    assert fused["method"] == "threshold-fusion"
 
     ship.main(["--out-dir", str(weights), "record", "--cfpnet", str(outs["cfpnet"]), "--sgm", str(outs["sgm"]),
                "--fusion", str(outs["fusion"]), "--command", "stereopipe eval ..."])

@@ -41,9 +41,10 @@ def test_default_weights_are_shipped_and_explain_themselves() -> None:
     trained = json.dumps(meta["training_data"]).lower()
     assert not any(f in trained for f in HELD_OUT_FAMILIES)
     assert v["cfpnet_mean"] == pytest.approx(np.mean(list(v["cfpnet"].values())))
-    # auto follows the record
+    # auto follows the records: the learned fusion's first (tests/test_fusion.py), then the network's own
     _, reason = select_matcher("auto")
-    assert reason.startswith("cfpnet:" if v["cfpnet_mean"] < v["sgm_mean"] else "sgm:"), reason
+    if not reason.startswith("fusion:"):
+        assert reason.startswith("cfpnet:" if v["cfpnet_mean"] < v["sgm_mean"] else "sgm:"), reason
 
 
 def test_process_bundled_example_with_shipped_weights(tmp_path: Path) -> None:
@@ -54,7 +55,7 @@ def test_process_bundled_example_with_shipped_weights(tmp_path: Path) -> None:
     report = json.loads((out / "report.json").read_text())
     text = json.dumps(report)
     # fusion with SGM is on by default exactly when the weights' own validation record shows it helps
-    expected = "fusion" if fusion_helps(cfpnet.load("default").metadata)[0] else "cfpnet"
+    expected = "threshold-fusion" if fusion_helps(cfpnet.load("default").metadata)[0] else "cfpnet"
     assert report["method"] == expected and "default.safetensors" in text
     disp = read_disparity(out / "disparity.pfm")
     gt = read_disparity(EXAMPLE / "disp0GT.pfm")

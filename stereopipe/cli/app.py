@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import click
 
+from stereopipe.cli.batch import batch
 from stereopipe.cli.calibrate import calibrate
 from stereopipe.cli.console import verbosity_options
 from stereopipe.cli.eval import eval_cmd
@@ -25,6 +26,6 @@ def cli() -> None:
     """Stereo vision: calibration + image pair -> rectified images, disparity, depth, point cloud, mesh."""
 
 
-for _command in (process, process_bag, calibrate, info, eval_cmd, train):
+for _command in (process, process_bag, batch, calibrate, info, eval_cmd, train):
     cli.add_command(_command)
 cli.add_command(export_onnx)

@@ -17,10 +17,10 @@ from stereopipe.cli.console import verbosity_options
 )
 @click.option(
     "--method",
-    type=click.Choice(["sgm", "cfpnet", "auto"]),
+    type=click.Choice(["sgm", "cfpnet", "fusion", "auto"]),
     default="auto",
     show_default=True,
-    help="Matcher to evaluate (auto: CFP-Net if its weights beat SGM, else SGM).",
+    help="Matcher to evaluate (auto: the best of fusion, cfpnet and sgm by their validation records).",
 )
 @click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint.")
 @click.option(
@@ -47,8 +47,8 @@ from stereopipe.cli.console import verbosity_options
     "--error-maps/--no-error-maps", default=True, show_default=True, help="Write per-scene error maps."
 )
 @click.option("--fusion/--no-fusion", default=None,
-              help="The network fused per pixel with SGM (cfpnet/auto). Default: on when the weights' "
-                   "validation record shows that it helps.")
+              help="--method cfpnet: the older confidence-threshold rule (SGM where the network is unsure). "
+                   "Default: on when the weights' validation record shows that it helps.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default="auto",
               show_default=True, help="Precision of the network (auto: bfloat16 on CPUs with native bf16).")

@@ -20,8 +20,9 @@ from stereopipe.errors import InputError
 @click.argument("right", metavar="RIGHT")
 @click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path), default=Path("out"), show_default=True,
               help="Output folder (one sub-folder per frame for sequences).")
-@click.option("--method", type=click.Choice(["sgm", "cfpnet", "auto", "compare"]), default=None,
-              help="Disparity matcher [default: auto]; auto picks CFP-Net only when its weights beat SGM.")
+@click.option("--method", type=click.Choice(["sgm", "cfpnet", "fusion", "auto", "compare"]), default=None,
+              help="Disparity matcher [default: auto: the best of fusion, cfpnet and sgm by their validation "
+                   "records (MODEL_CARD.md); fusion: CFP-Net and SGM combined per pixel by a learned model].")
 @click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
               help="YAML configuration (see stereopipe.config) instead of the default stages; the other "
                    "options given here override its fields.")
@@ -47,9 +48,9 @@ from stereopipe.errors import InputError
 @click.option("--square-size", type=float, default=None,
               help="Chessboard square side in --calib-units, for an OpenCV calibration made in squares.")
 @click.option("--fusion/--no-fusion", default=None,
-              help="Per pixel, take SGM's disparity where the network is unsure and SGM is confident and "
-                   "left-right consistent (cfpnet/auto). Default: on when the weights' validation record "
-                   "shows that it helps (MODEL_CARD.md).")
+              help="--method cfpnet: the older confidence-threshold rule (SGM's disparity where the network is "
+                   "unsure and SGM is confident). Default: on when the weights' validation record shows that "
+                   "it helps (MODEL_CARD.md). The learned fusion is --method fusion.")
 @click.option("--ascii", "ascii_ply", is_flag=True, help="Write PLY (and PCD) files as ASCII instead of binary.")
 @click.option("--cloud-format", type=click.Choice(["ply", "pcd", "xyz"]), default=None,
               help="Point-cloud file cloud.FORMAT [default: ply, binary float32; pcd: PCL; xyz: text x y z].")
@@ -59,6 +60,9 @@ from stereopipe.errors import InputError
 @click.option("--max-pixels", type=click.IntRange(min=64), default=None,
               help="Refuse input images whose header declares more pixels than this, before decoding "
                    "[default: 100000000].")
+@click.option("--overlap/--no-overlap", default=None,
+              help="Overlap a sequence's frames: decoding and each stage in a thread of its own while the "
+                   "frame before is written; the same outputs [default: on; config key 'overlap'].")
 @click.option("--json", "as_json", is_flag=True,
               help="Print a JSON summary on stdout (every frame's status, method, fractions, depth, warnings).")
 @verbosity_options
@@ -101,7 +105,9 @@ def report_summary(summary: dict[str, Any], out_dir: Path, single: bool, as_json
             + f", median depth {frame['median_depth_m']:.3f} m, {frame['cloud_points']} points -> {out_dir}"
         )
     else:
-        console.say(f"{len(frames) - len(failed)}/{len(frames)} frames processed -> {out_dir}")
+        fps = summary.get("frames_per_second")
+        rate = f" ({fps:.2f} frames/s)" if isinstance(fps, (int, float)) else ""
+        console.say(f"{len(frames) - len(failed)}/{len(frames)} frames processed{rate} -> {out_dir}")
     for f in failed:
         click.echo(f"stereopipe: skipped {f['name']}: {f['error']}", err=True)
     if failed:  # some frames failed, the others were written: a status of its own
@@ -132,6 +138,7 @@ FLAG_FIELDS: dict[str, tuple[str, ...]] = {
     "cloud_format": ("cloud_format",),
     "mesh_format": ("mesh_format",),
     "max_pixels": ("max_pixels",),
+    "overlap": ("overlap",),
 }
 #: on/off flags whose "off" means "not given" (the configuration decides)
 SWITCHES = ("mesh", "rescale_calibration", "ascii_ply")

@@ -19,7 +19,7 @@ from stereopipe.matchers.stage import DisparityStage
 
 
 def make_matcher(name: str, **options: Any) -> Matcher:
-    """The matcher called ``name`` ("sgm", "cfpnet", "auto", "compare") with ``options``.
+    """The matcher called ``name`` ("sgm", "cfpnet", "fusion", "auto", "compare") with ``options``.
 
     ``options`` are fields of :class:`~stereopipe.config.DisparityConfig` and, flat, of the named
     matcher's own options (``make_matcher("sgm", mode="hh4")``). A plain ``cfpnet`` is not fused with

@@ -10,8 +10,11 @@
 - :class:`FallbackMatcher` runs a primary matcher and, on ANY exception (no weights, memory over
   the limit, an error inside the network, a device error), runs the fallback instead, recording
   the warning and the error in ``MatchResult.info``.
-- :func:`fuse_results` / :class:`FusionMatcher`: per pixel, where the network's confidence is low
-  and SGM's is high (SGM run with its left-right check), take SGM's value. Off by default.
+- ``method: fusion``: :class:`~stereopipe.fusion.matcher.LearnedFusionMatcher`, the network and SGM
+  combined per pixel by the learned fusion model (SGM if the network cannot run). ``auto`` takes it
+  when the fusion model's validation record (made with the same network weights) says it beats both.
+- :func:`fuse_results` / :class:`FusionMatcher`: the older confidence-threshold rule (``cfpnet`` with
+  ``fusion: true``): where the network's confidence is low and SGM's is high, take SGM's value.
 - :func:`compare_matchers` / :class:`CompareMatcher`: run both, keep both disparities, the map of
   pixels where they differ by more than 2 px, and their timings.
 """
@@ -23,6 +26,7 @@ import functools
 import logging
 import time
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -221,7 +225,7 @@ def fuse_results(
     source = np.where(take, 1, np.where(net_ok, 0, 2)).astype(np.uint8)
     info = {
         **net.info,
-        "method": "fusion",
+        "method": "threshold-fusion",
         "fusion": {"net_threshold": net_threshold, "sgm_threshold": sgm_threshold,
                    "sgm_fraction": float(take.mean()), "network_fraction": float((source == 0).mean())},
         "sgm_info": {k: v for k, v in sgm.info.items() if k != "warnings"},
@@ -233,7 +237,7 @@ def fuse_results(
 class FusionMatcher:
     """Runs the network and SGM and fuses them with :func:`fuse_results`; ``last_source`` keeps the map."""
 
-    name = "fusion"
+    name = "threshold-fusion"
 
     def __init__(self, net: Matcher, sgm: Matcher, net_threshold: float = 0.5,
                  sgm_threshold: float = 0.5) -> None:
@@ -293,24 +297,47 @@ def compare_matchers(
 
 
 class CompareMatcher:
-    """A :class:`Matcher` for ``--method compare``: returns the first matcher's result (the second's if the
-    first failed) with ``info["comparison"]`` = :meth:`Comparison.summary`; ``last`` keeps the full
-    :class:`Comparison` (both disparities, the disagreement map) for the exporters."""
+    """A :class:`Matcher` for ``--method compare``: runs both matchers and returns the *primary* result with
+    ``info["comparison"]`` = :meth:`Comparison.summary`; ``last`` keeps the full :class:`Comparison` (both
+    disparities, the disagreement map) for the exporters.
+
+    Args:
+        a, b: the two matchers (CFP-Net and SGM).
+        threshold: the disagreement threshold (px).
+        primary: the name of the result to return (``a``'s, ``b``'s or ``"fusion"``); default ``a``; a
+            failed one gives way to the other.
+        fuse: ``fuse(left, right, result_a, result_b, geometry) -> MatchResult``, the learned fusion of the
+            two results (no matcher runs again), added to the comparison's results as ``"fusion"``.
+        reason: why ``primary`` was chosen (``info["comparison"]["primary_reason"]``).
+    """
 
     name = "compare"
 
-    def __init__(self, a: Matcher, b: Matcher, threshold: float = 2.0) -> None:
+    def __init__(self, a: Matcher, b: Matcher, threshold: float = 2.0, primary: str | None = None,
+                 fuse: Callable[..., MatchResult] | None = None, reason: str = "") -> None:
         self.a, self.b, self.threshold = a, b, threshold
+        self.primary = primary or a.name
+        self.fuse, self.reason = fuse, reason
         self.last: Comparison | None = None
 
     def match(self, left: np.ndarray, right: np.ndarray, geometry: RectifiedGeometry | None = None,
               max_disparity: int | None = None) -> MatchResult:
         self.last = compare_matchers(self.a, self.b, left, right, geometry, max_disparity, self.threshold)
-        name = self.a.name if self.a.name in self.last.results else self.b.name
-        main = self.last.results[name]
-        info = {**main.info, "method": name, "requested": "compare", "comparison": self.last.summary()}
+        results = self.last.results
+        if self.fuse is not None and len(results) == 2:
+            try:
+                results["fusion"] = self.fuse(left, right, results[self.a.name], results[self.b.name], geometry)
+            except Exception as exc:  # the comparison stands without it
+                self.last.errors["fusion"] = f"{type(exc).__name__}: {exc}"
+        order = [self.primary, self.a.name, self.b.name]
+        name = next(n for n in order if n in results)
+        main = results[name]
+        summary = {**self.last.summary(), "primary": name, "primary_reason": self.reason}
+        info = {**main.info, "method": name, "requested": "compare", "comparison": summary}
         info["warnings"] = [*main.info.get("warnings", []),
                             *(f"compare: {n} failed: {e}" for n, e in self.last.errors.items())]
+        if name != self.primary:
+            info["warnings"].append(f"compare: the primary output is {name}, as {self.primary} failed")
         return MatchResult(disparity=main.disparity, confidence=main.confidence, info=info)
 
 
@@ -350,9 +377,24 @@ def build_sgm(config: DisparityConfig, image_size: tuple[int, int] | None = None
 
 
 def build_compare(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
-    """``method: compare``: CFP-Net (built on first use, so missing weights are recorded) and SGM."""
+    """``method: compare``: CFP-Net (built on first use, so missing weights are recorded) and SGM; the
+    primary output is what ``auto`` would choose by the same evidence (the learned fusion of the two
+    results, the network or SGM)."""
+    _, why = build_auto(config, image_size)
+    choice = why.split(":", 1)[0]
     net = LazyMatcher(functools.partial(_cfpnet, config), "cfpnet")
-    return CompareMatcher(net, _sgm(config)), "compare: runs CFP-Net and SGM"
+    fuse = None
+    if choice == "fusion":
+        sgm: Matcher = SGMMatcher(config.sgm, depth_range=config.depth_range, keep_layers=True)
+        from stereopipe.fusion.matcher import LearnedFusionMatcher
+
+        # only its model and combine() are used: the comparison runs the two matchers once
+        fuse = LearnedFusionMatcher(net, sgm, config.fusion_weights, dtype=_fusion_dtype(config)).combine
+    else:
+        sgm = _sgm(config)
+    primary = {"fusion": "fusion", "cfpnet": "cfpnet"}.get(choice, "sgm")
+    matcher = CompareMatcher(net, sgm, primary=primary, fuse=fuse, reason=why)
+    return matcher, f"compare: runs CFP-Net and SGM; primary output {primary} (as auto: {why})"
 
 
 def build_cfpnet(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
@@ -365,8 +407,72 @@ def build_cfpnet(config: DisparityConfig, image_size: tuple[int, int] | None = N
     return net, "cfpnet: requested" + _fusion_note(net)
 
 
+def _learned_fusion(config: DisparityConfig, net: Matcher | None = None) -> Matcher:
+    from stereopipe.fusion.matcher import LearnedFusionMatcher
+
+    sgm = SGMMatcher(config.sgm, depth_range=config.depth_range, keep_layers=True)
+    return LearnedFusionMatcher(net if net is not None else _cfpnet(config), sgm, config.fusion_weights,
+                                dtype=_fusion_dtype(config))
+
+
+def _fusion_dtype(config: DisparityConfig) -> str:
+    """The fusion model's precision: float32 when the network's is asked to be, else as ``auto``."""
+    return "float32" if config.dtype == "float32" else "auto"
+
+
+def build_fusion(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
+    """``method: fusion``: the learned fusion of CFP-Net and SGM (SGM if it fails, unless ``fallback``
+    is false)."""
+    if config.fallback is False:
+        return _learned_fusion(config), "fusion: requested"
+    matcher = FallbackMatcher(functools.partial(_learned_fusion, config), functools.partial(_sgm, config),
+                              name="fusion", reason="fusion: requested")
+    return matcher, "fusion: requested (SGM if it fails)"
+
+
+def fusion_evidence(config: DisparityConfig, network_path: Any) -> tuple[ValidationRecord | None, str]:
+    """The learned fusion model's validation record when it applies to the network weights at
+    ``network_path`` (the record was made with them: same SHA-256), else ``(None, why)``."""
+    from stereopipe.fusion.weights import SHIPPED, file_sha256, read_fusion_metadata
+
+    path = config.fusion_weights or SHIPPED
+    try:
+        meta = read_fusion_metadata(path)
+    except MatcherError as exc:
+        return None, str(exc)
+    made_with = meta.get("network_sha256")
+    if made_with is None or made_with != file_sha256(network_path):
+        return None, f"the fusion model {Path(path).name} was validated with other network weights"
+    record, why = _record(meta)
+    return record, why
+
+
+def _auto_fusion(config: DisparityConfig, path: Any, image_size: tuple[int, int] | None
+                 ) -> tuple[Matcher, str] | None:
+    """``auto``'s first choice: the learned fusion when its record says it beats SGM and the network
+    alone, and the network fits in memory; None otherwise."""
+    record, why = fusion_evidence(config, path)
+    if record is None or not record.fusion_beats_sgm or record.fusion_mean is None:
+        return None
+    if not record._better(record.fusion_mean, record.cfpnet_mean):
+        return None
+    try:
+        net = _cfpnet(config, on_memory="refuse")
+        if image_size is not None:
+            net.plan_scale(int(image_size[1]), int(image_size[0]))  # type: ignore[attr-defined]
+    except MatcherError:
+        return None
+    evidence = (f"validation {record.metric} over {len(record.scenes)} held-out scenes: fusion "
+                f"{record.fusion_mean:.4g} vs SGM {record.sgm_mean:.4g} vs CFP-Net alone {record.cfpnet_mean:.4g}")
+    reason = f"fusion: the learned fusion of CFP-Net and SGM beats both ({evidence})"
+    matcher = FallbackMatcher(functools.partial(_learned_fusion, config, net), functools.partial(_sgm, config),
+                              name="auto", reason=reason)
+    return matcher, reason
+
+
 def build_auto(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
-    """``method: auto``: CFP-Net when its weights beat SGM and fit in memory (SGM if it fails), else SGM."""
+    """``method: auto``: the learned fusion when its record says it beats SGM and the network alone,
+    else CFP-Net when its weights beat SGM and fit in memory (SGM if either fails), else SGM."""
     from cfpnet.errors import CFPNetError
     from cfpnet.hub import resolve_weights, weights_metadata
     from stereopipe.matchers.cfpnet import format_bytes
@@ -379,6 +485,9 @@ def build_auto(config: DisparityConfig, image_size: tuple[int, int] | None = Non
             return _sgm(config), f"sgm: {str(exc).split('. ')[0]}"
         return _sgm(config), ("sgm: no trained CFP-Net weights are available (train them with `stereopipe "
                               "train` and pass --weights FILE)")
+    fused = _auto_fusion(config, path, image_size)
+    if fused is not None:
+        return fused
     try:
         verdict, evidence = beats_sgm(weights_metadata(path))
     except CFPNetError as exc:
@@ -410,6 +519,7 @@ MatcherBuilder = Callable[[DisparityConfig, tuple[int, int] | None], tuple[Match
 MATCHER_BUILDERS: dict[str, MatcherBuilder] = {
     "sgm": build_sgm,
     "cfpnet": build_cfpnet,
+    "fusion": build_fusion,
     "auto": build_auto,
     "compare": build_compare,
 }

@@ -117,6 +117,10 @@ class SGMMatcher:
         depth_range: optional ``(z_min, z_max)`` in the geometry's baseline units (metres) that sets
             the search window when the caller gives no ``max_disparity``.
         ndisp: optional disparity count from the calibration (used after ``depth_range``).
+        keep_layers: also return, in ``MatchResult.layers``, ``raw`` (SGBM's disparity before any
+            filtering or filling, NaN = no match) and ``lr_delta`` (the left-right difference
+            ``|d_L(x) - d_R(x - d_L(x))|`` px, NaN where undefined; the right view is computed for it
+            even without ``lr_check``). The output disparity is unchanged. The fusion stage uses these.
         **options: fields of :class:`~stereopipe.config.SGMParams` that replace those of ``params``
             (``SGMMatcher(lr_check=True)`` is ``SGMMatcher(SGMParams(lr_check=True))``).
 
@@ -133,6 +137,7 @@ class SGMMatcher:
         *,
         depth_range: tuple[float, float | None] | None = None,
         ndisp: int | None = None,
+        keep_layers: bool = False,
         **options: Any,
     ) -> None:
         params = params if params is not None else SGMParams()
@@ -141,6 +146,7 @@ class SGMMatcher:
             raise MatcherError("the WLS filter needs opencv-contrib (cv2.ximgproc), which is not installed")
         self.depth_range = depth_range
         self.ndisp = ndisp
+        self.keep_layers = bool(keep_layers)
 
     def __repr__(self) -> str:
         p = self.params
@@ -206,9 +212,10 @@ class SGMMatcher:
         self._check_size(left.shape[:2], rng, vertical)
         for w in rng.warnings:
             warnings.warn(w, stacklevel=2)
-        disp, conf, info = self._match(left, right, rng, channels)
+        disp, conf, info, layers = self._match(left, right, rng, channels)
         if vertical:
             disp, conf = np.ascontiguousarray(disp.T), np.ascontiguousarray(conf.T)
+            layers = {k: np.ascontiguousarray(v.T) for k, v in layers.items()}
         info.update(
             min_disparity=rng.min_disparity,
             num_disparities=rng.num_disparities,
@@ -216,7 +223,7 @@ class SGMMatcher:
             warnings=list(rng.warnings),
             vertical=vertical,
         )
-        return MatchResult(disparity=disp, confidence=conf, info=info)
+        return MatchResult(disparity=disp, confidence=conf, info=info, layers=layers)
 
     def _check_size(self, shape: tuple[int, ...], rng: DisparityRange, vertical: bool) -> None:
         """Refuse images too small for the block and the search window (OpenCV fails or crashes on them):
@@ -232,7 +239,7 @@ class SGMMatcher:
 
     def _match(
         self, left: np.ndarray, right: np.ndarray, rng: DisparityRange, channels: int
-    ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, Any], dict[str, np.ndarray]]:
         p = self.params
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
@@ -246,17 +253,20 @@ class SGMMatcher:
         disp[(disp < lo) | (disp > hi)] = np.nan
         timings["sgbm"] = time.perf_counter() - t0
         density_raw = float(np.isfinite(disp).mean())
+        layers: dict[str, np.ndarray] = {"raw": disp.copy()} if self.keep_layers else {}
 
         lr_term = None
         raw_right = None
         density_lr = density_raw
-        if p.lr_check or p.wls:
+        if p.lr_check or p.wls or self.keep_layers:
             t0 = time.perf_counter()
             right_matcher = cv2.ximgproc.createRightMatcher(sgbm)
             raw_right = right_matcher.compute(right, left)
             disp_r = -raw_right.astype(np.float32) / 16.0
             disp_r[(disp_r < lo) | (disp_r > hi)] = np.nan
             delta = _lr_difference(disp, disp_r)
+            if self.keep_layers:
+                layers["lr_delta"] = delta.astype(np.float32)
             lr_term = np.exp(-np.square(np.nan_to_num(delta, nan=np.inf) / p.lr_tolerance))
             lr_term = lr_term.astype(np.float32)
             if p.lr_check:
@@ -266,7 +276,7 @@ class SGMMatcher:
 
         matched = np.isfinite(disp)
         conf = local_agreement(disp)
-        if lr_term is not None:
+        if lr_term is not None and (p.lr_check or p.wls):
             conf *= lr_term
 
         if p.wls:
@@ -313,7 +323,7 @@ class SGMMatcher:
             "filled_fraction": float((valid & ~matched).mean()),
             "timings": timings,
         }
-        return disp.astype(np.float32), conf, info
+        return disp.astype(np.float32), conf, info, layers
 
 
 def _lr_difference(disp_left: np.ndarray, disp_right: np.ndarray) -> np.ndarray:

@@ -161,6 +161,11 @@ class ValidationRecord:
         return self._better(self.cfpnet_mean, self.sgm_mean)
 
     @property
+    def fusion_beats_sgm(self) -> bool:
+        """Whether the fused output's mean is better than SGM's (False when not measured)."""
+        return self.fusion_mean is not None and self._better(self.fusion_mean, self.sgm_mean)
+
+    @property
     def fusion_helps(self) -> bool:
         """Whether fusion with SGM is better than the network alone (False when not measured)."""
         return self.fusion_mean is not None and self._better(self.fusion_mean, self.cfpnet_mean)

@@ -1,0 +1,116 @@
+"""Validate a fusion model on the held-out scenes and store its record (what ``--method auto`` reads).
+
+One pass per scene: the fusion matcher runs the network and SGM once, and its layers give the
+network-alone and SGM maps, so the four columns (SGM, network, fusion, per-pixel oracle of the two)
+come from the same runs. ``stereopipe eval --method fusion|sgm|cfpnet --no-fusion`` reproduces the
+first three columns scene by scene.
+
+    D=../shared/data
+    python scripts/ship_fusion.py stereopipe/fusion/weights/fusion.safetensors \\
+        $D/middlebury2001 $D/middlebury2003 $D/middlebury2014_q $D/eth3d $D/kitti2015 \\
+        --extra $D/kitti2012 --table runs/fusion_table.md
+
+``--extra`` scenes are scored and printed but not part of the record (e.g. scenes that trained the model).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cfpnet.data.detect import open_datasets  # noqa: E402
+from stereopipe.evaluate import _as_rgb, choose_max_disparity, iter_loaders, score_scene  # noqa: E402
+from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_matchers  # noqa: E402
+from stereopipe.fusion.weights import update_fusion_metadata  # noqa: E402
+from stereopipe.matchers.validation_record import ValidationRecord  # noqa: E402
+
+METRIC = "bad-2_all"
+COLUMNS = ("sgm", "cfpnet", "fusion", "oracle")
+SHOWN = ("bad-1_all", "bad-2_all", "epe_all", "d1_all")
+
+
+def oracle(net: np.ndarray, sgm: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Per pixel, whichever of the two maps is nearer the ground truth (an upper bound of selection)."""
+    en = np.nan_to_num(np.abs(net - gt), nan=np.inf)
+    es = np.nan_to_num(np.abs(sgm - gt), nan=np.inf)
+    return np.where(en <= es, net, sgm)
+
+
+def score_all(matcher: LearnedFusionMatcher, paths: list[str]) -> list[dict[str, Any]]:
+    datasets, _ = open_datasets(paths)
+    rows = []
+    for label, load in iter_loaders(datasets):
+        sample = load()
+        left, right = _as_rgb(sample["left"]), _as_rgb(sample["right"])
+        ndisp, _ = choose_max_disparity(sample)
+        t0 = time.perf_counter()
+        res = matcher.match(left, right, None, ndisp)
+        gt = np.asarray(sample["disparity"], dtype=np.float32)
+        maps = {"fusion": res.disparity, "cfpnet": res.layers["network"], "sgm": res.layers["sgm"]}
+        maps["oracle"] = oracle(maps["cfpnet"], maps["sgm"], gt)
+        row: dict[str, Any] = {"scene": label, "time_s": time.perf_counter() - t0,
+                               "timings": res.info["timings"]}
+        for name, pred in maps.items():
+            row[name] = score_scene(pred, sample)
+        rows.append(row)
+        print(f"{label}: " + "  ".join(f"{n} {row[n][METRIC]:.1f}" for n in COLUMNS), flush=True)
+    return rows
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    head = "| scene | " + " | ".join(f"{c} {m.split('_')[0]}" for c in COLUMNS for m in SHOWN) + " |"
+    lines = [head, "|---" * (1 + len(COLUMNS) * len(SHOWN)) + "|"]
+
+    def fmt(v: float, m: str) -> str:  # epe in px, the rest in percent
+        return "—" if not np.isfinite(v) else (f"{v:.2f}" if m.startswith("epe") else f"{100 * v:.1f}")
+
+    for r in rows:
+        lines.append(f"| {r['scene']} | " + " | ".join(fmt(r[c][m], m) for c in COLUMNS for m in SHOWN) + " |")
+    mean = {c: {m: float(np.nanmean([r[c][m] for r in rows])) for m in SHOWN} for c in COLUMNS}
+    lines.append("| **mean** | " + " | ".join(f"**{fmt(mean[c][m], m)}**" for c in COLUMNS for m in SHOWN) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("weights", help="the fusion .safetensors file (its metadata is rewritten)")
+    p.add_argument("data", nargs="+", help="held-out dataset folders (the record's scenes)")
+    p.add_argument("--extra", nargs="*", default=[], help="more folders, scored but not recorded")
+    p.add_argument("--table", default=None, help="write the markdown tables here")
+    p.add_argument("--dry-run", action="store_true", help="score only; leave the weights file alone")
+    args = p.parse_args(argv)
+    net, sgm = default_candidate_matchers()
+    matcher = LearnedFusionMatcher(net, sgm, args.weights)
+    rows = score_all(matcher, args.data)
+    extra = score_all(matcher, args.extra) if args.extra else []
+    text = "## Held-out scenes\n\n" + table(rows) + "\n"
+    if extra:
+        text += "\n## Other scenes (not in the record)\n\n" + table(extra) + "\n"
+    print(text)
+    if args.table:
+        Path(args.table).write_text(text)
+    per = {c: {r["scene"]: r[c][METRIC] for r in rows} for c in COLUMNS}
+    record = ValidationRecord.from_scores(
+        METRIC, per["cfpnet"], per["sgm"], fusion=per["fusion"],
+        command="python scripts/ship_fusion.py WEIGHTS " + " ".join(args.data),
+        tables={"rows": json.loads(json.dumps(rows, default=float)),
+                "extra": json.loads(json.dumps(extra, default=float))})
+    print(f"mean {METRIC} (%): fusion {100 * record.fusion_mean:.2f}  SGM {100 * record.sgm_mean:.2f}  "
+          f"network {100 * record.cfpnet_mean:.2f}  (fusion/SGM {record.fusion_mean / record.sgm_mean:.3f})")
+    if not args.dry_run:
+        update_fusion_metadata(args.weights, validation=record.to_dict())
+        print(f"stored the record in {args.weights}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

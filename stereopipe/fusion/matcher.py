@@ -1,0 +1,183 @@
+"""``--method fusion``: the network and SGM, combined per pixel by the learned fusion model.
+
+:class:`LearnedFusionMatcher` runs CFP-Net and SGM (with its raw and left-right layers) on the pair,
+computes the evidence of :mod:`stereopipe.fusion.features`, and lets :class:`FusionModel` choose a
+candidate per pixel, correct it by a sub-pixel residual and give the probability that the result is
+within ``confidence_px`` of the truth (``MatchResult.confidence``). Beyond the network's own search
+range only SGM can be right, and the model has learned to take it there, so the output covers the whole
+range the calibration or ``--depth-range`` asks for.
+
+``info["fusion"]`` has the shares of pixels taken from each matcher, the model's file and its
+validation; ``info["timings"]`` the network, SGM, feature and model times.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from stereopipe.errors import MatcherError
+from stereopipe.fusion.features import fusion_features
+from stereopipe.fusion.weights import SHIPPED, load_fusion_model
+from stereopipe.geometry import RectifiedGeometry
+from stereopipe.matchers.base import Matcher
+from stereopipe.matchers.sgm import SGMMatcher
+from stereopipe.results import MatchResult
+
+#: Advised cloud threshold on the fusion's confidence when the weights' metadata gives none.
+CLOUD_MIN_CONFIDENCE = 0.5
+
+
+def _prepared(model: Any, dtype: str) -> Any:
+    """``model`` in channels-last memory and the precision ``dtype`` names ("auto": as the network's)."""
+    import torch
+
+    from stereopipe.matchers.cfpnet import default_dtype
+
+    if dtype not in ("auto", "float32", "bfloat16"):
+        raise MatcherError(f"fusion: dtype must be auto, float32 or bfloat16, got {dtype!r}")
+    chosen = default_dtype(torch.device("cpu")) if dtype == "auto" else getattr(torch, dtype)
+    return model.to(dtype=chosen, memory_format=torch.channels_last)
+
+
+def default_candidate_matchers() -> tuple[Matcher, SGMMatcher]:
+    """The two matchers the shipped fusion model was trained on: the shipped CFP-Net (``dtype="auto"``)
+    and the default SGM, keeping its layers."""
+    from stereopipe.matchers.cfpnet import CFPNetMatcher
+
+    return CFPNetMatcher(dtype="auto"), SGMMatcher(keep_layers=True)
+
+
+def apply_fusion(model: Any, features: np.ndarray, net: np.ndarray, sgm: np.ndarray,
+                 bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run the model on C x H x W ``features``: ``(disparity, confidence, takes_network)`` (H x W).
+
+    ``disparity`` is the chosen candidate plus the residual, clipped to ``bounds`` (px). The model runs
+    in its parameters' dtype (the matcher casts it to bfloat16 on CPUs with native bf16).
+    """
+    import torch
+
+    dtype = next(model.parameters()).dtype
+    x = torch.from_numpy(np.ascontiguousarray(features))[None].to(dtype).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():  # channels-last: oneDNN's fast layout for these convolutions (~1.8x)
+        select, residual, conf = (t.float() for t in model(x))
+    take = select[0, 0].contiguous().numpy() > 0
+    disp = np.where(take, net, sgm) + residual[0, 0].contiguous().numpy()
+    disp = np.clip(disp, bounds[0], bounds[1]).astype(np.float32)
+    return disp, torch.sigmoid(conf[0, 0]).contiguous().numpy().astype(np.float32), take
+
+
+class LearnedFusionMatcher:
+    """Network + SGM + fusion model behind the :class:`~stereopipe.matchers.base.Matcher` interface.
+
+    Args:
+        net: the network matcher (a :class:`~stereopipe.matchers.cfpnet.CFPNetMatcher`).
+        sgm: an :class:`SGMMatcher`; ``keep_layers`` is switched on.
+        weights: the fusion model file (default: the shipped one).
+        dtype: the model's precision: ``"float32"``, ``"bfloat16"`` or ``"auto"`` (bfloat16 on CPUs with
+            native bf16 arithmetic, as the network's ``auto``; 3x faster, benchmarks/README.md).
+    """
+
+    name = "fusion"
+
+    def __init__(self, net: Matcher, sgm: SGMMatcher, weights: str | Path | None = None,
+                 dtype: str = "auto") -> None:
+        self.net, self.sgm = net, sgm
+        self.sgm.keep_layers = True
+        self.weights = Path(weights) if weights is not None else SHIPPED
+        self.model, self.metadata = load_fusion_model(self.weights)
+        self.model = _prepared(self.model, dtype)
+        #: the point cloud's advised threshold (``PointCloudStage(min_confidence="auto")``)
+        self.cloud_min_confidence = float(self.metadata.get("cloud_min_confidence", CLOUD_MIN_CONFIDENCE))
+
+    def __repr__(self) -> str:
+        return f"LearnedFusionMatcher({self.net!r}, {self.sgm!r}, weights={self.weights.name!r})"
+
+    def match(
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        geometry: RectifiedGeometry | None = None,
+        max_disparity: int | None = None,
+    ) -> MatchResult:
+        """Fused disparity (H x W float32 px, NaN where neither matcher has one) and its confidence
+        (H x W float32, the probability of an error within ``confidence_px``)."""
+        t0 = time.perf_counter()
+        b = self.sgm.match(left, right, geometry, max_disparity)
+        t1 = time.perf_counter()
+        a = self.net.match(left, right, geometry, int(b.info["min_disparity"]) + int(b.info["num_disparities"]))
+        t2 = time.perf_counter()
+        result = self.combine(left, right, a, b, geometry)
+        result.info["timings"] = {"sgm_s": t1 - t0, "cfpnet_s": t2 - t1, **result.info["timings"]}
+        result.info["time_s"] = time.perf_counter() - t0
+        return result
+
+    def combine(self, left: np.ndarray, right: np.ndarray, a: MatchResult, b: MatchResult,
+                geometry: RectifiedGeometry | None = None) -> MatchResult:
+        """Fuse the network's result ``a`` and SGM's ``b`` (with its layers) on the same pair (what
+        :meth:`match` does after running both; ``compare`` calls it on the results it already has)."""
+        if "raw" not in b.layers:
+            raise MatcherError("fusion: the SGM result has no layers (run SGMMatcher with keep_layers=True)")
+        t2 = time.perf_counter()
+        lo, ndisp = int(b.info["min_disparity"]), int(b.info["num_disparities"])
+        vertical = bool(geometry is not None and geometry.vertical)
+        l_img, r_img = np.asarray(left), np.asarray(right)
+        if vertical:  # the features run along rows: transpose everything, then back
+            l_img, r_img = np.swapaxes(l_img, 0, 1), np.swapaxes(r_img, 0, 1)
+            a, b = _transposed(a), _transposed(b)
+        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp)
+        t3 = time.perf_counter()
+        disp, conf, take = apply_fusion(self.model, feats, cand.net, cand.sgm, (float(lo), float(lo + ndisp)))
+        none = ~(cand.net_valid | cand.sgm_valid)
+        disp[none] = np.nan
+        conf[none] = 0.0
+        t4 = time.perf_counter()
+        if vertical:
+            disp, conf, take = (np.ascontiguousarray(x.T) for x in (disp, conf, take))
+            a, b = _transposed(a), _transposed(b)
+        net_reach = a.info.get("network_max_disparity", 0) * a.info.get("scale_factor", 1.0)
+        warnings = [w for w in a.info.get("warnings", []) if "exceeds the network's range" not in w]
+        notes = []
+        if lo + ndisp > net_reach:
+            notes.append(f"the network searches up to {net_reach:g} px; beyond it the fusion takes SGM, "
+                         f"whose search covers {lo}-{lo + ndisp} px")
+        valid = np.isfinite(disp)
+        info: dict[str, Any] = {
+            "method": self.name,
+            "min_disparity": lo,
+            "num_disparities": ndisp,
+            "max_disparity": lo + ndisp,
+            "valid_fraction": float(valid.mean()),
+            "confidence": (f"probability that the disparity is within {self.model.config.confidence_px:g} px of "
+                           "the truth, from the fusion model"),
+            "cloud_min_confidence": self.cloud_min_confidence,
+            "fusion": {
+                "weights": str(self.weights),
+                "network_fraction": float((take & valid).mean()),
+                "sgm_fraction": float((~take & valid).mean()),
+                "notes": notes,
+                "validation": _validation_summary(self.metadata),
+            },
+            "network_info": {k: v for k, v in a.info.items() if k != "warnings"},
+            "sgm_info": {k: v for k, v in b.info.items() if k != "warnings"},
+            "time_s": t4 - t2,
+            "timings": {"features_s": t3 - t2, "model_s": t4 - t3},
+            "warnings": [*warnings, *b.info.get("warnings", [])],
+        }
+        layers = {"network": a.disparity, "sgm": b.disparity, "takes_network": take}
+        return MatchResult(disparity=disp, confidence=conf, info=info, layers=layers)
+
+
+def _validation_summary(meta: dict[str, Any]) -> dict[str, Any] | None:
+    v = meta.get("validation")
+    if not isinstance(v, dict):
+        return None
+    return {k: v.get(k) for k in ("metric", "fusion_mean", "sgm_mean", "cfpnet_mean") if k in v}
+
+
+def _transposed(r: MatchResult) -> MatchResult:
+    return MatchResult(np.ascontiguousarray(r.disparity.T), np.ascontiguousarray(r.confidence.T), r.info,
+                       {k: np.ascontiguousarray(v.T) for k, v in r.layers.items()})

@@ -1,0 +1,166 @@
+"""Training the fusion model on cached scenes of the training families.
+
+Losses per pixel with ground truth ``g`` (candidates ``n`` network, ``s`` SGM, errors ``e_n, e_s``):
+
+- selection: binary cross-entropy of ``select`` against ``e_n < e_s``, weighted by
+  ``min(|e_n - e_s|, 4) / 4`` (pixels where the two are equally good or bad teach nothing);
+- refinement: smooth L1 of ``chosen + residual - g`` where the (predicted, hard) choice is within
+  3 px of the truth;
+- confidence: binary cross-entropy of ``confidence`` against ``|final - g| <= confidence_px``.
+
+Random crops of ``crop`` px, Adam with a cosine decay. Deterministic for a seed.
+
+    python -m stereopipe.fusion.train --data ../shared/data/middlebury2005_2006 \\
+        --cache runs/fusion_cache --out stereopipe/fusion/weights/fusion.safetensors
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from stereopipe.fusion.data import FusionScene
+from stereopipe.fusion.features import FEATURE_NAMES
+from stereopipe.fusion.model import FusionModel, FusionModelConfig
+
+
+@dataclass
+class FusionTrainConfig:
+    """Optimisation settings of :func:`train_fusion`."""
+
+    steps: int = 1500
+    batch: int = 8
+    crop: int = 128
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    seed: int = 0
+    residual_weight: float = 0.5
+    confidence_weight: float = 0.5
+    #: "gap": selection weighted by min(|e_n - e_s|, 4) / 4; "bad2": weight 1 where exactly one candidate
+    #: is within 2 px (the pixels that decide bad-2) plus 0.1 x the gap weight elsewhere
+    select_weighting: str = "gap"
+
+
+def _crop(scene: FusionScene, size: int, rng: np.random.Generator) -> tuple[np.ndarray, ...] | None:
+    c, h, w = scene.features.shape
+    ch, cw = min(size, h), min(size, w)
+    for _ in range(10):
+        y = int(rng.integers(0, h - ch + 1))
+        x = int(rng.integers(0, w - cw + 1))
+        gt = scene.gt[y:y + ch, x:x + cw]
+        if np.isfinite(gt).mean() > 0.05:
+            sl = (slice(y, y + ch), slice(x, x + cw))
+            return scene.features[:, sl[0], sl[1]], scene.net[sl], scene.sgm[sl], gt
+    return None
+
+
+def _batch(scenes: Sequence[FusionScene], weights: np.ndarray, cfg: FusionTrainConfig,
+           rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+    items = []
+    while len(items) < cfg.batch:
+        s = scenes[int(rng.choice(len(scenes), p=weights))]
+        got = _crop(s, cfg.crop, rng)
+        if got is not None and got[0].shape[1:] == (cfg.crop, cfg.crop):
+            items.append(got)
+    return tuple(torch.from_numpy(np.stack([it[k] for it in items])) for k in range(4))
+
+
+def fusion_losses(model: FusionModel, feats: torch.Tensor, net: torch.Tensor, sgm: torch.Tensor,
+                  gt: torch.Tensor, cfg: FusionTrainConfig) -> dict[str, torch.Tensor]:
+    """The three losses of the module docstring on one batch (features B x C x H x W, maps B x H x W)."""
+    select, residual, conf = (t[:, 0] for t in model(feats))
+    valid = torch.isfinite(gt)
+    g = torch.nan_to_num(gt)
+    e_n, e_s = (net - g).abs(), (sgm - g).abs()
+    target = (e_n < e_s).float()
+    w_sel = (e_n - e_s).abs().clamp(max=4.0) / 4.0
+    if cfg.select_weighting == "bad2":
+        w_sel = ((e_n <= 2.0) ^ (e_s <= 2.0)).float() + 0.1 * w_sel
+    w_sel = w_sel * valid
+    l_sel = (F.binary_cross_entropy_with_logits(select, target, reduction="none") * w_sel).sum() \
+        / w_sel.sum().clamp(min=1.0)
+    chosen = torch.where(select.detach() > 0, net, sgm)
+    final = chosen + residual
+    near = valid & ((chosen - g).abs() < 3.0)
+    l_res = F.smooth_l1_loss(final[near], g[near]) if near.any() else final.sum() * 0
+    ok = ((final.detach() - g).abs() <= model.config.confidence_px).float()
+    l_conf = F.binary_cross_entropy_with_logits(conf[valid], ok[valid]) if valid.any() else conf.sum() * 0
+    total = l_sel + cfg.residual_weight * l_res + cfg.confidence_weight * l_conf
+    return {"total": total, "select": l_sel, "residual": l_res, "confidence": l_conf}
+
+
+def train_fusion(scenes: Sequence[FusionScene], cfg: FusionTrainConfig | None = None,
+                 model_config: FusionModelConfig | None = None, log=print) -> FusionModel:
+    """Train a :class:`FusionModel` on cached scenes; each family weighs equally in the sampling."""
+    cfg = cfg or FusionTrainConfig()
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    model = FusionModel(model_config or FusionModelConfig(in_channels=len(FEATURE_NAMES)))
+    fam = [s.family for s in scenes]
+    counts = {f: fam.count(f) for f in set(fam)}
+    weights = np.array([1.0 / (counts[f] * len(counts)) for f in fam])
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, cfg.steps) / cfg.steps)))
+    t0 = time.perf_counter()
+    run: dict[str, float] = {}
+    for step in range(1, cfg.steps + 1):
+        feats, net, sgm, gt = _batch(scenes, weights, cfg, rng)
+        losses = fusion_losses(model, feats, net, sgm, gt, cfg)
+        opt.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        opt.step()
+        sched.step()
+        for k, v in losses.items():
+            run[k] = 0.95 * run.get(k, float(v.detach())) + 0.05 * float(v.detach())
+        if step % 100 == 0 or step == cfg.steps:
+            log(f"step {step}/{cfg.steps} " + " ".join(f"{k} {v:.4f}" for k, v in run.items())
+                + f" ({time.perf_counter() - t0:.0f} s)")
+    return model.eval()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from cfpnet.data.detect import open_datasets
+    from cfpnet.hub import resolve_weights
+    from stereopipe.fusion.data import cached_scenes
+    from stereopipe.fusion.matcher import default_candidate_matchers
+    from stereopipe.fusion.weights import file_sha256, save_fusion_weights
+
+    p = argparse.ArgumentParser(prog="python -m stereopipe.fusion.train", description=__doc__.split("\n")[0])
+    p.add_argument("--data", nargs="+", required=True, help="training dataset folders")
+    p.add_argument("--cache", required=True, help="folder for the per-scene feature cache")
+    p.add_argument("--out", required=True, help="the .safetensors file to write")
+    p.add_argument("--steps", type=int, default=FusionTrainConfig.steps)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--width", type=int, default=FusionModelConfig.width, help="hidden channels of the model")
+    p.add_argument("--exclude", nargs="*", default=[],
+                   help="scenes (family/name) left out, e.g. for cross-validation")
+    args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    datasets, _ = open_datasets(args.data)
+    net, sgm = default_candidate_matchers()
+    scenes = cached_scenes(datasets, net, sgm, args.cache)
+    scenes = [s for s in scenes if f"{s.family}/{s.name}" not in set(args.exclude)]
+    model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed),
+                         FusionModelConfig(in_channels=len(FEATURE_NAMES), width=args.width))
+    network = resolve_weights(None)
+    command = "python -m stereopipe.fusion.train " + " ".join(argv if argv is not None else sys.argv[1:])
+    save_fusion_weights(model, args.out, {
+        "trained_on": sorted({f"{s.family}/{s.name}" for s in scenes}), "steps": args.steps, "seed": args.seed,
+        "network_weights": network.name, "network_sha256": file_sha256(network), "command": command})
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,181 @@
+"""The learned fusion of CFP-Net and SGM: features, model, training, weights, matcher, selection."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from stereopipe.config import DisparityConfig
+from stereopipe.errors import MatcherError
+from stereopipe.fusion.data import FusionScene
+from stereopipe.fusion.features import FEATURE_NAMES, _signal, census, census_cost, fusion_features, grey, matching_cost
+from stereopipe.fusion.model import FusionModel, FusionModelConfig
+from stereopipe.fusion.train import FusionTrainConfig, train_fusion
+from stereopipe.fusion.weights import SHIPPED, load_fusion_model, read_fusion_metadata, save_fusion_weights
+from stereopipe.matchers.select import select_matcher
+from stereopipe.matchers.sgm import SGMMatcher
+from stereopipe.results import MatchResult
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def texture_pair(h: int = 64, w: int = 128, shift: int = 7, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth random texture and its right view, the whole scene at disparity ``shift``."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    wide = cv2.GaussianBlur(rng.integers(0, 256, size=(h, w + shift, 3)).astype(np.uint8), (3, 3), 0)
+    return np.ascontiguousarray(wide[:, :w]), np.ascontiguousarray(wide[:, shift:])  # x_r = x_l - shift
+
+
+def test_costs_are_lowest_at_the_true_disparity():
+    left, right = texture_pair()
+    gl, gr = grey(left), grey(right)
+    sl, sr = _signal(gl), _signal(gr)
+    cl, cr = census(gl), census(gr)
+    inner = (slice(5, -5), slice(20, -5))
+    for cost in (lambda d: matching_cost(sl, sr, d), lambda d: census_cost(cl, cr, d)):
+        at = [float(cost(np.full(gl.shape, d, np.float32))[inner].mean()) for d in (5.0, 6.0, 7.0, 8.0, 9.0)]
+        assert int(np.argmin(at)) == 2 and at[2] < 0.25 * min(at[0], at[4])
+
+
+def test_census_counts_darker_neighbours():
+    g = np.zeros((5, 5), np.float32)
+    g[2, 2] = 10.0  # a bright centre: all 24 neighbours darker
+    assert int(np.bitwise_count(census(g)[2, 2])) == 24
+    assert int(np.bitwise_count(census(-g)[2, 2])) == 0
+
+
+def test_features_of_a_real_pair_are_finite_and_named():
+    left, right = texture_pair()
+    sgm = SGMMatcher(block_size=5, keep_layers=True).match(left, right, max_disparity=16)
+    assert set(sgm.layers) == {"raw", "lr_delta"}
+    plain = SGMMatcher(block_size=5).match(left, right, max_disparity=16)
+    np.testing.assert_array_equal(plain.disparity, sgm.disparity)  # the layers do not change the output
+    net = MatchResult(np.full(left.shape[:2], 7.0, np.float32), np.full(left.shape[:2], 0.5, np.float32))
+    feats, cand = fusion_features(left, right, net, sgm, 16)
+    assert feats.shape == (len(FEATURE_NAMES), 64, 128) and feats.dtype == np.float32
+    assert np.isfinite(feats).all() and np.abs(feats).max() <= 2.0
+    assert np.isfinite(cand.net).all() and np.isfinite(cand.sgm).all()
+    i = FEATURE_NAMES.index("agreement_scene")
+    assert feats[i].min() == feats[i].max() > 0.9  # SGM and this "network" agree on a fronto-parallel scene
+
+
+def _synthetic_scenes(n: int = 4) -> list[FusionScene]:
+    """Scenes where the network is right on the left half and SGM on the right half, and a feature says
+    which half a pixel is in: a model that learns anything learns to pick by it."""
+    rng = np.random.default_rng(1)
+    out = []
+    for i in range(n):
+        h, w = 64, 64
+        gt = rng.uniform(5, 40, size=(h, w)).astype(np.float32)
+        left_half = np.zeros((h, w), bool)
+        left_half[:, : w // 2] = True
+        net = np.where(left_half, gt, gt + 6).astype(np.float32)
+        sgm = np.where(left_half, gt - 6, gt).astype(np.float32)
+        feats = rng.normal(0, 0.1, size=(len(FEATURE_NAMES), h, w)).astype(np.float32)
+        feats[0] = left_half
+        out.append(FusionScene(feats, net, sgm, gt, f"s{i}", "synthetic"))
+    return out
+
+
+def test_training_learns_the_selection_and_saves(tmp_path):
+    scenes = _synthetic_scenes()
+    model = train_fusion(scenes, FusionTrainConfig(steps=60, batch=2, crop=32, lr=1e-2), log=lambda m: None)
+    s = scenes[0]
+    with torch.inference_mode():
+        select, residual, conf = model(torch.from_numpy(s.features)[None])
+    take_net = select[0, 0].numpy() > 0
+    assert take_net[:, :28].mean() > 0.9 and take_net[:, 36:].mean() < 0.1
+    path = save_fusion_weights(model, tmp_path / "f.safetensors", {"trained_on": ["synthetic"]})
+    again, meta = load_fusion_model(path)
+    assert meta["feature_names"] == list(FEATURE_NAMES) and meta["trained_on"] == ["synthetic"]
+    for a, b in zip(model.state_dict().values(), again.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_bad_fusion_weights_give_clear_errors(tmp_path):
+    with pytest.raises(MatcherError, match="no such file"):
+        read_fusion_metadata(tmp_path / "missing.safetensors")
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"\x00" * 64)
+    with pytest.raises(MatcherError, match="not a readable safetensors"):
+        read_fusion_metadata(junk)
+    model = FusionModel(FusionModelConfig(in_channels=len(FEATURE_NAMES)))
+    path = save_fusion_weights(model, tmp_path / "f.safetensors", {})
+    import json
+
+    from safetensors.torch import load_file, save_file
+
+    meta = read_fusion_metadata(path)
+    meta["feature_names"] = ["other"]
+    save_file(load_file(str(path)), str(path), metadata={"stereopipe": json.dumps(meta)})
+    with pytest.raises(MatcherError, match="other features"):
+        load_fusion_model(path)
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
+def test_fusion_method_runs_and_reports(tmp_path):
+    left, right = texture_pair(96, 160)
+    matcher, reason = select_matcher(DisparityConfig(method="fusion"))
+    result = matcher.match(left, right, max_disparity=32)
+    assert result.info["method"] == "fusion" and result.disparity.shape == (96, 160)
+    assert np.isfinite(result.disparity).mean() > 0.9
+    c = result.confidence[np.isfinite(result.disparity)]
+    assert c.min() >= 0 and c.max() <= 1
+    f = result.info["fusion"]
+    assert f["network_fraction"] + f["sgm_fraction"] == pytest.approx(result.info["valid_fraction"])
+    assert set(result.info["timings"]) == {"sgm_s", "cfpnet_s", "features_s", "model_s"}
+    inner = result.disparity[10:-10, 40:-10]
+    assert np.median(np.abs(inner - 7.0)) < 0.5
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
+def test_auto_picks_fusion_from_its_record():
+    from cfpnet.hub import resolve_weights
+    from stereopipe.fusion.weights import file_sha256
+
+    meta = read_fusion_metadata(SHIPPED)
+    v = meta["validation"]
+    beats = v["fusion_mean"] < min(v["sgm_mean"], v["cfpnet_mean"])
+    assert meta["network_sha256"] == file_sha256(resolve_weights(None))
+    _, reason = select_matcher("auto")
+    assert reason.startswith("fusion:") == beats, reason
+    if beats:
+        assert f"{v['fusion_mean']:.4g}" in reason and f"{v['sgm_mean']:.4g}" in reason
+
+
+@pytest.mark.skipif(not (DATA / "middlebury2003" / "teddy").is_dir(), reason="../shared/data/middlebury2003 absent")
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
+def test_fusion_beats_sgm_on_a_held_out_real_scene():
+    """Middlebury 2003 teddy (never trained on): the fused map has clearly fewer bad pixels than SGM."""
+    from cfpnet.data.detect import open_datasets
+    from stereopipe.evaluate import evaluate
+
+    datasets, _ = open_datasets([DATA / "middlebury2003"])
+    fusion = evaluate(select_matcher(DisparityConfig(method="fusion"))[0], datasets, error_maps=False)
+    sgm = evaluate(select_matcher("sgm")[0], datasets, error_maps=False)
+    assert fusion.mean["bad-2_all"] < 0.9 * sgm.mean["bad-2_all"]
+    assert fusion.mean["bad-1_all"] < sgm.mean["bad-1_all"]
+    # the fusion's confidence ranks its errors better than SGM's ranks SGM's
+    assert fusion.mean["sparsification_ause"] < sgm.mean["sparsification_ause"]
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
+def test_compare_takes_its_primary_output_by_autos_evidence():
+    _, auto_reason = select_matcher("auto")
+    matcher, reason = select_matcher("compare")
+    expected = auto_reason.split(":", 1)[0]
+    assert f"primary output {expected}" in reason
+    left, right = texture_pair(96, 160)
+    result = matcher.match(left, right, max_disparity=32)
+    comparison = result.info["comparison"]
+    assert result.info["method"] == comparison["primary"] == expected
+    assert set(matcher.last.results) >= {"cfpnet", "sgm"}
+    if expected == "fusion":  # fused from the two results the comparison already holds
+        fused = matcher.last.results["fusion"]
+        np.testing.assert_array_equal(result.disparity, fused.disparity)
+        np.testing.assert_array_equal(fused.layers["network"], matcher.last.results["cfpnet"].disparity)
