@@ -62,7 +62,7 @@ def score_all(matcher: LearnedFusionMatcher, paths: list[str]) -> list[dict[str,
         for name, pred in maps.items():
             row[name] = score_scene(pred, sample)
         rows.append(row)
-        print(f"{label}: " + "  ".join(f"{n} {row[n][METRIC]:.1f}" for n in COLUMNS), flush=True)
+        print(f"{label}: bad-2 % " + "  ".join(f"{n} {100 * row[n][METRIC]:.1f}" for n in COLUMNS), flush=True)
     return rows
 
 

@@ -179,3 +179,42 @@ def test_compare_takes_its_primary_output_by_autos_evidence():
         fused = matcher.last.results["fusion"]
         np.testing.assert_array_equal(result.disparity, fused.disparity)
         np.testing.assert_array_equal(fused.layers["network"], matcher.last.results["cfpnet"].disparity)
+
+
+def test_merged_members_average_and_the_fused_form_computes_the_same(tmp_path):
+    from stereopipe.fusion.model import FusedEnsemble
+    from stereopipe.fusion.weights import merge_fusion_weights
+
+    torch.manual_seed(0)
+    cfg = FusionModelConfig(in_channels=len(FEATURE_NAMES))
+    paths = []
+    for i in range(3):
+        paths.append(save_fusion_weights(FusionModel(cfg), tmp_path / f"m{i}.safetensors", {"trained_on": [f"s{i}"]}))
+    merged = merge_fusion_weights(paths, tmp_path / "merged.safetensors")
+    model, meta = load_fusion_model(merged)
+    assert model.config.members == 3 and meta["trained_on"] == ["s0", "s1", "s2"]
+    x = torch.randn(1, len(FEATURE_NAMES), 40, 56)
+    singles = [load_fusion_model(p)[0] for p in paths]
+    with torch.inference_mode():
+        raw = [torch.cat([s(x)[0], torch.atanh(s(x)[1] / cfg.max_residual), s(x)[2]], 1) for s in singles]
+        mean = torch.stack(raw).mean(0)
+        out = model(x)
+        torch.testing.assert_close(out[0], mean[:, 0:1], atol=1e-5, rtol=1e-4)
+        torch.testing.assert_close(out[2], mean[:, 2:3], atol=1e-5, rtol=1e-4)
+        for a, b in zip(out, FusedEnsemble.from_model(model)(x), strict=True):
+            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+
+
+def test_unusable_fusion_weights_fall_back_to_sgm_and_say_why(tmp_path):
+    junk = tmp_path / "fusion.safetensors"
+    junk.write_bytes(b"not a model")
+    matcher, _ = select_matcher(DisparityConfig(method="fusion", fusion_weights=str(junk)))
+    left, right = texture_pair(64, 128)
+    result = matcher.match(left, right, max_disparity=16)
+    assert result.info["method"] == "sgm" and result.info["requested"] == "fusion"
+    assert "not a readable safetensors" in result.info["fallback"]["error"]
+    with pytest.raises(MatcherError, match="no such file"):
+        select_matcher(DisparityConfig(method="fusion", fallback=False, fusion_weights=str(tmp_path / "none")))
+    # auto never takes a fusion model it cannot read: its evidence is missing, so the older rules decide
+    _, reason = select_matcher(DisparityConfig(method="auto", fusion_weights=str(junk)))
+    assert not reason.startswith("fusion:")

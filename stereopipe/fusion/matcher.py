@@ -21,6 +21,7 @@ import numpy as np
 
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.features import fusion_features
+from stereopipe.fusion.model import FusedEnsemble
 from stereopipe.fusion.weights import SHIPPED, load_fusion_model
 from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers.base import Matcher
@@ -89,7 +90,7 @@ class LearnedFusionMatcher:
         self.sgm.keep_layers = True
         self.weights = Path(weights) if weights is not None else SHIPPED
         self.model, self.metadata = load_fusion_model(self.weights)
-        self.model = _prepared(self.model, dtype)
+        self.model = _prepared(FusedEnsemble.from_model(self.model), dtype)
         #: the point cloud's advised threshold (``PointCloudStage(min_confidence="auto")``)
         self.cloud_min_confidence = float(self.metadata.get("cloud_min_confidence", CLOUD_MIN_CONFIDENCE))
 

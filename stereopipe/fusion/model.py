@@ -91,3 +91,45 @@ class FusionModel(nn.Module):
             out = out / len(self.members)
         select, residual, confidence = out[:, 0:1], out[:, 1:2], out[:, 2:3]
         return select, self.config.max_residual * torch.tanh(residual), confidence
+
+
+class FusedEnsemble(nn.Module):
+    """The same function as a :class:`FusionModel` with several members, computed as one network: the
+    first layer of all members as one convolution, the others as grouped convolutions (one group per
+    member), and the averaged 1x1 heads as one convolution over the members' hidden maps plus one over
+    the features (the head is linear, so averaging its outputs is averaging its weights). About 2x
+    faster on CPU than running the members one after another. Built by :meth:`from_model`."""
+
+    def __init__(self, model: FusionModel) -> None:
+        super().__init__()
+        cfg = model.config
+        self.config = cfg
+        k = len(model.members)
+        layers: list[nn.Module] = []
+        for i, dil in enumerate(cfg.dilations):
+            convs = [m.body[2 * i] for m in model.members]
+            conv = nn.Conv2d(convs[0].in_channels * (1 if i == 0 else k), cfg.width * k, 3, padding=dil,
+                             dilation=dil, groups=1 if i == 0 else k)
+            with torch.no_grad():
+                conv.weight.copy_(torch.cat([c.weight for c in convs]))
+                conv.bias.copy_(torch.cat([c.bias for c in convs]))
+            layers += [conv, nn.ReLU(inplace=True)]
+        self.body = nn.Sequential(*layers)
+        heads = [m.head for m in model.members]
+        w = cfg.width
+        self.head_hidden = nn.Conv2d(w * k, 3, 1, bias=False)
+        self.head_features = nn.Conv2d(cfg.in_channels, 3, 1)
+        with torch.no_grad():
+            self.head_hidden.weight.copy_(torch.cat([h.weight[:, :w] for h in heads], dim=1) / k)
+            self.head_features.weight.copy_(sum(h.weight[:, w:] for h in heads) / k)
+            self.head_features.bias.copy_(sum(h.bias for h in heads) / k)
+
+    @classmethod
+    def from_model(cls, model: FusionModel) -> nn.Module:
+        """``model`` itself when it has one member, else its fused form."""
+        return model if len(model.members) == 1 else cls(model).eval()
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = self.head_hidden(self.body(features)) + self.head_features(features)
+        select, residual, confidence = out[:, 0:1], out[:, 1:2], out[:, 2:3]
+        return select, self.config.max_residual * torch.tanh(residual), confidence

@@ -132,26 +132,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     from cfpnet.hub import resolve_weights
     from stereopipe.fusion.data import cached_scenes
     from stereopipe.fusion.matcher import default_candidate_matchers
-    from stereopipe.fusion.weights import file_sha256, save_fusion_weights
+    from stereopipe.fusion.weights import file_sha256, merge_fusion_weights, save_fusion_weights
 
     p = argparse.ArgumentParser(prog="python -m stereopipe.fusion.train", description=__doc__.split("\n")[0])
-    p.add_argument("--data", nargs="+", required=True, help="training dataset folders")
-    p.add_argument("--cache", required=True, help="folder for the per-scene feature cache")
+    p.add_argument("--data", nargs="+", help="training dataset folders")
+    p.add_argument("--cache", help="folder for the per-scene feature cache")
+    p.add_argument("--merge", nargs="+", metavar="MODEL",
+                   help="instead of training: write --out as the averaged ensemble of these fusion models")
     p.add_argument("--out", required=True, help="the .safetensors file to write")
     p.add_argument("--steps", type=int, default=FusionTrainConfig.steps)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--width", type=int, default=FusionModelConfig.width, help="hidden channels of the model")
+    p.add_argument("--select-weighting", choices=("gap", "bad2"), default=FusionTrainConfig.select_weighting,
+                   help="how pixels weigh in the selection loss (FusionTrainConfig.select_weighting)")
     p.add_argument("--exclude", nargs="*", default=[],
                    help="scenes (family/name) left out, e.g. for cross-validation")
     args = p.parse_args(argv)
+    if args.merge:
+        merge_fusion_weights(args.merge, args.out)
+        print(f"wrote {args.out} ({len(args.merge)} models merged)")
+        return 0
+    if not (args.data and args.cache):
+        p.error("--data and --cache are needed to train")
     if args.threads:
         torch.set_num_threads(args.threads)
     datasets, _ = open_datasets(args.data)
     net, sgm = default_candidate_matchers()
     scenes = cached_scenes(datasets, net, sgm, args.cache)
     scenes = [s for s in scenes if f"{s.family}/{s.name}" not in set(args.exclude)]
-    model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed),
+    model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed,
+                                                   select_weighting=args.select_weighting),
                          FusionModelConfig(in_channels=len(FEATURE_NAMES), width=args.width))
     network = resolve_weights(None)
     command = "python -m stereopipe.fusion.train " + " ".join(argv if argv is not None else sys.argv[1:])

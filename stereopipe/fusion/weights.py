@@ -105,3 +105,14 @@ def load_fusion_model(path: str | os.PathLike[str] = SHIPPED) -> tuple[Any, dict
     except (KeyError, TypeError, RuntimeError) as exc:
         raise MatcherError(f"fusion weights {path}: tensors do not match the config ({exc})") from exc
     return model.eval(), meta
+
+
+def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.PathLike[str]) -> Path:
+    """One file whose model averages the members of the models at ``paths`` (``FusionModel.ensemble``);
+    its ``trained_on`` is the union of theirs and ``members_from`` names the files."""
+    from stereopipe.fusion.model import FusionModel
+
+    loaded = [load_fusion_model(p) for p in paths]
+    model = FusionModel.ensemble([m.float() for m, _ in loaded])
+    trained = sorted(set().union(*(set(meta.get("trained_on", [])) for _, meta in loaded)))
+    return save_fusion_weights(model, out, {"trained_on": trained, "members_from": [str(p) for p in paths]})
