@@ -237,6 +237,14 @@ def test_process_bag_matches_process_on_the_same_pair(kind, tmp_path, capsys, pa
     for name in names[:3]:
         np.testing.assert_array_equal(read_pfm(out / name / "disparity.pfm"), reference["disparity"])
     assert report["frames"][0]["stamp_difference_s"] == pytest.approx(0.0015)
+    # the sequence overlaps its frames by default; --no-overlap runs them one after another, same outputs
+    assert report["overlap"] is True
+    seq = tmp_path / "sequential"
+    res = run_main(capsys, "process-bag", bag, "--left-topic", LEFT, "--right-topic", RIGHT, "-o", seq, *FLAGS,
+                   "--no-overlap")
+    assert res.returncode == 3 and json.loads((seq / "report.json").read_text())["overlap"] is False
+    for name in names[:3]:
+        assert (seq / name / "disparity.pfm").read_bytes() == (out / name / "disparity.pfm").read_bytes()
 
 
 def test_compressed_topics_and_their_camera_info(tmp_path, capsys, pair, rig_infos, reference):

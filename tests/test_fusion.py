@@ -145,7 +145,7 @@ def test_auto_picks_fusion_from_its_record():
     _, reason = select_matcher("auto")
     assert reason.startswith("fusion:") == beats, reason
     if beats:
-        assert f"{v['fusion_mean']:.4g}" in reason and f"{v['sgm_mean']:.4g}" in reason
+        assert f"{100 * v['fusion_mean']:.2f} %" in reason and f"{100 * v['sgm_mean']:.2f} %" in reason
 
 
 @pytest.mark.skipif(not (DATA / "middlebury2003" / "teddy").is_dir(), reason="../shared/data/middlebury2003 absent")

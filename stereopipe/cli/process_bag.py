@@ -17,7 +17,7 @@ from stereopipe.config import ProcessConfig, load_config
 #: options of ``stereopipe process`` that mean the same here (shared, not redefined)
 SHARED_OPTIONS = ("method", "mesh", "device", "weights", "dtype", "max_disparity", "depth_range", "rescale_calibration",
                   "calib_units", "square_size", "fusion", "ascii_ply", "max_pixels", "mesh_method", "cloud_format",
-                  "mesh_format", "as_json", "quiet", "verbose")
+                  "mesh_format", "overlap", "as_json", "quiet", "verbose")
 
 
 @click.command("process-bag")

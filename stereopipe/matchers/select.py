@@ -447,6 +447,10 @@ def fusion_evidence(config: DisparityConfig, network_path: Any) -> tuple[Validat
     return record, why
 
 
+def _percent(fraction: float) -> str:
+    return f"{100 * fraction:.2f} %"
+
+
 def _auto_fusion(config: DisparityConfig, path: Any, image_size: tuple[int, int] | None
                  ) -> tuple[Matcher, str] | None:
     """``auto``'s first choice: the learned fusion when its record says it beats SGM and the network
@@ -462,8 +466,9 @@ def _auto_fusion(config: DisparityConfig, path: Any, image_size: tuple[int, int]
             net.plan_scale(int(image_size[1]), int(image_size[0]))  # type: ignore[attr-defined]
     except MatcherError:
         return None
+    fmt = _percent if record.metric.startswith(("bad", "d1")) else (lambda v: f"{v:.4g}")
     evidence = (f"validation {record.metric} over {len(record.scenes)} held-out scenes: fusion "
-                f"{record.fusion_mean:.4g} vs SGM {record.sgm_mean:.4g} vs CFP-Net alone {record.cfpnet_mean:.4g}")
+                f"{fmt(record.fusion_mean)} vs SGM {fmt(record.sgm_mean)} vs CFP-Net alone {fmt(record.cfpnet_mean)}")
     reason = f"fusion: the learned fusion of CFP-Net and SGM beats both ({evidence})"
     matcher = FallbackMatcher(functools.partial(_learned_fusion, config, net), functools.partial(_sgm, config),
                               name="auto", reason=reason)
