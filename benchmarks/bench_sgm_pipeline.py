@@ -132,8 +132,9 @@ def main() -> None:
         ("disparity", DisparityStage(matcher, max_disparity=ndisp)),
         ("depth", DepthStage()),
         # the same work as the bare Open3D side: statistical outlier removal and k-NN normals (the grid
-        # defaults are timed against these in benchmarks/bench_cloud_mesh.py)
-        ("pointcloud", PointCloudStage(outliers="statistical", normals="knn")),
+        # defaults are timed against these in benchmarks/bench_cloud_mesh.py), on the same points: SGBM's
+        # matched pixels (the default threshold drops the hole-filled ones, which the bare side never has)
+        ("pointcloud", PointCloudStage(min_confidence="auto", outliers="statistical", normals="knn")),
     ]
     inputs: dict[str, StereoFrame] = {}
     frame = raw_frame
