@@ -218,3 +218,23 @@ def test_unusable_fusion_weights_fall_back_to_sgm_and_say_why(tmp_path):
     # auto never takes a fusion model it cannot read: its evidence is missing, so the older rules decide
     _, reason = select_matcher(DisparityConfig(method="auto", fusion_weights=str(junk)))
     assert not reason.startswith("fusion:")
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
+def test_a_vertical_rig_fuses_as_its_transposed_pair():
+    """Disparity along y: the fused map is the horizontal pair's, transposed (matchers and features
+    all run along the baseline)."""
+    import copy
+
+    from tests.test_sgm import _geometry
+
+    left, right = texture_pair(64, 128)
+    g_h = _geometry(1000.0, 0.1, (128, 64))
+    g_v = copy.copy(g_h)
+    g_v.vertical = True
+    matcher, _ = select_matcher(DisparityConfig(method="fusion", fallback=False))
+    horizontal = matcher.match(left, right, g_h, max_disparity=16)
+    top, bottom = (np.ascontiguousarray(x.transpose(1, 0, 2)) for x in (left, right))
+    vertical = matcher.match(top, bottom, g_v, max_disparity=16)
+    np.testing.assert_allclose(vertical.disparity, horizontal.disparity.T, atol=1e-4, equal_nan=True)
+    np.testing.assert_allclose(vertical.confidence, horizontal.confidence.T, atol=1e-4)
