@@ -219,3 +219,15 @@ def test_config_file_and_flags_meet_in_one_config(tmp_path, capsys):
         run_main(capsys, "process", calib, left, right, "-o", tmp_path / "out2", "--config", bad),
         tmp_path / "out2", "stage 'disparity': unknown option 'fuson' (known: method, max_disparity,",
     )
+
+
+def test_an_unusable_fusion_model_falls_back_to_sgm_and_says_so(tmp_path):
+    junk = tmp_path / "fusion.safetensors"
+    junk.write_bytes(b"\x00" * 32)
+    out = tmp_path / "out"
+    res = run_cli("process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png", "-o", out,
+                  "--method", "fusion", "--fusion-weights", junk)
+    assert res.returncode == 0, res.stderr
+    assert "Traceback" not in res.stderr and "used sgm instead" in res.stderr and str(junk) in res.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["method"] == "sgm"

@@ -23,6 +23,8 @@ from stereopipe.cli.console import verbosity_options
     help="Matcher to evaluate (auto: the best of fusion, cfpnet and sgm by their validation records).",
 )
 @click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint.")
+@click.option("--fusion-weights", type=click.Path(path_type=Path), default=None,
+              help="Fusion model of --method fusion [default: the shipped one].")
 @click.option(
     "-o",
     "--out",
@@ -59,6 +61,7 @@ def eval_cmd(
     dataset_paths: tuple[Path, ...],
     method: str,
     weights: Path | None,
+    fusion_weights: Path | None,
     out_dir: Path | None,
     max_disparity: int | None,
     invalid_as_bad: bool,
@@ -93,6 +96,7 @@ def eval_cmd(
             n = sum(len(d) for d in datasets)
             matcher, reason = select_matcher(DisparityConfig(
                 method=method, weights=str(weights) if weights else None, device=device, dtype=dtype,
+                fusion_weights=str(fusion_weights) if fusion_weights else None,
                 fusion=fusion))
             console.detail(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}")
             bar = console.ProgressCallback("eval", "scene")

@@ -32,6 +32,9 @@ from stereopipe.errors import InputError
                    "triangulated, no triangle across a depth jump; poisson/ball_pivoting: Open3D].")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default=None, help="[default: cpu]")
 @click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint (.safetensors).")
+@click.option("--fusion-weights", type=click.Path(path_type=Path), default=None,
+              help="Fusion model of --method fusion (.safetensors, python -m stereopipe.fusion.train) "
+                   "[default: the shipped one].")
 @click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default=None,
               help="Precision of the network [default: auto: bfloat16 on CPUs with native bf16 (measured as "
                    "accurate, benchmarks/README.md), else float32].")
@@ -124,6 +127,7 @@ FLAG_FIELDS: dict[str, tuple[str, ...]] = {
     "method": ("disparity.method",),
     "device": ("disparity.device", "rectify.device"),
     "weights": ("disparity.weights",),
+    "fusion_weights": ("disparity.fusion_weights",),
     "dtype": ("disparity.dtype",),
     "max_disparity": ("disparity.max_disparity",),
     "depth_range": ("disparity.depth_range", "depth.z_range"),
