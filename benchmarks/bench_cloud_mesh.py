@@ -57,9 +57,9 @@ AFTER = {"min_confidence": 0.01}
 AFTER_NO_HOLES = {"min_confidence": 0.01, "hole_border": False}
 
 
-def depth_frame(frame: StereoFrame) -> StereoFrame:
-    """``frame`` through the default SGM pipeline's rectify, disparity and depth stages."""
-    pipe = Pipeline.default(method="sgm")
+def depth_frame(frame: StereoFrame, method: str = "sgm") -> StereoFrame:
+    """``frame`` through the default pipeline's rectify, disparity (``method``) and depth stages."""
+    pipe = Pipeline.default(method=method)
     for stage in pipe.stages:
         if stage.name == "pointcloud":
             break
@@ -67,8 +67,9 @@ def depth_frame(frame: StereoFrame) -> StereoFrame:
     return frame
 
 
-def middlebury(scene: str) -> tuple[StereoFrame, np.ndarray]:
-    """The depth-stage frame of a Middlebury 2014-Q scene and its ground-truth depth (H x W metres, NaN none)."""
+def middlebury(scene: str, method: str = "sgm") -> tuple[StereoFrame, np.ndarray]:
+    """The depth-stage frame of a Middlebury 2014-Q scene (disparity by ``method``) and its ground-truth
+    depth (H x W metres, NaN none)."""
     folder = MIDDLEBURY / scene
     vals = parse_values((folder / "calib.txt").read_text(), str(folder / "calib.txt"))
     gt = read_pfm(folder / "disp0GT.pfm")
@@ -77,7 +78,7 @@ def middlebury(scene: str) -> tuple[StereoFrame, np.ndarray]:
     gt_z[~np.isfinite(gt_z)] = np.nan
     frame = StereoFrame(read_image(folder / "im0.png"), read_image(folder / "im1.png"),
                         load_calibration(folder / "calib.txt"), name=scene)
-    return depth_frame(frame), gt_z
+    return depth_frame(frame, method), gt_z
 
 
 def kitti() -> StereoFrame:

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import re
-import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -34,6 +33,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 import torch
+from bench_cloud_mesh import interleaved  # median times of two calls, alternated
 
 from calib.model import StereoCalibration
 from stereopipe.depth import DepthStage
@@ -81,25 +81,6 @@ def make_pair(calib: StereoCalibration) -> tuple[np.ndarray, np.ndarray, int]:
     text = (SCENE / "calib.txt").read_text()
     ndisp_q = int(re.search(r"ndisp\s*=\s*(\d+)", text).group(1))
     return raws[0], raws[1], int(np.ceil(ndisp_q * W / 741 * 1.1))
-
-
-def interleaved_medians(a: Callable[[], object], b: Callable[[], object], repeat: int) -> tuple[float, float]:
-    """Median seconds of ``a`` and of ``b``, called alternately ``repeat`` times after a warm-up of each.
-
-    Alternating keeps both sides under the same machine load (this machine is shared).
-    """
-    a()
-    b()
-    ta, tb = [], []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        a()
-        t1 = time.perf_counter()
-        b()
-        t2 = time.perf_counter()
-        ta.append(t1 - t0)
-        tb.append(t2 - t1)
-    return statistics.median(ta), statistics.median(tb)
 
 
 def project_rectifier() -> tuple[Callable[[StereoFrame], StereoFrame], str]:
@@ -181,7 +162,7 @@ def main() -> None:
     ours: dict[str, float] = {}
     cv: dict[str, float] = {}
     for name, stage in stages:
-        ours[name], cv[name] = interleaved_medians(
+        ours[name], cv[name] = interleaved(
             lambda stage=stage, name=name: stage(copy_frame(inputs[name])), bare[name], args.repeat
         )
 

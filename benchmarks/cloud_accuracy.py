@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/cloud_accuracy.py [--method fusion sgm] [--thresholds auto 0.3 0.5 0.7]
 
-For each scene and matcher: the pipeline's rectify, disparity and depth stages, then the default
+For each scene and matcher: the pipeline's rectify, disparity and depth stages
+(``bench_cloud_mesh.middlebury``), then the default
 ``PointCloudStage`` with each confidence threshold (``auto``: the one the matcher advises, the default).
 Per cloud: the share of its points more than 5 % off in depth, the coverage (share of ground-truth pixels
 with a cloud point) and the median relative depth error, each point compared with the ground-truth depth
@@ -17,29 +18,9 @@ import dataclasses
 import warnings
 
 import numpy as np
-from bench_cloud_mesh import MIDDLEBURY, cloud_errors
+from bench_cloud_mesh import MIDDLEBURY, cloud_errors, middlebury
 
-from calib import load_calibration
-from calib.formats.middlebury import parse_values
-from cfpnet.data.disparity_io import read_pfm
-from stereopipe import Pipeline, StereoFrame, read_image
 from stereopipe.pointcloud import PointCloudStage
-
-
-def depth_frame(folder, method: str) -> tuple[StereoFrame, np.ndarray]:
-    """The depth-stage frame of a scene through the default pipeline with ``method``, and GT depth (m)."""
-    vals = parse_values((folder / "calib.txt").read_text(), str(folder / "calib.txt"))
-    gt = read_pfm(folder / "disp0GT.pfm")
-    with np.errstate(invalid="ignore"):
-        gt_z = (vals["baseline"] * vals["cam0"][0, 0] / (gt + vals["doffs"]) / 1000.0).astype(np.float32)
-    gt_z[~np.isfinite(gt_z)] = np.nan
-    frame = StereoFrame(read_image(folder / "im0.png"), read_image(folder / "im1.png"),
-                        load_calibration(folder / "calib.txt"), name=folder.name)
-    for stage in Pipeline.default(method=method).stages:
-        if stage.name == "pointcloud":
-            break
-        frame = stage(frame)
-    return frame, gt_z
 
 
 def main() -> None:
@@ -54,7 +35,7 @@ def main() -> None:
     print("| --- | --- | --- | ---: | ---: | ---: | ---: |")
     for folder in scenes:
         for method in args.method:
-            frame, gt_z = depth_frame(folder, method)
+            frame, gt_z = middlebury(folder.name, method)
             normals = np.full((*gt_z.shape, 3), np.nan)  # normal angles are not this script's question
             for t in thresholds:
                 stage = PointCloudStage(min_confidence=t)
