@@ -43,10 +43,11 @@ def scene_inputs(sample: dict[str, Any], net: Matcher, sgm: Matcher) -> FusionSc
     from stereopipe.evaluate import _as_rgb, choose_max_disparity
 
     left, right = _as_rgb(sample["left"]), _as_rgb(sample["right"])
+    from stereopipe.fusion.matcher import run_candidates
+
     ndisp, _ = choose_max_disparity(sample)
-    b = sgm.match(left, right, None, ndisp)  # in the order and with the range the matcher uses
+    a, b, _ = run_candidates(net, sgm, left, right, None, ndisp)
     top = int(b.info["min_disparity"]) + int(b.info["num_disparities"])
-    a = net.match(left, right, None, top)
     feats, cand = fusion_features(left, right, a, b, top)
     gt = np.asarray(sample["disparity"], dtype=np.float32).copy()
     valid = np.asarray(sample["valid"]).astype(bool) & np.isfinite(gt)
@@ -71,7 +72,7 @@ def cached_scenes(
     out: list[FusionScene] = []
     for label, load in iter_loaders(list(datasets)):
         sample = None
-        family, name = (label.split("/", 1) + [""])[:2] if "/" in label else ("", label)
+        family, _, name = label.partition("/") if "/" in label else ("", "", label)
         path = _cache_path(cache, family, name)
         if not path.exists():
             sample = load()

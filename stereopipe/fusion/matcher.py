@@ -52,6 +52,18 @@ def default_candidate_matchers() -> tuple[Matcher, SGMMatcher]:
     return CFPNetMatcher(dtype="auto"), SGMMatcher(keep_layers=True)
 
 
+def run_candidates(net: Matcher, sgm: Matcher, left: np.ndarray, right: np.ndarray,
+                   geometry: RectifiedGeometry | None = None, max_disparity: int | None = None
+                   ) -> tuple[MatchResult, MatchResult, dict[str, float]]:
+    """Both candidates of a pair, as the fusion uses them: SGM first (it fixes the search window), then
+    the network over the same window. Returns ``(network, sgm, {"sgm_s", "cfpnet_s"})``."""
+    t0 = time.perf_counter()
+    b = sgm.match(left, right, geometry, max_disparity)
+    t1 = time.perf_counter()
+    a = net.match(left, right, geometry, int(b.info["min_disparity"]) + int(b.info["num_disparities"]))
+    return a, b, {"sgm_s": t1 - t0, "cfpnet_s": time.perf_counter() - t1}
+
+
 def apply_fusion(model: Any, features: np.ndarray, net: np.ndarray, sgm: np.ndarray,
                  bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run the model on C x H x W ``features``: ``(disparity, confidence, takes_network)`` (H x W).
@@ -107,12 +119,9 @@ class LearnedFusionMatcher:
         """Fused disparity (H x W float32 px, NaN where neither matcher has one) and its confidence
         (H x W float32, the probability of an error within ``confidence_px``)."""
         t0 = time.perf_counter()
-        b = self.sgm.match(left, right, geometry, max_disparity)
-        t1 = time.perf_counter()
-        a = self.net.match(left, right, geometry, int(b.info["min_disparity"]) + int(b.info["num_disparities"]))
-        t2 = time.perf_counter()
+        a, b, timings = run_candidates(self.net, self.sgm, left, right, geometry, max_disparity)
         result = self.combine(left, right, a, b, geometry)
-        result.info["timings"] = {"sgm_s": t1 - t0, "cfpnet_s": t2 - t1, **result.info["timings"]}
+        result.info["timings"] = {**timings, **result.info["timings"]}
         result.info["time_s"] = time.perf_counter() - t0
         return result
 

@@ -344,9 +344,9 @@ class CompareMatcher:
 # ------------------------------------------------------------------------------------- selection
 
 
-def _sgm(config: DisparityConfig, lr_check: bool | None = None) -> SGMMatcher:
+def _sgm(config: DisparityConfig, lr_check: bool | None = None, keep_layers: bool = False) -> SGMMatcher:
     params = config.sgm if lr_check is None else config.sgm.replace(lr_check=lr_check)
-    return SGMMatcher(params, depth_range=config.depth_range)
+    return SGMMatcher(params, depth_range=config.depth_range, keep_layers=keep_layers)
 
 
 def _cfpnet(config: DisparityConfig, **override: Any) -> Matcher:
@@ -385,11 +385,10 @@ def build_compare(config: DisparityConfig, image_size: tuple[int, int] | None = 
     net = LazyMatcher(functools.partial(_cfpnet, config), "cfpnet")
     fuse = None
     if choice == "fusion":
-        sgm: Matcher = SGMMatcher(config.sgm, depth_range=config.depth_range, keep_layers=True)
-        from stereopipe.fusion.matcher import LearnedFusionMatcher
-
-        # only its model and combine() are used: the comparison runs the two matchers once
-        fuse = LearnedFusionMatcher(net, sgm, config.fusion_weights, dtype=_fusion_dtype(config)).combine
+        # only its SGM (with layers) and combine() are used: the comparison runs the two matchers once
+        fuser = _learned_fusion(config, net)
+        sgm: Matcher = fuser.sgm  # type: ignore[attr-defined]
+        fuse = fuser.combine  # type: ignore[attr-defined]
     else:
         sgm = _sgm(config)
     primary = {"fusion": "fusion", "cfpnet": "cfpnet"}.get(choice, "sgm")
@@ -410,9 +409,8 @@ def build_cfpnet(config: DisparityConfig, image_size: tuple[int, int] | None = N
 def _learned_fusion(config: DisparityConfig, net: Matcher | None = None) -> Matcher:
     from stereopipe.fusion.matcher import LearnedFusionMatcher
 
-    sgm = SGMMatcher(config.sgm, depth_range=config.depth_range, keep_layers=True)
-    return LearnedFusionMatcher(net if net is not None else _cfpnet(config), sgm, config.fusion_weights,
-                                dtype=_fusion_dtype(config))
+    return LearnedFusionMatcher(net if net is not None else _cfpnet(config), _sgm(config, keep_layers=True),
+                                config.fusion_weights, dtype=_fusion_dtype(config))
 
 
 def _fusion_dtype(config: DisparityConfig) -> str:
@@ -455,10 +453,8 @@ def _auto_fusion(config: DisparityConfig, path: Any, image_size: tuple[int, int]
                  ) -> tuple[Matcher, str] | None:
     """``auto``'s first choice: the learned fusion when its record says it beats SGM and the network
     alone, and the network fits in memory; None otherwise."""
-    record, why = fusion_evidence(config, path)
-    if record is None or not record.fusion_beats_sgm or record.fusion_mean is None:
-        return None
-    if not record._better(record.fusion_mean, record.cfpnet_mean):
+    record, _ = fusion_evidence(config, path)
+    if record is None or record.fusion_mean is None or not (record.fusion_beats_sgm and record.fusion_helps):
         return None
     try:
         net = _cfpnet(config, on_memory="refuse")
