@@ -554,8 +554,8 @@ class ProcessConfig:
         max_pixels: most pixels (width x height) an input image may declare in its header; larger
             images are refused before decoding (default 100 megapixels).
         overlap: process a sequence's frames overlapped: decoding and each stage in a thread of its own,
-            while the frame before is written (:mod:`stereopipe.streaming`; the same outputs as one frame
-            after another).
+            while two threads write the frames before (:mod:`stereopipe.streaming`; the same outputs as
+            one frame after another).
     """
 
     pipeline: PipelineConfig = field(default_factory=PipelineConfig.default)

@@ -10,6 +10,7 @@ import shutil
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
+from contextlib import closing
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,7 @@ from stereopipe.images import read_image
 from stereopipe.pipeline import Pipeline
 from stereopipe.sources import FrameSource
 from stereopipe.sources.files import RESERVED_NAMES, file_pair_sources, frame_folders
-from stereopipe.streaming import FrameStream, Step, usable_cpus
+from stereopipe.streaming import FrameStream, Job, Step, ordered_map, usable_cpus
 
 __all__ = ["RESERVED_NAMES", "first_image_size", "frame_folders", "frame_from_images", "is_user_error",
            "load_frame", "process_pairs", "process_sources"]
@@ -158,8 +159,8 @@ def process_sources(
 
     A sequence's frames overlap (``config.overlap``, the default, where the process may use more than one
     CPU): decoding and each stage run in threads of their own (:class:`stereopipe.streaming.FrameStream`)
-    while this thread writes the frame before, frames in order, with the same outputs and report as one
-    frame after another; the summary gives ``frames_per_second``.
+    while two threads write the frames before (:func:`stereopipe.streaming.ordered_map`), in order, with the
+    same outputs and report as one frame after another; the summary gives ``frames_per_second``.
 
     Args:
         calibration: the rig, or a function returning it (called inside the transaction).
@@ -219,26 +220,32 @@ def process_sources(
         def decode(source: FrameSource) -> StereoFrame:
             return frame_from_images(calib, *source.read(), source.name, rescale, source.labels)
 
+        def write(job: Job[FrameSource]) -> dict[str, Any]:
+            """Write one frame's folder; its summary (a failed one, with the folder removed, on an error)."""
+            source = job.item
+            try:
+                if job.error is not None:
+                    raise job.error
+                frame = job.value
+                report = frame_report(frame)
+                write_frame_outputs(frame, report, staging / source.folder, ascii_ply=config.ascii_ply,
+                                    cloud_format=config.cloud_format, mesh_format=config.mesh_format,
+                                    plotly_js="../" * len(Path(source.folder).parts) + PLOTLY_JS_NAME)
+                return _frame_summary(frame, report, folder=source.folder, info=source.info)
+            except Exception as exc:  # one bad frame must not lose the sequence; reported below
+                shutil.rmtree(staging / source.folder, ignore_errors=True)  # no half-written frame folder
+                return {"name": source.name, "folder": None, "status": "failed",
+                        "error": str(exc) if is_user_error(exc) else f"{type(exc).__name__}: {exc}",
+                        **source.info}
+
         steps: list[Step] = [("decode", decode), *((stage.name, stage) for stage in pipeline)]
         overlap = config.overlap and usable_cpus() > 1  # one CPU: nothing to overlap on
         t0 = time.perf_counter()
-        with FrameStream(sources, steps, overlap=overlap) as jobs:
-            for job in tqdm(jobs, total=total, desc="stereopipe", unit="frame"):
-                source = job.item
-                try:
-                    if job.error is not None:
-                        raise job.error
-                    frame = job.value
-                    report = frame_report(frame)
-                    write_frame_outputs(frame, report, staging / source.folder, ascii_ply=config.ascii_ply,
-                                        cloud_format=config.cloud_format, mesh_format=config.mesh_format,
-                                        plotly_js="../" * len(Path(source.folder).parts) + PLOTLY_JS_NAME)
-                    frames.append(_frame_summary(frame, report, folder=source.folder, info=source.info))
-                except Exception as exc:  # one bad frame must not lose the sequence; reported below
-                    shutil.rmtree(staging / source.folder, ignore_errors=True)  # no half-written frame folder
-                    frames.append({"name": source.name, "folder": None, "status": "failed",
-                                   "error": str(exc) if is_user_error(exc) else f"{type(exc).__name__}: {exc}",
-                                   **source.info})
+        # writing is the longest step (PNG/PLY/HTML encoding): two frames at a time when overlapping;
+        # closing() waits for the writes in flight before the stream (and the transaction) is left
+        with FrameStream(sources, steps, overlap=overlap) as jobs, \
+                closing(ordered_map(write, jobs, workers=2 if overlap else 1)) as written:
+            frames.extend(tqdm(written, total=total, desc="stereopipe", unit="frame"))
         total_s = time.perf_counter() - t0
         extra = run_info() if callable(run_info) else run_info
         summary = {

@@ -26,11 +26,14 @@ from __future__ import annotations
 import os
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
+R = TypeVar("R")
 
 #: a named step: ``(name, function)``; the function takes the previous step's value (the item, for the first)
 Step = tuple[str, Callable[[Any], Any]]
@@ -198,4 +201,30 @@ class FrameStream(Generic[T]):
             yield obj
 
 
-__all__ = ["FrameStream", "Job", "Step", "usable_cpus"]
+def ordered_map(fn: Callable[[T], R], items: Iterable[T], workers: int = 2) -> Iterator[R]:
+    """``fn`` over ``items`` in up to ``workers`` threads at once, the results in input order.
+
+    The last stage of a stream (writing a frame's files: PNG/PLY encoding releases the GIL) can take two
+    frames at a time this way. At most ``workers`` items are in flight, so memory stays bounded. With
+    ``workers <= 1`` it is the plain ``map`` in the caller's thread. An exception raised by ``fn`` comes
+    out at its item's turn; closing the generator early (or an exception in the consumer) waits for the
+    calls already running and starts no more.
+    """
+    if workers <= 1:
+        yield from map(fn, items)
+        return
+    pending: deque[Future[R]] = deque()
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="stereopipe-write") as pool:
+        try:
+            for item in items:
+                pending.append(pool.submit(fn, item))
+                if len(pending) >= workers:
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
+        finally:
+            for future in pending:
+                future.cancel()
+
+
+__all__ = ["FrameStream", "Job", "Step", "ordered_map", "usable_cpus"]

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from conftest import run_main
 
-from stereopipe.streaming import FrameStream
+from stereopipe.streaming import FrameStream, ordered_map
 from tests.conftest import EXAMPLE, REPO
 
 # -- FrameStream ------------------------------------------------------------------------------------------
@@ -68,6 +68,42 @@ def test_stream_threads_end_with_the_block():
         for job in jobs:
             if job.item == 2:
                 raise KeyboardInterrupt  # what Ctrl-C raises in the consumer
+    assert set(threading.enumerate()) == before
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_ordered_map_keeps_input_order_with_a_bounded_number_in_flight(workers):
+    lock, running, most = threading.Lock(), [0], [0]
+
+    def fn(x: int) -> int:
+        with lock:
+            running[0] += 1
+            most[0] = max(most[0], running[0])
+        time.sleep(0.002 * ((x * 7) % 5))  # uneven: a later item often finishes first
+        with lock:
+            running[0] -= 1
+        return x * x
+
+    assert list(ordered_map(fn, range(20), workers=workers)) == [x * x for x in range(20)]
+    assert most[0] <= workers
+    if workers > 1:
+        assert most[0] == workers  # the calls did overlap
+
+
+def test_ordered_map_raises_at_the_failing_items_turn_and_leaves_no_thread():
+    before = set(threading.enumerate())
+
+    def fn(x: int) -> int:
+        if x == 3:
+            raise ValueError("item 3")
+        time.sleep(0.01)
+        return x
+
+    seen = []
+    with pytest.raises(ValueError, match="item 3"):
+        for value in ordered_map(fn, range(10), workers=2):
+            seen.append(value)
+    assert seen == [0, 1, 2]
     assert set(threading.enumerate()) == before
 
 

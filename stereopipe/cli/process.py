@@ -64,8 +64,8 @@ from stereopipe.errors import InputError
               help="Refuse input images whose header declares more pixels than this, before decoding "
                    "[default: 100000000].")
 @click.option("--overlap/--no-overlap", default=None,
-              help="Overlap a sequence's frames: decoding and each stage in a thread of its own while the "
-                   "frame before is written; the same outputs [default: on; config key 'overlap'].")
+              help="Overlap a sequence's frames: decoding and each stage in a thread of its own while two "
+                   "threads write the frames before; the same outputs [default: on; config key 'overlap'].")
 @click.option("--json", "as_json", is_flag=True,
               help="Print a JSON summary on stdout (every frame's status, method, fractions, depth, warnings).")
 @verbosity_options
