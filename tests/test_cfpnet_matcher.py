@@ -175,10 +175,17 @@ def test_auto_dtype_is_bfloat16_where_the_cpu_computes_in_it(model):
 def test_bfloat16_agrees_with_float32(model):
     left, right = texture_pair()
     a = CFPNetMatcher(model=model).match(left, right).disparity
-    b = CFPNetMatcher(model=model, dtype="bfloat16").match(left, right).disparity
+    result = CFPNetMatcher(model=model, dtype="bfloat16").match(left, right)
+    b = result.disparity
     both = np.isfinite(a) & np.isfinite(b)
     assert both.mean() > 0.5
     assert np.median(np.abs(a[both] - b[both])) < 0.5
+    # on a CPU without native bf16 (AVX2 only) it still runs (oneDNN's fused op is skipped there), and says
+    # that it is emulated
+    from cfpnet.precision import cpu_has_native_bf16
+
+    emulated = [w for w in result.info["warnings"] if "emulated" in w]
+    assert bool(emulated) == (not cpu_has_native_bf16())
 
 
 def test_memory_refuse_and_downscale(model):

@@ -258,3 +258,18 @@ def test_short_training_lowers_validation_epe(tmp_path: Path) -> None:
     model, _, meta = load_checkpoint(run / "final.safetensors")
     assert meta["iterations"] == 80 and meta["metrics"]["epe"] == pytest.approx(after["epe"])
     assert meta["training_data"] == ["planes"]
+
+
+def test_amp_auto_is_bf16_only_where_the_cpu_computes_in_it(monkeypatch) -> None:
+    """``train.amp: auto`` on a CPU: bf16 with native bf16 (AVX512-BF16/AMX), fp32 elsewhere: emulated bf16
+    made a 192-disparity step take minutes instead of seconds on a 2-core AVX2 EPYC."""
+    import cfpnet.train.loop as loop
+    from cfpnet.precision import cpu_has_native_bf16
+
+    cpu = torch.device("cpu")
+    assert loop.resolve_amp("auto", cpu) == (torch.bfloat16 if cpu_has_native_bf16() else None)
+    for native, expected in ((True, torch.bfloat16), (False, None)):
+        monkeypatch.setattr(loop, "cpu_has_native_bf16", lambda native=native: native)
+        assert loop.resolve_amp("auto", cpu) == expected
+        assert loop.resolve_amp("bf16", cpu) == torch.bfloat16  # an explicit choice is kept
+        assert loop.resolve_amp("none", cpu) is None

@@ -53,6 +53,8 @@ for per-op tables); the numbers are in ``benchmarks/README.md``.
 
 from __future__ import annotations
 
+import functools
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -91,12 +93,31 @@ def _pointwise_op():
 _CONV_RELU = _pointwise_op()
 
 
+def _fused(dtype: torch.dtype) -> bool:
+    """Whether oneDNN's fused op runs in ``dtype`` on this CPU: float32 always; bfloat16 needs AVX512
+    (BW/VL/DQ) or AVX-NE-CONVERT and raises on AVX2-only CPUs (then the plain ``F.conv`` runs instead:
+    emulated bf16, slow, but correct)."""
+    if _CONV_RELU is None or dtype not in (torch.float32, torch.bfloat16):
+        return False
+    return dtype == torch.float32 or _fused_bf16_runs()
+
+
+@functools.cache
+def _fused_bf16_runs() -> bool:
+    """The fused op tried once in bfloat16 on a tiny input."""
+    x, w = torch.zeros(1, 4, 4, 4, dtype=torch.bfloat16), torch.zeros(4, 4, 3, 3, dtype=torch.bfloat16)
+    try:
+        _CONV_RELU(x, w, None, [1, 1], [1, 1], [1, 1], 1, "relu", [], "")
+    except RuntimeError:
+        return False
+    return True
+
+
 def _conv3d(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, stride: int = 1,
             padding: tuple[int, int, int] = (0, 0, 0), relu: bool = False) -> torch.Tensor:
     """``F.conv3d`` (+ReLU, fused) run by oneDNN on CPU whatever the shape (torch's own choice sends some
     shapes, e.g. the (2, 1, 1) deconv phases and 1/16-resolution maps, to its native kernel, 4-5x slower)."""
-    if _CONV_RELU is not None and x.device.type == "cpu" \
-            and x.dtype in (torch.float32, torch.bfloat16) and w.dtype == x.dtype:
+    if x.device.type == "cpu" and w.dtype == x.dtype and _fused(x.dtype):
         return _CONV_RELU(x, w, b, list(padding), [stride] * 3, [1] * 3, 1, "relu" if relu else "none", [], "")
     y = F.conv3d(x, w, b, stride=stride, padding=padding)
     return F.relu_(y) if relu else y
@@ -319,7 +340,7 @@ def _fold2d(seq: nn.Sequential) -> tuple[torch.Tensor, torch.Tensor, nn.Conv2d]:
 def _conv2d(x: torch.Tensor, seq: nn.Sequential, relu: bool = False) -> torch.Tensor:
     w, b, conv = _fold2d(seq)
     w, b = w.to(x.dtype), b.to(x.dtype)
-    if relu and _CONV_RELU is not None and x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16):
+    if relu and x.device.type == "cpu" and _fused(x.dtype):
         return _CONV_RELU(x, w, b, list(conv.padding), list(conv.stride), list(conv.dilation), 1, "relu", [], "")
     y = F.conv2d(x, w, b, conv.stride, conv.padding, conv.dilation)
     return F.relu_(y) if relu else y

@@ -45,6 +45,7 @@ from cfpnet.checkpoint import (
 from cfpnet.errors import CFPNetError, CheckpointError
 from cfpnet.metrics import METRIC_KEYS
 from cfpnet.normalise import normalise
+from cfpnet.precision import cpu_has_native_bf16
 from cfpnet.train import distributed as dist_utils
 from cfpnet.train.config import TrainConfig, TrainConfigError
 from cfpnet.train.logging import TrainLogger
@@ -89,13 +90,16 @@ def resolve_device(name: str) -> torch.device:
 def resolve_amp(mode: str, device: torch.device) -> torch.dtype | None:
     """The autocast dtype for ``train.amp`` on ``device`` (None = fp32).
 
-    ``auto``: fp16 (with a GradScaler) on CUDA, bf16 on CPU (faster than fp32 there; see
-    ``benchmarks/README.md``).
+    ``auto``: fp16 (with a GradScaler) on CUDA; on a CPU bf16 where it is native (AVX512-BF16/AMX:
+    faster than fp32, see ``benchmarks/README.md``), fp32 elsewhere (emulated bf16 is many times slower:
+    :func:`cfpnet.precision.cpu_has_native_bf16`).
     """
     if mode == "none":
         return None
     if mode == "auto":
-        return torch.float16 if device.type == "cuda" else torch.bfloat16
+        if device.type == "cuda":
+            return torch.float16
+        return torch.bfloat16 if cpu_has_native_bf16() else None
     if mode == "fp16" and device.type != "cuda":
         raise TrainConfigError(f"train.amp: fp16 needs CUDA (device is {device.type}); use bf16 or none")
     if mode == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():

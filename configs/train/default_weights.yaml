@@ -56,7 +56,7 @@ schedule: {name: cosine, warmup_steps: 200, decay_start: 3000, min_lr: 1.0e-4}
 train:
   max_steps: 4400
   accumulate: 1
-  amp: auto                      # bf16 on CPU; fp16 + GradScaler on CUDA
+  amp: auto                      # bf16 on CPUs with native bf16, else fp32; fp16 + GradScaler on CUDA
   checkpoint_every: 250          # ~5 min
   keep_checkpoints: 12
   log_every: 10

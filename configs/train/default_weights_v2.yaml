@@ -58,7 +58,7 @@ schedule: {name: cosine, warmup_steps: 200, decay_start: 8000, min_lr: 1.0e-4}
 train:
   max_steps: 10000
   accumulate: 1
-  amp: auto                      # bf16 on CPU
+  amp: auto                      # bf16 on CPUs with native bf16 (AVX512-BF16/AMX), else fp32
   fast: true
   compile: true
   checkpoint_every: 1000

@@ -54,6 +54,7 @@ from cfpnet.errors import CFPNetError
 from cfpnet.hub import load, resolve_weights
 from cfpnet.memory import estimate_memory
 from cfpnet.normalise import IMAGENET_MEAN, IMAGENET_STD, normalise
+from cfpnet.precision import cpu_has_native_bf16
 from stereopipe.errors import InputError, MatcherError
 from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers.base import MatchResult
@@ -66,12 +67,8 @@ CONFIDENCE_DEFINITION = "softmax peak mass within +-{r} px of the most likely di
 def default_dtype(device: torch.device) -> torch.dtype:
     """The network's precision for ``dtype="auto"``: bfloat16 on a CPU with native bf16 arithmetic
     (oneDNN reports it: AVX512-BF16 or AMX), float32 on other CPUs and on CUDA (bf16 not measured there)."""
-    if device.type == "cpu" and torch.backends.mkldnn.is_available():
-        try:
-            if torch.ops.mkldnn._is_mkldnn_bf16_supported():
-                return torch.bfloat16
-        except (AttributeError, RuntimeError):
-            pass
+    if device.type == "cpu" and cpu_has_native_bf16():
+        return torch.bfloat16
     return torch.float32
 
 
@@ -296,6 +293,9 @@ class CFPNetMatcher:
         h, w = left.shape[:2]
         net_max = int(self.config.max_disparity)
         factor, est, limit, warnings = self.plan_scale(h, w)
+        if self.device.type == "cpu" and self.dtype == torch.bfloat16 and not cpu_has_native_bf16():
+            warnings.append("cfpnet: bfloat16 is emulated on this CPU (no AVX512-BF16 or AMX) and slower than "
+                            "float32; --dtype auto chooses float32 here")
         if (self.range_downscale and max_disparity is not None and max_disparity > net_max * factor
                 and max_disparity / net_max <= self.max_downscale):
             factor = max_disparity / net_max
