@@ -136,7 +136,7 @@ def test_fusion_method_runs_and_reports(tmp_path):
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
 def test_auto_picks_fusion_from_its_record():
     from cfpnet.hub import resolve_weights
-    from stereopipe.fusion.weights import file_sha256
+    from stereopipe.hashing import file_sha256
 
     meta = read_fusion_metadata(SHIPPED)
     v = meta["validation"]
@@ -165,8 +165,14 @@ def test_fusion_beats_sgm_on_a_held_out_real_scene():
 
 
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
-def test_compare_takes_its_primary_output_by_autos_evidence():
+def test_compare_takes_its_primary_output_by_autos_evidence(monkeypatch):
     _, auto_reason = select_matcher("auto")
+    from stereopipe.matchers import cfpnet as cfpnet_matcher
+
+    loads = []
+    init = cfpnet_matcher.CFPNetMatcher.__init__
+    monkeypatch.setattr(cfpnet_matcher.CFPNetMatcher, "__init__",
+                        lambda self, *a, **k: (loads.append(1), init(self, *a, **k))[1])
     matcher, reason = select_matcher("compare")
     expected = auto_reason.split(":", 1)[0]
     assert f"primary output {expected}" in reason
@@ -174,6 +180,7 @@ def test_compare_takes_its_primary_output_by_autos_evidence():
     result = matcher.match(left, right, max_disparity=32)
     comparison = result.info["comparison"]
     assert result.info["method"] == comparison["primary"] == expected
+    assert len(loads) == 1  # the network auto loaded for its decision is the comparison's (loaded once)
     assert set(matcher.last.results) >= {"cfpnet", "sgm"}
     if expected == "fusion":  # fused from the two results the comparison already holds
         fused = matcher.last.results["fusion"]

@@ -24,13 +24,14 @@ imported inside the functions, so ``stereopipe --help`` loads neither.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import click
+
+from stereopipe.hashing import file_sha256
 
 if TYPE_CHECKING:
     import torch
@@ -85,14 +86,6 @@ def _missing_extra(module: str) -> Exception:
         f"(pip install -e \".[onnx]\", or pip install onnx onnxruntime)")
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def sample_pair(batch: int, height: int, width: int, shift: int = 6, seed: int = 0) -> tuple[Any, Any]:
     """A deterministic normalised stereo pair (N x 3 x H x W float32): smooth random texture, the right
     view the left one shifted by ``shift`` px (so that the network's output is a real disparity map)."""
@@ -126,7 +119,7 @@ def build_metadata(
         "producer": "stereopipe export-onnx",
         "stereopipe_version": sp_version,
         "weights": weights,
-        "weights_sha256": _sha256(weights_file) if weights_file is not None else "",
+        "weights_sha256": file_sha256(weights_file) if weights_file is not None else "",
         "cfpnet_config": json.dumps(config.to_dict(), sort_keys=True),
         "max_disparity": str(int(config.max_disparity)),
         "normalisation": json.dumps(norm, sort_keys=True),

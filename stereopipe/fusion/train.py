@@ -132,7 +132,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from cfpnet.hub import resolve_weights
     from stereopipe.fusion.data import cached_scenes
     from stereopipe.fusion.matcher import default_candidate_matchers
-    from stereopipe.fusion.weights import file_sha256, merge_fusion_weights, save_fusion_weights
+    from stereopipe.fusion.weights import merge_fusion_weights, save_fusion_weights
+    from stereopipe.hashing import file_sha256
 
     p = argparse.ArgumentParser(prog="python -m stereopipe.fusion.train", description=__doc__.split("\n")[0])
     p.add_argument("--data", nargs="+", help="training dataset folders")

@@ -21,17 +21,6 @@ SHIPPED = Path(__file__).with_name("weights") / "fusion.safetensors"
 _KEY = "stereopipe"
 
 
-def file_sha256(path: str | os.PathLike[str]) -> str:
-    """Hex SHA-256 of a file (identifies the network weights a fusion model was made with)."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def read_fusion_metadata(path: str | os.PathLike[str] = SHIPPED) -> dict[str, Any]:
     """The metadata dict of a fusion weights file (header only; no tensor is read).
 

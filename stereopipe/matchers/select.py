@@ -380,18 +380,22 @@ def build_compare(config: DisparityConfig, image_size: tuple[int, int] | None = 
     """``method: compare``: CFP-Net (built on first use, so missing weights are recorded) and SGM; the
     primary output is what ``auto`` would choose by the same evidence (the learned fusion of the two
     results, the network or SGM)."""
-    _, why = build_auto(config, image_size)
-    choice = why.split(":", 1)[0]
-    net = LazyMatcher(functools.partial(_cfpnet, config), "cfpnet")
+    choice = _auto_choice(config, image_size)
+    why = choice.reason
+    if choice.net is not None:  # auto loaded the network for its decision: use it (down-scaling as needed)
+        choice.net.on_memory = "downscale"  # type: ignore[attr-defined]
+        net: Matcher = choice.net
+    else:
+        net = LazyMatcher(functools.partial(_cfpnet, config), "cfpnet")
     fuse = None
-    if choice == "fusion":
+    if choice.method == "fusion":
         # only its SGM (with layers) and combine() are used: the comparison runs the two matchers once
         fuser = _learned_fusion(config, net)
         sgm: Matcher = fuser.sgm  # type: ignore[attr-defined]
         fuse = fuser.combine  # type: ignore[attr-defined]
     else:
         sgm = _sgm(config)
-    primary = {"fusion": "fusion", "cfpnet": "cfpnet"}.get(choice, "sgm")
+    primary = choice.method
     matcher = CompareMatcher(net, sgm, primary=primary, fuse=fuse, reason=why)
     return matcher, f"compare: runs CFP-Net and SGM; primary output {primary} (as auto: {why})"
 
@@ -431,7 +435,8 @@ def build_fusion(config: DisparityConfig, image_size: tuple[int, int] | None = N
 def fusion_evidence(config: DisparityConfig, network_path: Any) -> tuple[ValidationRecord | None, str]:
     """The learned fusion model's validation record when it applies to the network weights at
     ``network_path`` (the record was made with them: same SHA-256), else ``(None, why)``."""
-    from stereopipe.fusion.weights import SHIPPED, file_sha256, read_fusion_metadata
+    from stereopipe.fusion.weights import SHIPPED, read_fusion_metadata
+    from stereopipe.hashing import file_sha256
 
     path = config.fusion_weights or SHIPPED
     try:
@@ -449,8 +454,17 @@ def _percent(fraction: float) -> str:
     return f"{100 * fraction:.2f} %"
 
 
-def _auto_fusion(config: DisparityConfig, path: Any, image_size: tuple[int, int] | None
-                 ) -> tuple[Matcher, str] | None:
+@dataclasses.dataclass
+class AutoChoice:
+    """What ``auto`` chooses: ``method`` ("fusion", "cfpnet" or "sgm"), the ``reason`` (report.json's
+    words) and the network it loaded to decide (its memory check), when it did."""
+
+    method: str
+    reason: str
+    net: Matcher | None = None
+
+
+def _auto_fusion(config: DisparityConfig, path: Any, image_size: tuple[int, int] | None) -> AutoChoice | None:
     """``auto``'s first choice: the learned fusion when its record says it beats SGM and the network
     alone, and the network fits in memory; None otherwise."""
     record, _ = fusion_evidence(config, path)
@@ -465,15 +479,11 @@ def _auto_fusion(config: DisparityConfig, path: Any, image_size: tuple[int, int]
     fmt = _percent if record.metric.startswith(("bad", "d1")) else (lambda v: f"{v:.4g}")
     evidence = (f"validation {record.metric} over {len(record.scenes)} held-out scenes: fusion "
                 f"{fmt(record.fusion_mean)} vs SGM {fmt(record.sgm_mean)} vs CFP-Net alone {fmt(record.cfpnet_mean)}")
-    reason = f"fusion: the learned fusion of CFP-Net and SGM beats both ({evidence})"
-    matcher = FallbackMatcher(functools.partial(_learned_fusion, config, net), functools.partial(_sgm, config),
-                              name="auto", reason=reason)
-    return matcher, reason
+    return AutoChoice("fusion", f"fusion: the learned fusion of CFP-Net and SGM beats both ({evidence})", net)
 
 
-def build_auto(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
-    """``method: auto``: the learned fusion when its record says it beats SGM and the network alone,
-    else CFP-Net when its weights beat SGM and fit in memory (SGM if either fails), else SGM."""
+def _auto_choice(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> AutoChoice:
+    """``auto``'s decision (:func:`build_auto`), shared with ``compare``'s choice of its primary output."""
     from cfpnet.errors import CFPNetError
     from cfpnet.hub import resolve_weights, weights_metadata
     from stereopipe.matchers.cfpnet import format_bytes
@@ -483,34 +493,47 @@ def build_auto(config: DisparityConfig, image_size: tuple[int, int] | None = Non
         path = resolve_weights(weights)
     except CFPNetError as exc:
         if weights is not None:  # the user named weights that are not there: say so
-            return _sgm(config), f"sgm: {str(exc).split('. ')[0]}"
-        return _sgm(config), ("sgm: no trained CFP-Net weights are available (train them with `stereopipe "
-                              "train` and pass --weights FILE)")
+            return AutoChoice("sgm", f"sgm: {str(exc).split('. ')[0]}")
+        return AutoChoice("sgm", "sgm: no trained CFP-Net weights are available (train them with `stereopipe "
+                                 "train` and pass --weights FILE)")
     fused = _auto_fusion(config, path, image_size)
     if fused is not None:
         return fused
     try:
         verdict, evidence = beats_sgm(weights_metadata(path))
     except CFPNetError as exc:
-        return _sgm(config), f"sgm: the CFP-Net weights {path} cannot be read ({exc})"
+        return AutoChoice("sgm", f"sgm: the CFP-Net weights {path} cannot be read ({exc})")
     if not verdict:
         why = "do not beat SGM" if verdict is False else "cannot be compared with SGM"
-        return _sgm(config), f"sgm: the CFP-Net weights {path.name} {why}: {evidence}"
+        return AutoChoice("sgm", f"sgm: the CFP-Net weights {path.name} {why}: {evidence}")
     try:
         net = _cfpnet(config, on_memory="refuse")
     except MatcherError as exc:
-        return _sgm(config), f"sgm: CFP-Net cannot run ({exc})"
+        return AutoChoice("sgm", f"sgm: CFP-Net cannot run ({exc})")
     memory = "memory checked at run time"
     if image_size is not None:
         w, h = image_size
         try:
             _, est, limit, _ = net.plan_scale(int(h), int(w))  # type: ignore[attr-defined]
         except MatcherError as exc:
-            return _sgm(config), f"sgm: {exc}"
+            return AutoChoice("sgm", f"sgm: {exc}")
         if est is not None:
             memory = f"memory estimate {format_bytes(est)} fits the {format_bytes(limit)} limit"
-    net = _with_fusion(config, net)
-    reason = f"cfpnet: weights {path.name} beat SGM ({evidence}); {memory}" + _fusion_note(net)
+    return AutoChoice("cfpnet", f"cfpnet: weights {path.name} beat SGM ({evidence}); {memory}", net)
+
+
+def build_auto(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
+    """``method: auto``: the learned fusion when its record says it beats SGM and the network alone,
+    else CFP-Net when its weights beat SGM and fit in memory (SGM if either fails), else SGM."""
+    choice = _auto_choice(config, image_size)
+    if choice.method == "sgm":
+        return _sgm(config), choice.reason
+    if choice.method == "fusion":
+        matcher = FallbackMatcher(functools.partial(_learned_fusion, config, choice.net),
+                                  functools.partial(_sgm, config), name="auto", reason=choice.reason)
+        return matcher, choice.reason
+    net = _with_fusion(config, choice.net)
+    reason = choice.reason + _fusion_note(net)
     return FallbackMatcher(net, functools.partial(_sgm, config), name="auto", reason=reason), reason
 
 
