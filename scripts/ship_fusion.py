@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -28,9 +27,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cfpnet.data.detect import open_datasets  # noqa: E402
-from stereopipe.evaluate import _as_rgb, choose_max_disparity, iter_loaders, score_scene  # noqa: E402
+from stereopipe.evaluate import evaluate  # noqa: E402
 from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_matchers  # noqa: E402
 from stereopipe.fusion.weights import update_fusion_metadata  # noqa: E402
+from stereopipe.matchers.base import MatchResult  # noqa: E402
 from stereopipe.matchers.validation_record import ValidationRecord  # noqa: E402
 
 METRIC = "bad-2_all"
@@ -45,25 +45,24 @@ def oracle(net: np.ndarray, sgm: np.ndarray, gt: np.ndarray) -> np.ndarray:
     return np.where(en <= es, net, sgm)
 
 
+def candidates(result: MatchResult, sample: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The two candidates the fusion result holds, and their per-pixel oracle."""
+    net, sgm = result.layers["network"], result.layers["sgm"]
+    return {"cfpnet": net, "sgm": sgm, "oracle": oracle(net, sgm, np.asarray(sample["disparity"], np.float32))}
+
+
 def score_all(matcher: LearnedFusionMatcher, paths: list[str]) -> list[dict[str, Any]]:
+    """One row per scene: ``{"scene", "time_s", "fusion": scores, "cfpnet": ..., "sgm": ..., "oracle": ...}``."""
     datasets, _ = open_datasets(paths)
-    rows = []
-    for label, load in iter_loaders(datasets):
-        sample = load()
-        left, right = _as_rgb(sample["left"]), _as_rgb(sample["right"])
-        ndisp, _ = choose_max_disparity(sample)
-        t0 = time.perf_counter()
-        res = matcher.match(left, right, None, ndisp)
-        gt = np.asarray(sample["disparity"], dtype=np.float32)
-        maps = {"fusion": res.disparity, "cfpnet": res.layers["network"], "sgm": res.layers["sgm"]}
-        maps["oracle"] = oracle(maps["cfpnet"], maps["sgm"], gt)
-        row: dict[str, Any] = {"scene": label, "time_s": time.perf_counter() - t0,
-                               "timings": res.info["timings"]}
-        for name, pred in maps.items():
-            row[name] = score_scene(pred, sample)
-        rows.append(row)
-        print(f"{label}: bad-2 % " + "  ".join(f"{n} {100 * row[n][METRIC]:.1f}" for n in COLUMNS), flush=True)
-    return rows
+
+    def show(row: dict[str, Any]) -> None:
+        scores = {"fusion": row, **row["extra"]}
+        print(f"{row['family']}/{row['scene']}: bad-2 % "
+              + "  ".join(f"{n} {100 * scores[n][METRIC]:.1f}" for n in COLUMNS), flush=True)
+
+    report = evaluate(matcher, datasets, error_maps=False, progress=show, extra_maps=candidates)
+    return [{"scene": f"{r['family']}/{r['scene']}", "time_s": r["time_s"],
+             "fusion": {k: r[k] for k in r["extra"]["sgm"]}, **r["extra"]} for r in report.rows]
 
 
 def table(rows: list[dict[str, Any]]) -> str:

@@ -19,7 +19,7 @@ import csv
 import math
 import os
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +31,7 @@ from stereopipe.errors import MatcherError
 from stereopipe.export.atomic import atomic_path
 from stereopipe.export.images import write_image
 from stereopipe.jsonsafe import to_json
-from stereopipe.matchers.base import Matcher
+from stereopipe.matchers.base import Matcher, MatchResult
 from stereopipe.matchers.range import disparity_range
 from stereopipe.preview import colorize_disparity
 from stereopipe.sparsification import FRACTIONS, sparsification
@@ -160,6 +160,7 @@ def evaluate(
     error_maps: bool = True,
     progress: Callable[[dict[str, Any]], None] | None = None,
     on_error: str = "raise",
+    extra_maps: Callable[[MatchResult, dict[str, Any]], Mapping[str, np.ndarray]] | None = None,
 ) -> EvalReport:
     """Run ``matcher`` on every scene and score it.
 
@@ -172,6 +173,9 @@ def evaluate(
         progress: called with each finished row.
         on_error: ``"raise"`` (default), or ``"skip"``: a scene that cannot be read or matched (a
             project error: bad file, matcher failure) is left out and its message kept in ``errors``.
+        extra_maps: ``(result, sample) -> {name: H x W disparity}``: more maps of each scene (e.g. the
+            candidates a fusion result holds in ``layers``), scored like the prediction into
+            ``row["extra"][name]``.
 
     Raises:
         MatcherError: the matcher returned a disparity map of the wrong shape.
@@ -186,7 +190,8 @@ def evaluate(
     method = getattr(matcher, "name", type(matcher).__name__)
     for label, load in iter_loaders(scenes):
         try:
-            row = _evaluate_one(matcher, method, load(), max_disparity, invalid_as_bad, out_dir, error_maps)
+            row = _evaluate_one(matcher, method, load(), max_disparity, invalid_as_bad, out_dir, error_maps,
+                                extra_maps)
         except (StereopipeError, CFPNetError) as exc:
             if on_error == "raise":
                 raise
@@ -216,6 +221,7 @@ def _evaluate_one(
     invalid_as_bad: bool,
     out_dir: str | os.PathLike | None,
     error_maps: bool,
+    extra_maps: Callable[[MatchResult, dict[str, Any]], Mapping[str, np.ndarray]] | None = None,
 ) -> dict[str, Any]:
     """Match and score one sample (and write its error map); returns its row."""
     meta = sample["meta"]
@@ -244,6 +250,9 @@ def _evaluate_one(
     sp = sparsification(pred, np.asarray(result.confidence, dtype=np.float32), np.asarray(sample["disparity"]),
                         np.asarray(sample["valid"]).astype(bool))
     row.update(sparsification_auc=sp["auc"], sparsification_ause=sp["ause"], sparsification=sp["curve"])
+    if extra_maps is not None:
+        row["extra"] = {name: score_scene(np.asarray(m, dtype=np.float32), sample, invalid_as_bad)
+                        for name, m in extra_maps(result, sample).items()}
     if out_dir is not None and error_maps:
         write_error_map(
             error_map_path(out_dir, meta["family"], meta["name"]),
