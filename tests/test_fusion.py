@@ -97,6 +97,26 @@ def test_training_learns_the_selection_and_saves(tmp_path):
         torch.testing.assert_close(a, b)
 
 
+def test_synthetic_training_scenes_have_ground_truth_in_the_left_strip():
+    """The generator's scenes (``--synthetic N``) give exact ground truth where the real training families
+    have none: the strip on the left whose match leaves the right image, and occlusions."""
+    from stereopipe.evaluate import iter_loaders
+    from stereopipe.fusion.data import SyntheticScenes
+
+    ds = SyntheticScenes(2, seed=3, size=(64, 160), max_disparity=48.0)
+    labels = [label for label, _ in iter_loaders([ds])]
+    assert labels == ["synthetic/s3_64x160_d48_r1_0", "synthetic/s3_64x160_d48_r1_1"]  # cache keys differ
+    for i in range(2):
+        sample = ds[i]
+        gt = sample["disparity"].numpy()
+        assert sample["meta"]["family"] == "synthetic" and sample["left"].shape == (3, 64, 160)
+        assert np.isfinite(gt).all() and 0 <= gt.min() and gt.max() < 48
+        strip = np.arange(160)[None, :] < gt  # matches that leave the right image
+        assert strip.any() and (~sample["masks"]["noc"].numpy()).any()
+    again = SyntheticScenes(2, seed=3, size=(64, 160), max_disparity=48.0)[1]
+    np.testing.assert_array_equal(again["left"].numpy(), ds[1]["left"].numpy())  # deterministic
+
+
 def test_bad_fusion_weights_give_clear_errors(tmp_path):
     with pytest.raises(MatcherError, match="no such file"):
         read_fusion_metadata(tmp_path / "missing.safetensors")

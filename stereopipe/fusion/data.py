@@ -11,6 +11,7 @@ import hashlib
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -54,6 +55,39 @@ def scene_inputs(sample: dict[str, Any], net: Matcher, sgm: Matcher) -> FusionSc
     gt[~valid] = np.nan
     meta = sample["meta"]
     return FusionScene(feats, cand.net, cand.sgm, gt, str(meta["name"]), str(meta["family"]))
+
+
+class SyntheticScenes:
+    """``count`` scenes of the realistic synthetic generator (:mod:`cfpnet.data.synthetic`) as a dataset
+    for the fusion's training: exact ground truth on every pixel, occlusions and the left strip whose match
+    leaves the right image included, which the real training families (KITTI 2012's ``disp_noc``) lack.
+
+    Args:
+        count: number of scenes; ``seed``: the generator's base seed.
+        size: (height, width) px; ``max_disparity``: the scenes' largest disparity (px).
+        road_prob: share of road layouts (a ground plane up to ``max_disparity`` at the bottom row).
+    """
+
+    family = "synthetic"
+
+    def __init__(self, count: int, seed: int = 0, size: tuple[int, int] = (368, 1232),
+                 max_disparity: float = 192.0, road_prob: float = 1.0) -> None:
+        from cfpnet.data.synthetic import SyntheticConfig, SyntheticStereo
+
+        h, w = size
+        config = SyntheticConfig(height=h, width=w, max_disparity=max_disparity, style="realistic",
+                                 road_prob=road_prob)
+        self.stream = SyntheticStereo(length=count, seed=seed, config=config)
+        tag = f"s{seed}_{h}x{w}_d{max_disparity:g}_r{road_prob:g}"
+        self.scenes = [SimpleNamespace(name=f"{tag}_{i}") for i in range(count)]
+
+    def __len__(self) -> int:
+        return len(self.scenes)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        sample = self.stream[index]
+        sample["meta"].update(name=self.scenes[index].name, family=self.family)
+        return sample
 
 
 def _cache_path(cache: Path, family: str, name: str) -> Path:

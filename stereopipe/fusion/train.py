@@ -147,6 +147,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--width", type=int, default=FusionModelConfig.width, help="hidden channels of the model")
     p.add_argument("--select-weighting", choices=("gap", "bad2"), default=FusionTrainConfig.select_weighting,
                    help="how pixels weigh in the selection loss (FusionTrainConfig.select_weighting)")
+    p.add_argument("--synthetic", type=int, default=0, metavar="N",
+                   help="also N scenes of the realistic synthetic generator (family 'synthetic': exact ground "
+                        "truth with occlusions and the left border strip)")
+    p.add_argument("--synthetic-size", default="368x1232", metavar="HxW", help="their size [368x1232]")
+    p.add_argument("--synthetic-seed", type=int, default=0, help="their generator's seed [0]")
+    p.add_argument("--synthetic-road", type=float, default=1.0, metavar="P",
+                   help="share of road layouts among them [1.0]")
     p.add_argument("--exclude", nargs="*", default=[],
                    help="scenes (family/name) left out, e.g. for cross-validation")
     args = p.parse_args(argv)
@@ -159,6 +166,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     datasets, _ = open_datasets(args.data)
+    if args.synthetic:
+        from stereopipe.fusion.data import SyntheticScenes
+
+        h, w = (int(v) for v in args.synthetic_size.lower().split("x"))
+        datasets = [*datasets, SyntheticScenes(args.synthetic, seed=args.synthetic_seed, size=(h, w),
+                                               road_prob=args.synthetic_road)]
     net, sgm = default_candidate_matchers()
     scenes = cached_scenes(datasets, net, sgm, args.cache)
     scenes = [s for s in scenes if f"{s.family}/{s.name}" not in set(args.exclude)]
