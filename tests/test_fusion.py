@@ -13,7 +13,7 @@ from stereopipe.errors import MatcherError
 from stereopipe.fusion.data import FusionScene
 from stereopipe.fusion.features import FEATURE_NAMES, _signal, census, census_cost, fusion_features, grey, matching_cost
 from stereopipe.fusion.model import FusionModel, FusionModelConfig
-from stereopipe.fusion.train import FusionTrainConfig, train_fusion
+from stereopipe.fusion.train import FusionTrainConfig, sampling_weights, train_fusion
 from stereopipe.fusion.weights import SHIPPED, load_fusion_model, read_fusion_metadata, save_fusion_weights
 from stereopipe.matchers.select import select_matcher
 from stereopipe.matchers.sgm import SGMMatcher
@@ -115,6 +115,15 @@ def test_synthetic_training_scenes_have_ground_truth_in_the_left_strip():
         assert strip.any() and (~sample["masks"]["noc"].numpy()).any()
     again = SyntheticScenes(2, seed=3, size=(64, 160), max_disparity=48.0)[1]
     np.testing.assert_array_equal(again["left"].numpy(), ds[1]["left"].numpy())  # deterministic
+
+
+def test_families_weigh_equally_unless_told():
+    scenes = [*_synthetic_scenes(3), *(FusionScene(s.features, s.net, s.sgm, s.gt, s.name, "real")
+                                       for s in _synthetic_scenes(1))]
+    np.testing.assert_allclose(sampling_weights(scenes), [1 / 6, 1 / 6, 1 / 6, 1 / 2])
+    np.testing.assert_allclose(sampling_weights(scenes, {"synthetic": 0.25}), [0.25 / 3 / 1.25] * 3 + [1 / 1.25])
+    with pytest.raises(ValueError, match="family weights"):
+        sampling_weights(scenes, {"synthetic": -1.0})
 
 
 def test_bad_fusion_weights_give_clear_errors(tmp_path):

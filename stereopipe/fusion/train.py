@@ -21,7 +21,7 @@ import math
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -47,6 +47,8 @@ class FusionTrainConfig:
     #: "gap": selection weighted by min(|e_n - e_s|, 4) / 4; "bad2": weight 1 where exactly one candidate
     #: is within 2 px (the pixels that decide bad-2) plus 0.1 x the gap weight elsewhere
     select_weighting: str = "gap"
+    #: family -> relative sampling weight (1.0 for a family not named): how often its crops are drawn
+    family_weights: dict[str, float] = field(default_factory=dict)
 
 
 def _crop(scene: FusionScene, size: int, rng: np.random.Generator) -> tuple[np.ndarray, ...] | None:
@@ -97,16 +99,27 @@ def fusion_losses(model: FusionModel, feats: torch.Tensor, net: torch.Tensor, sg
     return {"total": total, "select": l_sel, "residual": l_res, "confidence": l_conf}
 
 
+def sampling_weights(scenes: Sequence[FusionScene], family_weights: dict[str, float] | None = None) -> np.ndarray:
+    """Probability of drawing each scene: its family's weight (1 unless ``family_weights`` names it),
+    shared equally by the family's scenes, normalised to sum 1."""
+    fam = [s.family for s in scenes]
+    counts = {f: fam.count(f) for f in set(fam)}
+    share = {f: float((family_weights or {}).get(f, 1.0)) for f in counts}
+    if any(w < 0 for w in share.values()) or sum(share.values()) <= 0:
+        raise ValueError(f"family weights must be >= 0 and not all 0, got {share}")
+    weights = np.array([share[f] / counts[f] for f in fam])
+    return weights / weights.sum()
+
+
 def train_fusion(scenes: Sequence[FusionScene], cfg: FusionTrainConfig | None = None,
                  model_config: FusionModelConfig | None = None, log=print) -> FusionModel:
-    """Train a :class:`FusionModel` on cached scenes; each family weighs equally in the sampling."""
+    """Train a :class:`FusionModel` on cached scenes; each family weighs equally in the sampling, or as
+    ``cfg.family_weights`` says (then shared equally by its scenes)."""
     cfg = cfg or FusionTrainConfig()
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     model = FusionModel(model_config or FusionModelConfig(in_channels=len(FEATURE_NAMES)))
-    fam = [s.family for s in scenes]
-    counts = {f: fam.count(f) for f in set(fam)}
-    weights = np.array([1.0 / (counts[f] * len(counts)) for f in fam])
+    weights = sampling_weights(scenes, cfg.family_weights)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, cfg.steps) / cfg.steps)))
@@ -154,6 +167,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--synthetic-seed", type=int, default=0, help="their generator's seed [0]")
     p.add_argument("--synthetic-road", type=float, default=1.0, metavar="P",
                    help="share of road layouts among them [1.0]")
+    p.add_argument("--family-weight", nargs="*", default=[], metavar="FAMILY=W",
+                   help="relative sampling weight of a family (default 1 each), e.g. synthetic=0.3")
     p.add_argument("--exclude", nargs="*", default=[],
                    help="scenes (family/name) left out, e.g. for cross-validation")
     args = p.parse_args(argv)
@@ -175,13 +190,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     net, sgm = default_candidate_matchers()
     scenes = cached_scenes(datasets, net, sgm, args.cache)
     scenes = [s for s in scenes if f"{s.family}/{s.name}" not in set(args.exclude)]
+    try:
+        family_weights = {k: float(v) for k, _, v in (item.partition("=") for item in args.family_weight)}
+    except ValueError:
+        p.error(f"--family-weight: expected FAMILY=WEIGHT, got {args.family_weight}")
     model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed,
-                                                   select_weighting=args.select_weighting),
+                                                   select_weighting=args.select_weighting,
+                                                   family_weights=family_weights),
                          FusionModelConfig(in_channels=len(FEATURE_NAMES), width=args.width))
     network = resolve_weights(None)
     command = "python -m stereopipe.fusion.train " + " ".join(argv if argv is not None else sys.argv[1:])
     save_fusion_weights(model, args.out, {
         "trained_on": sorted({f"{s.family}/{s.name}" for s in scenes}), "steps": args.steps, "seed": args.seed,
+        "family_weights": family_weights,
         "network_weights": network.name, "network_sha256": file_sha256(network), "command": command})
     print(f"wrote {args.out}")
     return 0
