@@ -201,7 +201,8 @@ def process_sources(
             frame = pipeline(frame)
             report = frame_report(frame, gt=gt)
             write_frame_outputs(frame, report, staging, ascii_ply=config.ascii_ply, gt=gt,
-                                cloud_format=config.cloud_format, mesh_format=config.mesh_format)
+                                cloud_format=config.cloud_format, mesh_format=config.mesh_format,
+                                workers=min(2, usable_cpus()))  # a sequence writes two frames at a time instead
             return {"frames": [_frame_summary(frame, report)], "processed": 1, "failed": 0}
         if config.gt is not None:
             raise InputError("--gt applies to a single pair, not a sequence")

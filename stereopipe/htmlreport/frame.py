@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -144,7 +144,8 @@ def metrics_table(metrics: Mapping[str, Any], name: str = "disparity") -> str:
 
 
 def write_frame_report(frame: StereoFrame, report: Mapping[str, Any], path: str | os.PathLike,
-                       gt: np.ndarray | None = None, plotly_js: str | None = None) -> Path:
+                       gt: np.ndarray | None = None, plotly_js: str | None = None,
+                       files: Iterable[str] | None = None) -> Path:
     """Write ``report.html`` for a processed frame; returns its path.
 
     Shows the summary and warnings, the rectified pair with epipolar lines, disparity (px) and depth (m)
@@ -155,6 +156,8 @@ def write_frame_report(frame: StereoFrame, report: Mapping[str, Any], path: str 
     embedded (the rectified pair as JPEG, maps as PNG), plotly.js once, nothing is loaded from the
     network; with ``plotly_js`` (the relative URL of a local copy, e.g. ``"../plotly.min.js"`` in a
     sequence: :func:`stereopipe.htmlreport.page.write_plotly_js`) the page loads plotly.js from there.
+    ``files``: the names the "Files" section links (default: the other files already in the folder; a
+    writer that writes them at the same time as the page names them).
     """
     path = Path(path)
     name = frame.name or report.get("name") or "frame"
@@ -176,7 +179,7 @@ def write_frame_report(frame: StereoFrame, report: Mapping[str, Any], path: str 
         _ground_truth_section(page, frame, report, gt, metrics, disp_scale, fig_h)
     _statistics_section(page, frame, report)
     _cloud_section(page, frame, left)
-    _files_section(page, path)
+    _files_section(page, path, files)
     page.section("versions", "Versions", table(["library", "version"], list((report.get("versions") or {}).items()),
                                                text_columns=2))
     page.write(path)
@@ -301,13 +304,15 @@ def _cloud_section(page: Page, frame: StereoFrame, left: np.ndarray) -> None:
                 "(x right, y down, z forward)."))
 
 
-def _files_section(page: Page, path: Path) -> None:
-    """Links to the other files already in the report's folder."""
-    folder = path.parent
-    if not folder.is_dir():
+def _files_section(page: Page, path: Path, names: Iterable[str] | None = None) -> None:
+    """Links to ``names``, or to the other files already in the report's folder."""
+    if names is not None:
+        files = sorted(n for n in names if n != path.name)
+    elif path.parent.is_dir():
+        files = sorted(p.name for p in path.parent.iterdir()
+                       if p.is_file() and not p.name.startswith(".") and p.name != path.name)
+    else:
         return
-    files = sorted(p.name for p in folder.iterdir()
-                   if p.is_file() and not p.name.startswith(".") and p.name != path.name)
     if files:
         page.section("files", "Files", "<ul>" + "".join(
             f'<li><a href="{href(f)}">{esc(f)}</a></li>' for f in files) + "</ul>")
