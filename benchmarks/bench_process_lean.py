@@ -8,8 +8,8 @@ A third side, for attribution, runs the same command with ``report.html`` switch
 (``stereopipe.htmlreport.write_frame_report`` replaced by a no-op in the same interpreter).
 
 All sides run as fresh interpreters (``python -m stereopipe process CALIB im0 im1 -o OUT --method
-sgm`` and ``python bare.py``), interleaved, ``--repeat`` times after one warm-up each; the medians
-and their ratio are printed. The bare script (written to a temporary folder, below) parses the same
+sgm`` and ``python bare.py``), interleaved, ``--repeat`` times after one warm-up each (which writes
+the bytecode cache, see main); the medians and their ratio are printed. The bare script (written to a temporary folder, below) parses the same
 calib.txt by hand and uses the same SGBM parameters as stereopipe's defaults (3-way, block 5, P1/P2 =
 8/32·3·25, uniqueness 10, speckle 100/2, disp12 1, numDisparities = ndisp rounded up to 16), then
 writes the finite points with their colours as a binary float32 PLY.
@@ -83,8 +83,12 @@ def main() -> None:
     args = ap.parse_args()
     scene = (DATA / args.scene).resolve()
     calib, left, right = (str(scene / n) for n in ("calib.txt", "im0.png", "im1.png"))
-    env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
+        # Both sides run from compiled bytecode, as an installed package does (pip compiles it at
+        # install time): the warm-up writes it into a private cache even where the environment says
+        # PYTHONDONTWRITEBYTECODE (without it every run would compile stereopipe's ~80 modules again).
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        env["PYTHONPYCACHEPREFIX"] = str(Path(tmp) / "pycache")
         bare = Path(tmp) / "bare.py"
         bare.write_text(BARE)
         argv = ["process", calib, left, right, "-o", str(Path(tmp) / "out"), "--method", "sgm"]

@@ -12,28 +12,63 @@ from stereopipe.errors import InputError
 from stereopipe.frame import StereoFrame
 
 
+def _installed_versions() -> dict[str, str]:
+    """Installed distributions' versions, from the ``NAME-VERSION.dist-info`` folder names on ``sys.path``.
+
+    Keys are lower case with ``-`` and ``.`` as ``_`` (how those folder names spell a distribution).
+    Listing the folders takes about a millisecond, where ``importlib.metadata.version`` imports the
+    email parser and reads each distribution's METADATA file (~50 ms for the names below).
+    """
+    import os
+    import sys
+
+    found: dict[str, str] = {}
+    for entry in sys.path:
+        try:
+            names = os.listdir(entry or ".")
+        except OSError:
+            continue
+        for folder in names:
+            name, sep, version = folder.removesuffix(".dist-info").rpartition("-")
+            if folder.endswith(".dist-info") and sep and name:
+                found.setdefault(name.lower().replace("-", "_").replace(".", "_"), version)
+    return found
+
+
 def versions() -> dict[str, str]:
     """Versions of stereopipe and the libraries that shape its results.
 
-    A library the run has not imported is looked up in the installed packages' metadata, not
-    imported (a lean SGM run loads neither torch, Kornia nor Open3D just to report their versions).
+    A library the run has not imported is looked up among the installed distributions, not imported
+    (a lean SGM run loads neither torch, Kornia nor Open3D just to report their versions).
     """
     import sys
-    from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": platform.python_version()}
+    installed: dict[str, str] | None = None
     for name in ("stereopipe", "torch", "kornia", "cv2", "open3d", "numpy"):
-        try:
-            module = sys.modules.get(name)
-            if name == "cv2" and module is None:
+        module = sys.modules.get(name)
+        if name == "cv2" and module is None:
+            try:
                 import cv2 as module
-            if name != "stereopipe" and module is not None:
-                out[name] = str(module.__version__)
-            else:
-                out[name] = version(name)
-        except (PackageNotFoundError, AttributeError, ImportError):  # absent optional library: not fatal
-            out[name] = "absent"
+            except ImportError:
+                module = None
+        version = getattr(module, "__version__", None) if name != "stereopipe" else None
+        if version is None:
+            if installed is None:
+                installed = _installed_versions()
+            version = installed.get(name) or _metadata_version(name)
+        out[name] = str(version)
     return out
+
+
+def _metadata_version(name: str) -> str:
+    """``importlib.metadata``'s version of ``name`` (for installs without a dist-info folder), or "absent"."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return "absent"
 
 
 def calibration_summary(frame: StereoFrame) -> dict[str, Any]:

@@ -30,6 +30,8 @@ def test_process_sgm_on_a_rectified_pair_imports_no_torch_kornia_or_open3d(tmp_p
             "except SystemExit as e:\n    assert not e.code, e")
     modules = _modules_after(code)
     assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
+    # nor PyYAML (a Middlebury calib.txt is not YAML) or importlib.metadata's email parser (the versions)
+    assert not modules & {"yaml", "email"}, sorted(modules & {"yaml", "email"})
     report = json.loads((out / "report.json").read_text())
     assert report["method"] == "sgm" and report["cloud_points"] > 10_000 and report["mesh"]["triangles"] > 10_000
     assert report["versions"]["torch"] != "absent"  # versions come from package metadata, not imports
@@ -65,3 +67,27 @@ def test_distorted_rig_on_the_cpu_rectifies_without_torch(tmp_path: Path) -> Non
     modules = _modules_after(code, env)
     assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
     assert not (tmp_path / "stereopipe" / "maps").exists()
+
+
+def test_report_versions_match_the_package_metadata() -> None:
+    """The dist-info folder names give the versions ``importlib.metadata`` reads from METADATA files."""
+    from importlib.metadata import version
+
+    from stereopipe.report import _installed_versions, versions
+
+    found = versions()
+    for name in ("stereopipe", "torch", "kornia", "open3d", "numpy"):
+        assert found[name] == version(name), name
+    assert _installed_versions()["opencv_contrib_python_headless"] == version("opencv-contrib-python-headless")
+
+
+def test_report_versions_read_dist_info_folder_names(tmp_path: Path, monkeypatch) -> None:
+    import stereopipe.report as report
+
+    for folder in ("Foo.Bar-1.2.3.dist-info", "torch-9.9.9+cu1.dist-info", "baz-0.1.egg-info", "-1.0.dist-info"):
+        (tmp_path / folder).mkdir()
+    monkeypatch.setattr(sys, "path", [str(tmp_path / "missing"), str(tmp_path), *sys.path])
+    found = report._installed_versions()
+    assert found["foo_bar"] == "1.2.3" and found["torch"] == "9.9.9+cu1"  # the first folder on sys.path wins
+    assert "baz" not in found and "" not in found
+    assert report._metadata_version("surely-not-installed-xyz") == "absent"

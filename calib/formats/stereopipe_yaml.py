@@ -38,11 +38,11 @@ otherwise be silently ignored).
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from calib.errors import CalibrationError
 from calib.formats._common import ReadOptions, as_array, build, check_rotation, size_or_error
@@ -183,21 +183,27 @@ def to_mapping(calib: StereoCalibration) -> dict[str, Any]:
     return out
 
 
-class _Dumper(yaml.SafeDumper):
-    """Matrix rows in flow style ([a, b, c]), mappings in block style."""
+@functools.cache
+def _dumper() -> type:
+    """A PyYAML SafeDumper writing matrix rows in flow style ([a, b, c]), mappings in block style."""
+    import yaml
 
+    class Dumper(yaml.SafeDumper):
+        pass
 
-def _represent_list(dumper: yaml.SafeDumper, value: list) -> yaml.Node:
-    flow = all(not isinstance(v, list | dict) for v in value)
-    return dumper.represent_sequence("tag:yaml.org,2002:seq", value, flow_style=flow)
+    def represent_list(dumper: yaml.SafeDumper, value: list) -> yaml.Node:
+        flow = all(not isinstance(v, list | dict) for v in value)
+        return dumper.represent_sequence("tag:yaml.org,2002:seq", value, flow_style=flow)
 
-
-_Dumper.add_representer(list, _represent_list)
+    Dumper.add_representer(list, represent_list)
+    return Dumper
 
 
 def write(calib: StereoCalibration, path: Path) -> None:
     """Write ``calib`` in the schema above."""
+    import yaml
+
     text = "# stereopipe stereo calibration (schema: calib/formats/stereopipe_yaml.py)\n" + yaml.dump(
-        to_mapping(calib), Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=110
+        to_mapping(calib), Dumper=_dumper(), sort_keys=False, allow_unicode=True, width=110
     )
     Path(path).write_text(text, encoding="utf-8")

@@ -7,11 +7,11 @@ OpenCV's YAML dialect (``%YAML:1.0`` or ``%YAML 1.2`` header, ``!!opencv-matrix`
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from calib.errors import CalibrationError
 
@@ -31,11 +31,21 @@ def looks_like_xml(text: str) -> bool:
     return text.lstrip().startswith("<?xml") or text.lstrip().startswith("<opencv_storage")
 
 
-class _OpenCVYamlLoader(yaml.SafeLoader):
-    """PyYAML SafeLoader that understands OpenCV's matrix tags."""
+@functools.cache
+def _opencv_yaml_loader() -> type:
+    """A PyYAML SafeLoader subclass that understands OpenCV's matrix tags (PyYAML imported on first use)."""
+    import yaml
+
+    class OpenCVYamlLoader(yaml.SafeLoader):
+        pass
+
+    for tag in ("opencv-matrix", "opencv-nd-matrix"):
+        OpenCVYamlLoader.add_constructor(f"tag:yaml.org,2002:{tag}", _construct_matrix)
+        OpenCVYamlLoader.add_constructor(f"!{tag}", _construct_matrix)
+    return OpenCVYamlLoader
 
 
-def _construct_matrix(loader: yaml.SafeLoader, node: yaml.Node) -> Any:
+def _construct_matrix(loader: Any, node: Any) -> Any:
     fields = loader.construct_mapping(node, deep=True)
     return _matrix_from_fields(fields)
 
@@ -52,18 +62,15 @@ def _matrix_from_fields(fields: dict) -> Any:
         return fields
 
 
-for _tag in ("opencv-matrix", "opencv-nd-matrix"):
-    _OpenCVYamlLoader.add_constructor(f"tag:yaml.org,2002:{_tag}", _construct_matrix)
-    _OpenCVYamlLoader.add_constructor(f"!{_tag}", _construct_matrix)
-
-
 def parse_yaml(text: str, path: str) -> Any:
     """Parse YAML text (OpenCV's header line dropped, its matrix tags understood)."""
+    import yaml
+
     lines = text.splitlines()
     if lines and lines[0].startswith("%YAML"):
         lines = lines[1:]
     try:
-        return yaml.load("\n".join(lines), Loader=_OpenCVYamlLoader)  # noqa: S506 (a SafeLoader subclass)
+        return yaml.load("\n".join(lines), Loader=_opencv_yaml_loader())  # noqa: S506 (a SafeLoader subclass)
     except RecursionError:
         raise CalibrationError("YAML nested too deeply", path) from None
     except yaml.YAMLError as exc:
