@@ -7,12 +7,13 @@ bare OpenCV script doing imread, SGBM, reprojectImageTo3D and a binary PLY.
 A third side, for attribution, runs the same command with ``report.html`` switched off
 (``stereopipe.htmlreport.write_frame_report`` replaced by a no-op in the same interpreter).
 
-All sides run as fresh interpreters (``python -m stereopipe process CALIB im0 im1 -o OUT --method
-sgm`` and ``python bare.py``), interleaved, ``--repeat`` times after one warm-up each (which writes
-the bytecode cache, see main); the medians and their ratio are printed. The bare script (written to
-a temporary folder, below) parses the same calib.txt by hand and uses the same SGBM parameters as stereopipe's defaults (3-way, block 5, P1/P2 =
-8/32·3·25, uniqueness 10, speckle 100/2, disp12 1, numDisparities = ndisp rounded up to 16), then
-writes the finite points with their colours as a binary float32 PLY.
+All sides run as fresh interpreters (``python -m stereopipe process CALIB im0 im1 -o OUT --method sgm``
+and ``python bare.py``), interleaved, ``--repeat`` times after one warm-up each (which writes the
+bytecode cache, see main); the medians and their ratio are printed. The bare script (written to a
+temporary folder, below) parses the same calib.txt by hand and uses the same SGBM parameters as
+stereopipe's defaults (3-way, block 5, P1/P2 = 8/32·3·25, uniqueness 10, speckle 100/2, disp12 1,
+numDisparities = ndisp rounded up to 16), then writes the finite points with their colours as a binary
+float32 PLY.
 
 Run: ``.venv/bin/python benchmarks/bench_process_lean.py [--scene Adirondack] [--repeat 5]``
 """
