@@ -124,6 +124,30 @@ def test_families_weigh_equally_unless_told():
     np.testing.assert_allclose(sampling_weights(scenes, {"synthetic": 0.25}), [0.25 / 3 / 1.25] * 3 + [1 / 1.25])
     with pytest.raises(ValueError, match="family weights"):
         sampling_weights(scenes, {"synthetic": -1.0})
+    with pytest.raises(ValueError, match="family weights"):
+        sampling_weights(scenes, {"synthetic": float("nan")})
+
+
+@pytest.mark.parametrize("item", ["synthetic=-1", "synthetic=nan", "synthetic=inf", "synthetic", "=2", "a=b"])
+def test_fusion_training_cli_rejects_bad_family_weights(item, tmp_path, capsys):
+    """A usage error (exit 2) naming the option, before any data is read (the paths do not exist)."""
+    from stereopipe.fusion.train import main, parse_family_weights
+
+    with pytest.raises(ValueError, match="--family-weight"):
+        parse_family_weights([item])
+    with pytest.raises(SystemExit) as exc:
+        main(["--data", str(tmp_path / "none"), "--cache", str(tmp_path / "c"), "--family-weight", item])
+    assert exc.value.code == 2 and "--family-weight" in capsys.readouterr().err
+    assert parse_family_weights(["synthetic=0.3", "kitti2012=0"]) == {"synthetic": 0.3, "kitti2012": 0.0}
+
+
+def test_fusion_training_cli_rejects_a_bad_synthetic_size(tmp_path, capsys):
+    from stereopipe.fusion.train import main
+
+    for size in ("big", "8x8", "1x2x3"):
+        with pytest.raises(SystemExit) as exc:
+            main(["--data", str(tmp_path / "none"), "--cache", str(tmp_path / "c"), "--synthetic-size", size])
+        assert exc.value.code == 2 and "--synthetic-size" in capsys.readouterr().err
 
 
 def test_bad_fusion_weights_give_clear_errors(tmp_path):

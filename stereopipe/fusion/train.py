@@ -99,13 +99,29 @@ def fusion_losses(model: FusionModel, feats: torch.Tensor, net: torch.Tensor, sg
     return {"total": total, "select": l_sel, "residual": l_res, "confidence": l_conf}
 
 
+def parse_family_weights(items: Sequence[str]) -> dict[str, float]:
+    """``["synthetic=0.3", ...]`` -> ``{"synthetic": 0.3}``; ValueError (naming the item) unless each
+    is FAMILY=W with a finite W >= 0."""
+    out: dict[str, float] = {}
+    for item in items:
+        family, sep, value = item.partition("=")
+        try:
+            weight = float(value)
+        except ValueError:
+            weight = math.nan
+        if not (sep and family and math.isfinite(weight) and weight >= 0):
+            raise ValueError(f"--family-weight: expected FAMILY=W with a number W >= 0, got {item!r}")
+        out[family] = weight
+    return out
+
+
 def sampling_weights(scenes: Sequence[FusionScene], family_weights: dict[str, float] | None = None) -> np.ndarray:
     """Probability of drawing each scene: its family's weight (1 unless ``family_weights`` names it),
     shared equally by the family's scenes, normalised to sum 1."""
     fam = [s.family for s in scenes]
     counts = {f: fam.count(f) for f in set(fam)}
     share = {f: float((family_weights or {}).get(f, 1.0)) for f in counts}
-    if any(w < 0 for w in share.values()) or sum(share.values()) <= 0:
+    if not all(math.isfinite(w) and w >= 0 for w in share.values()) or sum(share.values()) <= 0:
         raise ValueError(f"family weights must be >= 0 and not all 0, got {share}")
     weights = np.array([share[f] / counts[f] for f in fam])
     return weights / weights.sum()
@@ -178,22 +194,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if not (args.data and args.cache):
         p.error("--data and --cache are needed to train")
+    try:
+        family_weights = parse_family_weights(args.family_weight)
+        h, w = (int(v) for v in args.synthetic_size.lower().split("x"))
+        if h < 32 or w < 32:
+            raise ValueError(f"--synthetic-size: at least 32x32, got {args.synthetic_size}")
+    except ValueError as exc:
+        p.error(str(exc) if str(exc).startswith("--") else f"--synthetic-size: expected HxW, got {args.synthetic_size}")
     if args.threads:
         torch.set_num_threads(args.threads)
     datasets, _ = open_datasets(args.data)
     if args.synthetic:
         from stereopipe.fusion.data import SyntheticScenes
 
-        h, w = (int(v) for v in args.synthetic_size.lower().split("x"))
         datasets = [*datasets, SyntheticScenes(args.synthetic, seed=args.synthetic_seed, size=(h, w),
                                                road_prob=args.synthetic_road)]
     net, sgm = default_candidate_matchers()
     scenes = cached_scenes(datasets, net, sgm, args.cache)
     scenes = [s for s in scenes if f"{s.family}/{s.name}" not in set(args.exclude)]
+    unknown = sorted(set(family_weights) - {s.family for s in scenes})
+    if unknown:
+        p.error(f"--family-weight: no training scenes of {', '.join(unknown)} "
+                f"(families: {', '.join(sorted({s.family for s in scenes}))})")
     try:
-        family_weights = {k: float(v) for k, _, v in (item.partition("=") for item in args.family_weight)}
-    except ValueError:
-        p.error(f"--family-weight: expected FAMILY=WEIGHT, got {args.family_weight}")
+        sampling_weights(scenes, family_weights)
+    except ValueError as exc:
+        p.error(f"--family-weight: {exc}")
     model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed,
                                                    select_weighting=args.select_weighting,
                                                    family_weights=family_weights),
