@@ -23,6 +23,9 @@ def _as_matrix(name: str, value, shape: tuple[int, ...] | None) -> np.ndarray:
 
 #: Largest accepted image side in pixels (a guard against nonsense sizes such as 1e30).
 MAX_IMAGE_SIDE = 1 << 20
+#: Shortest baseline accepted (metres, or chessboard squares): below it the cameras coincide for any real
+#: rig (a 1 µm baseline gives 0.001 px of disparity at 1 m with a 1000 px focal length).
+MIN_BASELINE = 1e-6
 
 
 def _image_size(size, source: str | None) -> tuple[int, int]:
@@ -111,8 +114,11 @@ class StereoCalibration:
             raise CalibrationError(f"expected 3 values, got {self.T.size}", src, "T")
         if not np.allclose(self.R @ self.R.T, np.eye(3), atol=1e-5) or abs(np.linalg.det(self.R) - 1) > 1e-5:
             raise CalibrationError("not a proper rotation (R R^T = I, det R = +1 expected)", src, "R")
-        if not self.baseline > 0:
-            raise CalibrationError("baseline |T| must be > 0 (the two cameras coincide)", src, "T")
+        if not self.baseline >= MIN_BASELINE:
+            raise CalibrationError(
+                f"baseline |T| = {self.baseline:.3g} {'squares' if self.source_units == 'squares' else 'm'}: "
+                f"the two cameras coincide (at least {MIN_BASELINE:g} expected; the same images given for "
+                "both cameras?)", src, "T")
         self.image_size = _image_size(self.image_size, src)
 
     @property

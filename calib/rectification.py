@@ -323,8 +323,12 @@ def stereo_rectify(
 
     rois = []
     for inner, c0, c1 in ((inner1, cc[0], cc_s[0]), (inner2, cc[1], cc_s[1])):
-        x0, y0 = (int(v) for v in np.ceil((inner[:2] - c0) * s + c1))
-        w, h = (int(v) for v in np.floor(inner[2:] * s))
+        corner, size = np.ceil((inner[:2] - c0) * s + c1), np.floor(inner[2:] * s)
+        if not (np.isfinite(corner).all() and np.isfinite(size).all()):  # degenerate: checked_rectify says so
+            rois.append((0, 0, 0, 0))
+            continue
+        x0, y0 = (int(v) for v in corner)
+        w, h = (int(v) for v in size)
         rois.append(_intersect_image(x0, y0, w, h, nw, nh))
 
     tb = t[idx]
@@ -365,16 +369,18 @@ def rectify_calibration(
         CalibrationError: the rectification is degenerate (non-finite projections or a focal length
             <= 0), as when the distortion model is not valid over the whole image.
     """
-    rect = stereo_rectify(
-        calib.K1, calib.D1, calib.K2, calib.D2, tuple(calib.image_size), calib.R, calib.T,
-        alpha=alpha, zero_disparity=zero_disparity,
-    )  # fmt: skip
+    with np.errstate(all="ignore"):  # a degenerate calibration is reported below, not as numpy warnings
+        rect = stereo_rectify(
+            calib.K1, calib.D1, calib.K2, calib.D2, tuple(calib.image_size), calib.R, calib.T,
+            alpha=alpha, zero_disparity=zero_disparity,
+        )  # fmt: skip
     f = float(rect.P1[0, 0])
     if not (np.isfinite(rect.P1).all() and np.isfinite(rect.P2).all() and f > 0):
+        hint = ": try alpha=0" if alpha != 0 else ""
         raise CalibrationError(
             f"rectification is degenerate (rectified focal length {f:.4g} px with alpha={alpha}); the "
-            "distortion model is probably not valid over the whole image: try alpha=0",
+            f"focal lengths or the distortion model are not valid over the whole image{hint}",
             calib.source or None,
-            "D1/D2",
+            "K1/K2/D1/D2",
         )
     return rect

@@ -68,6 +68,9 @@ def resolve_weights(weights: str | os.PathLike[str] | None = None) -> Path:
         return weights_path(DEFAULT_WEIGHTS)
     p = Path(weights)
     if p.is_file():
+        if p.suffix.lower() not in (".safetensors", *AUTHORS_SUFFIXES):
+            raise CheckpointError(f"{p}: not a CFP-Net checkpoint (expected a .safetensors file written by "
+                                  f"`stereopipe train`, or an authors' {'/'.join(AUTHORS_SUFFIXES)} file)")
         return p
     if p.suffix or os.sep in str(weights):
         raise NoWeightsError(f"weights file not found: {p}. {HOW_TO_GET_WEIGHTS}")

@@ -221,13 +221,13 @@ def test_config_file_and_flags_meet_in_one_config(tmp_path, capsys):
     )
 
 
-def test_an_unusable_fusion_model_falls_back_to_sgm_and_says_so(tmp_path):
+def test_an_unusable_fusion_model_the_user_named_is_an_error(tmp_path):
+    """No silent fallback to SGM for a file the user asked for: exit 1, the option named, nothing written."""
     junk = tmp_path / "fusion.safetensors"
     junk.write_bytes(b"\x00" * 32)
     out = tmp_path / "out"
-    res = run_cli("process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png", "-o", out,
-                  "--method", "fusion", "--fusion-weights", junk)
-    assert res.returncode == 0, res.stderr
-    assert "Traceback" not in res.stderr and "used sgm instead" in res.stderr and str(junk) in res.stderr
-    report = json.loads((out / "report.json").read_text())
-    assert report["method"] == "sgm"
+    for extra in (["--method", "fusion", "--fusion-weights", junk], ["--weights", tmp_path / "typo.safetensors"]):
+        res = run_cli("process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png", "-o", out, *extra)
+        assert res.returncode == 1, res.stderr
+        assert "Traceback" not in res.stderr and str(extra[-1]) in res.stderr and extra[-2] in res.stderr
+        assert not out.exists()

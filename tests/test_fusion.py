@@ -265,19 +265,16 @@ def test_merged_members_average_and_the_fused_form_computes_the_same(tmp_path):
             torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
 
 
-def test_unusable_fusion_weights_fall_back_to_sgm_and_say_why(tmp_path):
+def test_unusable_fusion_weights_the_user_named_are_an_error(tmp_path):
+    """A fusion file named with --fusion-weights that cannot be read is an input error for every method
+    that would use it (no silent SGM fallback); missing shipped weights stay a fallback (test_select)."""
     junk = tmp_path / "fusion.safetensors"
     junk.write_bytes(b"not a model")
-    matcher, _ = select_matcher(DisparityConfig(method="fusion", fusion_weights=str(junk)))
-    left, right = texture_pair(64, 128)
-    result = matcher.match(left, right, max_disparity=16)
-    assert result.info["method"] == "sgm" and result.info["requested"] == "fusion"
-    assert "not a readable safetensors" in result.info["fallback"]["error"]
-    with pytest.raises(MatcherError, match="no such file"):
+    for method, fallback in (("fusion", None), ("fusion", True), ("auto", None), ("compare", None)):
+        with pytest.raises(MatcherError, match="--fusion-weights: .*not a readable safetensors"):
+            select_matcher(DisparityConfig(method=method, fallback=fallback, fusion_weights=str(junk)))
+    with pytest.raises(MatcherError, match="--fusion-weights: .*no such file"):
         select_matcher(DisparityConfig(method="fusion", fallback=False, fusion_weights=str(tmp_path / "none")))
-    # auto never takes a fusion model it cannot read: its evidence is missing, so the older rules decide
-    _, reason = select_matcher(DisparityConfig(method="auto", fusion_weights=str(junk)))
-    assert not reason.startswith("fusion:")
 
 
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")

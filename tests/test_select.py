@@ -96,8 +96,13 @@ def test_explicit_methods(weights_dir, model):
 def test_auto_reasons(weights_dir, model):
     m, reason = select_matcher(config("auto"))
     assert isinstance(m, SGMMatcher) and reason.startswith("sgm: no trained CFP-Net weights")
-    m, reason = select_matcher(config("auto", weights=str(weights_dir / "typo.safetensors")))
-    assert isinstance(m, SGMMatcher) and reason == f"sgm: weights file not found: {weights_dir / 'typo.safetensors'}"
+    for method in ("auto", "cfpnet", "fusion", "compare"):  # weights the user named: an error, never a fallback
+        with pytest.raises(MatcherError, match=f"--weights: weights file not found: {weights_dir / 'typo'}"):
+            select_matcher(config(method, weights=str(weights_dir / "typo.safetensors"), fallback=True))
+    not_weights = weights_dir / "im0.png"
+    not_weights.write_bytes(b"\x89PNG")
+    with pytest.raises(MatcherError, match="im0.png: not a CFP-Net checkpoint"):
+        select_matcher(config("auto", weights=str(not_weights)))
     save_checkpoint(weights_dir / "default", model)  # no validation record
     m, reason = select_matcher("auto")
     assert isinstance(m, SGMMatcher) and "no validation record" in reason

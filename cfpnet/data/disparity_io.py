@@ -151,6 +151,8 @@ def read_npy(path: PathLike) -> np.ndarray:
             size = os.fstat(fh.fileno()).st_size
             if dtype.hasobject or dtype.kind not in "fiub":
                 raise DatasetError(f"{path}: .npy of dtype {dtype}, expected a numeric array")
+            if any(int(n) < 0 for n in shape):
+                raise DatasetError(f"{path}: the .npy header declares a negative shape {shape}")
             need = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
             if need > size - offset:
                 raise DatasetError(f"{path}: the .npy header declares {shape} {dtype} ({need} bytes) but the "

@@ -129,9 +129,11 @@ def histogram_figure(values: np.ndarray, title: str, unit: str, bins: int = 80) 
     v = np.asarray(values, dtype=np.float64)
     v = v[np.isfinite(v)]
     data: list[dict[str, Any]] = []
-    if v.size:
-        lo, hi = np.percentile(v, [0.1, 99.9])
-        hi = hi if hi > lo else lo + 1e-6
+    with np.errstate(over="ignore", invalid="ignore"):
+        lo, hi = np.percentile(v, [0.1, 99.9]) if v.size else (0.0, 0.0)
+        hi = max(hi, lo + max(abs(lo) * 1e-6, 1e-6))  # a constant map still gets one visible bar
+        drawable = bool(v.size) and bool(np.isfinite(hi - lo))  # near the float64 limit: no bars, no error
+    if drawable:
         counts, edges = np.histogram(v, bins=bins, range=(lo, hi))
         centres = (edges[:-1] + edges[1:]) / 2
         data.append({"type": "bar", "x": typed_array(centres, "f8"), "y": typed_array(counts, "i4"),

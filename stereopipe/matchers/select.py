@@ -145,7 +145,7 @@ class FallbackMatcher:
         """The primary's result, or the fallback's with the failure recorded (never the primary's crash)."""
         primary = self.primary
         error = self._primary_error
-        primary_name = getattr(primary, "name", getattr(self._primary_source, "name", "cfpnet"))
+        primary_name = getattr(primary, "name", getattr(self._primary_source, "name", self.name))
         if primary is not None:
             try:
                 result = primary.match(left, right, geometry, max_disparity)
@@ -401,7 +401,9 @@ def build_compare(config: DisparityConfig, image_size: tuple[int, int] | None = 
 
 
 def build_cfpnet(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
-    """``method: cfpnet``: raises MatcherError when it cannot run, unless ``fallback`` is on."""
+    """``method: cfpnet``: raises MatcherError when it cannot run, unless ``fallback`` is on (weights the
+    user named must exist either way)."""
+    _check_named_weights(config)
     if config.fallback:
         matcher = FallbackMatcher(functools.partial(_fused_cfpnet, config), functools.partial(_sgm, config),
                                   name="cfpnet", reason="cfpnet: requested")
@@ -425,11 +427,31 @@ def _fusion_dtype(config: DisparityConfig) -> str:
 def build_fusion(config: DisparityConfig, image_size: tuple[int, int] | None = None) -> tuple[Matcher, str]:
     """``method: fusion``: the learned fusion of CFP-Net and SGM (SGM if it fails, unless ``fallback``
     is false)."""
+    _check_named_weights(config)
     if config.fallback is False:
         return _learned_fusion(config), "fusion: requested"
     matcher = FallbackMatcher(functools.partial(_learned_fusion, config), functools.partial(_sgm, config),
                               name="fusion", reason="fusion: requested")
     return matcher, "fusion: requested (SGM if it fails)"
+
+
+def _check_named_weights(config: DisparityConfig) -> None:
+    """MatcherError (naming the option) when weights the user named are missing or unreadable: an input
+    error, which no fallback to SGM should hide (the shipped defaults may still be absent)."""
+    from cfpnet.errors import CFPNetError
+    from cfpnet.hub import resolve_weights
+    from stereopipe.fusion.weights import read_fusion_metadata
+
+    if config.weights is not None:
+        try:
+            resolve_weights(config.weights)
+        except CFPNetError as exc:
+            raise MatcherError(f"--weights: {str(exc).split('. ')[0]}") from None
+    if config.fusion_weights is not None:
+        try:
+            read_fusion_metadata(config.fusion_weights)
+        except MatcherError as exc:
+            raise MatcherError(f"--fusion-weights: {exc}") from None
 
 
 def fusion_evidence(config: DisparityConfig, network_path: Any) -> tuple[ValidationRecord | None, str]:
@@ -489,11 +511,10 @@ def _auto_choice(config: DisparityConfig, image_size: tuple[int, int] | None = N
     from stereopipe.matchers.cfpnet import format_bytes
 
     weights = config.weights
+    _check_named_weights(config)
     try:
         path = resolve_weights(weights)
-    except CFPNetError as exc:
-        if weights is not None:  # the user named weights that are not there: say so
-            return AutoChoice("sgm", f"sgm: {str(exc).split('. ')[0]}")
+    except CFPNetError:
         return AutoChoice("sgm", "sgm: no trained CFP-Net weights are available (train them with `stereopipe "
                                  "train` and pass --weights FILE)")
     fused = _auto_fusion(config, path, image_size)
@@ -502,6 +523,8 @@ def _auto_choice(config: DisparityConfig, image_size: tuple[int, int] | None = N
     try:
         verdict, evidence = beats_sgm(weights_metadata(path))
     except CFPNetError as exc:
+        if weights is not None:
+            raise MatcherError(f"--weights: the CFP-Net weights {path} cannot be read ({exc})") from None
         return AutoChoice("sgm", f"sgm: the CFP-Net weights {path} cannot be read ({exc})")
     if not verdict:
         why = "do not beat SGM" if verdict is False else "cannot be compared with SGM"

@@ -1,0 +1,70 @@
+"""Inputs a hostile-input pass found crashing (2026-12-18): each now gives a clear error or a valid output."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cfpnet.data.disparity_io import read_npy
+from cfpnet.errors import DatasetError
+from stereopipe.htmlreport.figures import histogram_figure
+from tests.conftest import EXAMPLE, run_main
+
+CALIB = """format: stereopipe-calibration
+version: 1
+image_size: [450, 375]
+translation_units: m
+left:
+  K: [[{f}, 0, 199], [0, {f}, 187], [0, 0, 1]]
+  D: {d}
+right:
+  K: [[1500, 0, 251], [0, 1500, 187], [0, 0, 1]]
+  D: [0, 0, 0, 0, 0]
+R: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+T: [-0.08, 0, 0]
+ndisp: 64
+"""
+
+
+@pytest.mark.parametrize("f, d", [("1e308", "[0, 0, 0, 0, 0]"), ("1e-308", "[0, 0, 0, 0, 0]"),
+                                  ("1500", "[1e300, 1e300, 0, 0, 0]"), ("1500", "[0, 0, 5, 5, 0]")])
+def test_a_calibration_whose_rectification_is_not_finite_is_refused(f, d, tmp_path: Path, capsys) -> None:
+    """Used to end in ``ValueError: cannot convert float NaN to integer`` inside stereo_rectify."""
+    calib = tmp_path / "calib.yaml"
+    calib.write_text(CALIB.format(f=f, d=d))
+    out = tmp_path / "out"
+    res = run_main(capsys, "process", calib, EXAMPLE / "im0.png", EXAMPLE / "im1.png", "-o", out, "--method", "sgm")
+    assert res.returncode == 1 and "rectification is degenerate" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and "encountered" not in res.stderr  # no numpy warnings either
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("values", [[1e10] * 5 + [1e10 + 1], [5.0] * 10, [1.7e308, 1.6e308, -1.7e308],
+                                    [], [np.nan, np.inf]])
+def test_depth_histograms_of_extreme_or_constant_maps(values: list[float]) -> None:
+    """``np.histogram`` used to raise "Too many bins for data range" on depths of 1e10 m and more."""
+    with np.errstate(all="raise"):
+        fig = histogram_figure(np.array(values, dtype=np.float64), "depth", "m")
+    assert isinstance(fig, dict) and fig
+
+
+@pytest.mark.parametrize("shape", [(-5, 10), (-5, -5)])
+def test_npy_with_a_negative_shape_is_a_dataset_error(shape: tuple[int, int], tmp_path: Path) -> None:
+    """Used to end in a reshape ValueError (``process --gt`` / ``eval`` ground truth)."""
+    path = tmp_path / "gt.npy"
+    with open(path, "wb") as fh:
+        np.lib.format.write_array_header_1_0(fh, {"descr": "<f4", "fortran_order": False, "shape": shape})
+        fh.write(b"\0" * 400)
+    with pytest.raises(DatasetError, match="negative shape"):
+        read_npy(path)
+
+
+def test_a_baseline_of_a_picometre_is_refused(tmp_path: Path, capsys) -> None:
+    """``T: [-1e-12, 0, 0]`` (or a chessboard calibration of the same images twice) used to pass, and
+    ``process`` then reported a median depth of 0.000 m."""
+    calib = tmp_path / "calib.yaml"
+    calib.write_text(CALIB.format(f="1500", d="[0, 0, 0, 0, 0]").replace("T: [-0.08, 0, 0]", "T: [-1e-12, 0, 0]"))
+    res = run_main(capsys, "info", calib)
+    assert res.returncode == 1 and "the two cameras coincide" in res.stderr and "1e-12" in res.stderr, res.stderr
