@@ -97,7 +97,8 @@ def test_middlebury_generated_errors(tmp_path: Path):
         load_calibration(p)
     assert load_calibration(p, image_size=(100, 80)).image_size == (100, 80)
     p.write_text(good.format(b="100").replace("doffs=5", "doffs=9"))
-    assert "warnings" in load_calibration(p).extra
+    with pytest.warns(UserWarning, match="doffs=9.0 differs from cx1 - cx0 = 5"):
+        assert "warnings" in load_calibration(p).extra
 
 
 # ----------------------------------------------------------------------------- OpenCV (real + OpenCV 5.1)

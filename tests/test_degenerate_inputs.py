@@ -68,3 +68,24 @@ def test_a_baseline_of_a_picometre_is_refused(tmp_path: Path, capsys) -> None:
     calib.write_text(CALIB.format(f="1500", d="[0, 0, 0, 0, 0]").replace("T: [-0.08, 0, 0]", "T: [-1e-12, 0, 0]"))
     res = run_main(capsys, "info", calib)
     assert res.returncode == 1 and "the two cameras coincide" in res.stderr and "1e-12" in res.stderr, res.stderr
+
+
+def test_a_key_given_twice_is_an_error(tmp_path: Path, capsys) -> None:
+    """Which value holds was a guess (the last one, silently): two baselines mean two depth scales."""
+    midd = tmp_path / "calib.txt"
+    text = (EXAMPLE / "calib.txt").read_text()
+    midd.write_text(text + "baseline=1\n")
+    res = run_main(capsys, "info", midd)
+    assert res.returncode == 1 and "'baseline' is given twice" in res.stderr, res.stderr
+    yml = tmp_path / "calib.yaml"
+    yml.write_text(CALIB.format(f="1500", d="[0, 0, 0, 0, 0]") + "ndisp: 32\n")
+    res = run_main(capsys, "info", yml)
+    assert res.returncode == 1 and "duplicate key 'ndisp'" in res.stderr, res.stderr
+
+
+def test_a_doffs_that_disagrees_with_the_principal_points_is_shown(tmp_path: Path, capsys) -> None:
+    midd = tmp_path / "calib.txt"
+    midd.write_text("\n".join(line if not line.startswith("doffs") else "doffs=1e30"
+                              for line in (EXAMPLE / "calib.txt").read_text().splitlines()))
+    res = run_main(capsys, "info", midd)
+    assert res.returncode == 0 and "doffs=1e+30 differs from cx1 - cx0" in res.stderr, res.stderr

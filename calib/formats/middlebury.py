@@ -20,6 +20,7 @@ callers sanitise it. The other keys (``isint``, ``vmin``, ``vmax``, ``dyavg``, `
 from __future__ import annotations
 
 import re
+import warnings as _warnings
 from decimal import Decimal
 
 import numpy as np
@@ -32,6 +33,10 @@ _LINE = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*=\s*(.*?)\s*$")
 _DOFFS_TOL = 0.01  # px: tolerance between doffs and cx1 - cx0 before a warning
 
 
+def _warn(message: str) -> None:
+    _warnings.warn(message, UserWarning, stacklevel=3)
+
+
 def sniff(text: str) -> bool:
     """True when the text looks like a Middlebury/ETH3D calib.txt (``cam0=[...]`` and ``cam1=[...]``)."""
     return bool(re.search(r"^\s*cam0\s*=\s*\[", text, re.M) and re.search(r"^\s*cam1\s*=\s*\[", text, re.M))
@@ -40,13 +45,18 @@ def sniff(text: str) -> bool:
 def parse_fields(text: str, path: str) -> dict[str, str]:
     """The ``key=value`` pairs of the file (values as stripped strings)."""
     fields: dict[str, str] = {}
+    first_line: dict[str, int] = {}
     for n, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         m = _LINE.match(line)
         if not m:
             raise CalibrationError(f"line {n}: expected key=value, got {line.strip()!r:.60}", path)
-        fields[m.group(1)] = m.group(2)
+        key = m.group(1)
+        if key in first_line:  # which one holds is a guess: e.g. two baselines give two depth scales
+            raise CalibrationError(f"line {n}: {key!r} is given twice (first on line {first_line[key]})", path)
+        first_line[key] = n
+        fields[key] = m.group(2)
     return fields
 
 
@@ -127,6 +137,8 @@ def read(path: str, text: str, options: ReadOptions) -> StereoCalibration:
             extra[key] = v
     if warnings:
         extra["warnings"] = warnings
+        for message in warnings:  # shown on stderr by the CLI, like every warning of a run
+            _warn(f"{path}: {message}")
     return rectified_rig(
         K1,
         K2,

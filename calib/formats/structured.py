@@ -37,7 +37,18 @@ def _opencv_yaml_loader() -> type:
     import yaml
 
     class OpenCVYamlLoader(yaml.SafeLoader):
-        pass
+        def construct_mapping(self, node: Any, deep: bool = False) -> dict:
+            """A key given twice is an error (PyYAML keeps the last one silently)."""
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                if not isinstance(key, str | int | float | bool):  # unhashable keys: PyYAML's own error
+                    continue
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key {key!r}", key_node.start_mark)
+                seen.add(key)
+            return super().construct_mapping(node, deep=deep)
 
     for tag in ("opencv-matrix", "opencv-nd-matrix"):
         OpenCVYamlLoader.add_constructor(f"tag:yaml.org,2002:{tag}", _construct_matrix)
