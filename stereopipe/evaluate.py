@@ -225,6 +225,10 @@ def _evaluate_one(
 ) -> dict[str, Any]:
     """Match and score one sample (and write its error map); returns its row."""
     meta = sample["meta"]
+    if not any(np.asarray(mask).any() for mask in sample["masks"].values()):
+        from cfpnet.errors import DatasetError
+
+        raise DatasetError("the ground truth has no valid pixel (all NaN, inf or <= 0): nothing to score")
     left, right = _as_rgb(sample["left"]), _as_rgb(sample["right"])
     h, w = left.shape[:2]
     ndisp, source = choose_max_disparity(sample, max_disparity)

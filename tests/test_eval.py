@@ -15,7 +15,7 @@ from cfpnet.data.datasets import ETH3DStereo, Kitti2015, Middlebury2001, Middleb
 from stereopipe.cli.app import cli
 from stereopipe.evaluate import choose_max_disparity, evaluate, format_table, write_report
 from stereopipe.matchers import MatchResult, make_matcher
-from tests.conftest import data_path
+from tests.conftest import EXAMPLE, data_path
 
 
 class OracleMatcher:
@@ -123,3 +123,16 @@ def test_broken_scene_is_skipped_and_reported(tmp_path: Path) -> None:
     res = CliRunner().invoke(cli, ["eval", "--method", "sgm", "-o", str(tmp_path / "out2"), str(broken)])
     assert res.exit_code != 0 and "no scene could be evaluated" in res.output
     assert not (tmp_path / "out2" / "metrics.csv").exists()
+
+
+def test_a_scene_whose_ground_truth_has_no_valid_pixel_is_an_error(tmp_path: Path) -> None:
+    """It used to give an empty table, NaN means and exit 0."""
+    from cfpnet.data.disparity_io import write_pfm
+
+    gt = tmp_path / "nan.pfm"
+    write_pfm(gt, np.full((375, 450), np.nan, np.float32))
+    listing = tmp_path / "list.txt"
+    listing.write_text(f"{EXAMPLE / 'im0.png'} {EXAMPLE / 'im1.png'} {gt}\n")
+    res = CliRunner().invoke(cli, ["eval", "--method", "sgm", "-o", str(tmp_path / "out"), str(listing)])
+    assert res.exit_code != 0 and "the ground truth has no valid pixel" in res.output, res.output
+    assert "no scene could be evaluated" in res.output and not (tmp_path / "out" / "metrics.csv").exists()
