@@ -89,3 +89,15 @@ def test_a_doffs_that_disagrees_with_the_principal_points_is_shown(tmp_path: Pat
                               for line in (EXAMPLE / "calib.txt").read_text().splitlines()))
     res = run_main(capsys, "info", midd)
     assert res.returncode == 0 and "doffs=1e+30 differs from cx1 - cx0" in res.stderr, res.stderr
+
+
+def test_a_depth_range_behind_the_zero_disparity_plane_says_only_sgm_searches_there(tmp_path: Path, capsys) -> None:
+    """Teddy's doffs puts 100-200 m at -52..-37 px: the network cannot search there (it said
+    "max_disparity must be a positive number of pixels, got -36")."""
+    args = ("process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png", "--depth-range", "100", "200")
+    res = run_main(capsys, *args, "-o", tmp_path / "a", "--method", "cfpnet")
+    assert res.returncode == 1 and "all below 0 px, where only SGM searches" in res.stderr, res.stderr
+    assert not (tmp_path / "a").exists()
+    res = run_main(capsys, "process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png",
+                   "--depth-range", "0.001", "0.002", "-o", tmp_path / "b", "--method", "sgm")
+    assert res.returncode == 1 and "px of minimum disparity + 224 disparities" in res.stderr, res.stderr

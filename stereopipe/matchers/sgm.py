@@ -234,8 +234,10 @@ class SGMMatcher:
         need = b + abs(rng.min_disparity) + rng.num_disparities
         if across < b or along < need:
             w, h = (across, along) if vertical else (along, across)
-            raise InputError(f"the images are {w}x{h} px, too small for SGM: it needs at least {need} px along "
-                             f"the baseline ({b} px block + {rng.num_disparities} disparities) and {b} px across")
+            offset = f" + {abs(rng.min_disparity):.6g} px of minimum disparity" if rng.min_disparity else ""
+            raise InputError(f"the images are {w}x{h} px, too small for SGM: it needs at least {need:.6g} px "
+                             f"along the baseline ({b} px block{offset} + {rng.num_disparities:.6g} disparities) "
+                             f"and {b} px across")
 
     def _match(
         self, left: np.ndarray, right: np.ndarray, rng: DisparityRange, channels: int

@@ -15,7 +15,7 @@ import numpy as np
 
 from stereopipe import sanity
 from stereopipe.config import DisparityConfig
-from stereopipe.errors import InputError
+from stereopipe.errors import ConfigError, InputError
 from stereopipe.frame import StereoFrame
 from stereopipe.matchers.base import Matcher
 from stereopipe.matchers.range import disparity_range
@@ -92,6 +92,11 @@ class DisparityStage(Stage):
         rng = disparity_range(width, frame.geometry, None, self.depth_range)
         for w in rng.warnings:
             frame.warn(w)
+        if rng.max_disparity < 0:  # only SGM searches below 0 px (it takes the depth range itself)
+            raise ConfigError(
+                f"the depth range {list(self.depth_range)} maps to disparities {rng.min_disparity} .. "
+                f"{rng.max_disparity} px on this rig (doffs {frame.geometry.doffs:.4g} px), all below 0 px, "
+                f"where only SGM searches: use --method sgm, or a nearer range")
         return rng.max_disparity + 1
 
     def run(self, frame: StereoFrame) -> StereoFrame:
