@@ -71,7 +71,10 @@ def main(argv: list[str] | None = None) -> None:
         click.echo("stereopipe: interrupted", err=True)
         sys.exit(130)
     except click.exceptions.ClickException as exc:
-        exc.show()
+        if isinstance(exc, click.exceptions.UsageError):
+            exc.show()  # usage, then the error: click's layout for exit status 2
+        else:  # a command's own error: the one-line form of every other error
+            click.echo(f"stereopipe: error: {' '.join(exc.format_message().split())}", err=True)
         sys.exit(exc.exit_code)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
