@@ -15,8 +15,10 @@ new run, and names only the previous run wrote dangle until they are removed. A 
 step (SIGKILL included) therefore leaves either the old or the new set of outputs visible, never a mix; the
 next run removes what a killed run left (its unfinished ``runs/`` folder, dangling links).
 
-Files of other programs in ``OUT`` are left alone, but a regular file or folder with an output's name
-(for example from a stereopipe version before this layout) is moved aside and replaced by the link.
+Files of other programs in ``OUT`` are left alone. Only stereopipe's own links (``NAME`` ->
+``.stereopipe/current/NAME``) are ever replaced: anything else with an output's name (a user's file, folder
+or link, or a plain file of a stereopipe version before this layout, which cannot be told apart) makes the
+run refuse before the commit, naming it, with ``OUT`` as it was.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import errno
 import os
 import shutil
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from stereopipe.errors import OutputError
@@ -73,11 +75,14 @@ class OutputTransaction:
         OutputError: the folder is unusable, locked by another process, or a write failed (naming ``OUT``).
     """
 
-    def __init__(self, out_dir: str | os.PathLike) -> None:
+    def __init__(self, out_dir: str | os.PathLike, names: Iterable[str] = ()) -> None:
+        """``names``: outputs the run will write, checked for foreign items when the lock is taken (before
+        any work); every staged name is checked again at the commit."""
         self.root, self._created = check_output_dir(out_dir)
         self.meta = self.root / META
         self.staging: Path | None = None
         self._lock_fd: int | None = None
+        self._names = tuple(names)
 
     # -- lock ----------------------------------------------------------------------------------------
     def acquire(self) -> None:
@@ -99,6 +104,13 @@ class OutputTransaction:
         os.ftruncate(fd, 0)
         os.pwrite(fd, str(os.getpid()).encode(), 0)
         self._lock_fd = fd
+        try:
+            self.refuse_foreign(self._names)
+        except OutputError:
+            self.release()
+            if self._committed_target() is None:
+                self._remove_meta()  # leave OUT as it was
+            raise
         self.clean()
 
     def release(self) -> None:
@@ -132,7 +144,7 @@ class OutputTransaction:
                 shutil.rmtree(self.staging, ignore_errors=True)
             self.release()
             if self._committed_target() is None:  # nothing was ever committed here: leave no trace
-                shutil.rmtree(self.meta, ignore_errors=True)
+                self._remove_meta()
                 if self._created:
                     with contextlib.suppress(OSError):
                         self.root.rmdir()  # only if empty
@@ -142,8 +154,16 @@ class OutputTransaction:
         assert self.staging is not None
         _fsync_tree(self.staging)
         names = sorted(p.name for p in self.staging.iterdir())
-        for name in names:
-            self._ensure_link(name)
+        self.refuse_foreign(names)
+        created: list[Path] = []
+        try:
+            for name in names:
+                self._ensure_link(name, created)
+        except BaseException:
+            for link in created:  # not committed: these resolve to nothing
+                with contextlib.suppress(OSError):
+                    link.unlink()
+            raise
         _fsync_dir(self.root)
         tmp = self.meta / f"{CURRENT}.new"
         with contextlib.suppress(FileNotFoundError):
@@ -157,21 +177,46 @@ class OutputTransaction:
     def _link_target(self, name: str) -> str:
         return os.path.join(META, CURRENT, name)
 
-    def _ensure_link(self, name: str) -> None:
+    def _is_ours(self, name: str) -> bool:
+        """True when ``OUT/name`` is missing or is this layout's own link for it."""
         path = self.root / name
-        target = self._link_target(name)
-        if path.is_symlink() and os.readlink(path) == target:
+        try:
+            return os.readlink(path) == self._link_target(name)
+        except FileNotFoundError:
+            return True
+        except OSError:  # not a link: a regular file or folder
+            return False
+
+    def refuse_foreign(self, names: Iterable[str]) -> None:
+        """Raise when any of ``names`` in ``OUT`` is something stereopipe did not put there (a commit
+        would replace it); names every such path."""
+        foreign = [self.root / n for n in names if not self._is_ours(n)]
+        if not foreign:
             return
-        if path.is_symlink() or path.exists():
-            # a foreign file or an older layout's output: move it aside (it is removed by clean())
-            trash = self.meta / "trash"
-            trash.mkdir(exist_ok=True)
-            os.replace(path, trash / f"{name}.{time.monotonic_ns()}")
-        tmp = self.meta / f"link-{name}"
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        os.symlink(target, tmp)
-        os.replace(tmp, path)
+        shown = ", ".join(map(str, foreign[:5])) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+        one = len(foreign) == 1
+        raise OutputError(f"{shown} {'exists' if one else 'exist'} and {'was' if one else 'were'} not written by "
+                          f"stereopipe; move {'it' if one else 'them'} away or choose another output folder")
+
+    def _ensure_link(self, name: str, created: list[Path]) -> None:
+        """Give ``name`` its link (never replacing anything but the same link)."""
+        path = self.root / name
+        try:
+            os.symlink(self._link_target(name), path)  # fails on anything there, so nothing is clobbered
+        except FileExistsError:
+            if not self._is_ours(name):  # appeared after refuse_foreign
+                self.refuse_foreign([name])
+            return
+        created.append(path)
+
+    def _remove_meta(self) -> None:
+        """Remove ``.stereopipe`` as this class makes it (anything else in it stays, and so does it)."""
+        shutil.rmtree(self.meta / "runs", ignore_errors=True)
+        for name in ("lock", f"{CURRENT}.new", *(p.name for p in self.meta.glob("link-*"))):
+            with contextlib.suppress(OSError):
+                (self.meta / name).unlink()
+        with contextlib.suppress(OSError):
+            self.meta.rmdir()
 
     def _committed_target(self) -> Path | None:
         link = self.meta / CURRENT
@@ -182,7 +227,8 @@ class OutputTransaction:
 
     def clean(self) -> None:
         """Remove what is not part of the committed run: other ``runs/`` folders (unless staging now),
-        dangling output links, moved-aside files, temporary links."""
+        dangling output links, temporary links. (``trash/``, where older versions moved foreign files, is
+        left alone.)"""
         current = self._committed_target()
         keep = {p for p in (current, self.staging) if p is not None}
         with contextlib.suppress(OSError):
@@ -192,13 +238,19 @@ class OutputTransaction:
         for p in self.meta.glob("link-*"):
             with contextlib.suppress(OSError):
                 p.unlink()
-        shutil.rmtree(self.meta / "trash", ignore_errors=True)
-        prefix = os.path.join(META, CURRENT) + os.sep
         with contextlib.suppress(OSError):
             for p in self.root.iterdir():
-                if p.is_symlink() and os.readlink(p).startswith(prefix) and not p.exists():
+                if p.is_symlink() and not p.exists() and self._is_ours(p.name):
                     with contextlib.suppress(OSError):
                         p.unlink()
+
+
+def is_output_link(out_dir: str | os.PathLike, name: str) -> bool:
+    """True when ``out_dir/name`` is one of the layout's output links (it resolves into a run's folder)."""
+    try:
+        return os.readlink(Path(out_dir) / name) == os.path.join(META, CURRENT, name)
+    except OSError:
+        return False
 
 
 def committed_run(out_dir: str | os.PathLike) -> Path | None:

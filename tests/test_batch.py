@@ -108,6 +108,83 @@ def test_a_broken_row_does_not_stop_the_others(manifest, tmp_path, capsys):
     assert committed_run(out / "row2") is not None
 
 
+def statuses(summary: dict) -> list[str]:
+    return [r["status"] for r in summary["rows"]]
+
+
+def test_a_changed_input_reruns_exactly_its_row(manifest, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert batch(capsys, manifest, out).returncode == 0
+    runs = {n: committed_run(out / n) for n in ("row0", "row1", "row2")}
+    before = outputs(out / "row1")
+    img = manifest.parent / "img"
+    cv2.imwrite(str(img / "L1.png"), np.roll(cv2.imread(str(EXAMPLE / "im0.png")), 9, axis=1))  # an edited image
+    res = batch(capsys, manifest, out, "--json")
+    assert res.returncode == 0, res.stderr
+    assert statuses(json.loads(res.stdout)) == ["skipped", "ok", "skipped"]
+    assert committed_run(out / "row1") != runs["row1"] and outputs(out / "row1") != before
+    assert committed_run(out / "row0") == runs["row0"] and committed_run(out / "row2") == runs["row2"]
+    res = batch(capsys, manifest, out)  # unchanged now: nothing to do
+    assert res.returncode == 0 and "0/3 rows processed, 3 skipped" in res.stdout, res.stdout
+    # a manifest row pointing at other files under the same name: another calibration, then other images
+    shutil.copy(manifest.parent / "calib.txt", manifest.parent / "calib2.txt")
+    text = manifest.read_text()
+    manifest.write_text(text.replace("calib.txt,img/L2.png", "calib2.txt,img/L2.png"))
+    assert statuses(json.loads(batch(capsys, manifest, out, "--json").stdout)) == ["skipped", "skipped", "ok"]
+    manifest.write_text(text.replace("img/L0.png,img/R0.png", "img/L1.png,img/R1.png"))
+    summary = json.loads(batch(capsys, manifest, out, "--json").stdout)
+    assert statuses(summary) == ["ok", "skipped", "ok"]  # row0 now, row2 back to calib.txt
+    assert outputs(out / "row0") == outputs(out / "row1")
+
+
+def test_changed_options_rerun_every_row_and_neutral_ones_do_not(manifest, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert batch(capsys, manifest, out).returncode == 0
+    res = batch(capsys, manifest, out, "--mesh", "--cloud-format", "xyz")
+    assert res.returncode == 0 and "3/3 rows processed, 0 skipped" in res.stdout, res.stdout
+    for n in ("row0", "row1", "row2"):  # the requested outputs, and not the old ones
+        assert (out / n / "mesh.ply").is_file() and (out / n / "cloud.xyz").is_file()
+        assert not (out / n / "cloud.ply").exists()
+    res = batch(capsys, manifest, out, "--mesh", "--cloud-format", "xyz", "--max-pixels", "200000000")
+    assert res.returncode == 0 and "0/3 rows processed, 3 skipped" in res.stdout, res.stdout
+    res = batch(capsys, manifest, out)  # back to the defaults: the outputs are not those
+    assert "3/3 rows processed" in res.stdout and not (out / "row0" / "mesh.ply").exists()
+
+
+def test_a_committed_run_without_a_matching_fingerprint_is_redone(manifest, tmp_path, capsys):
+    from stereopipe.batch.fingerprint import RECORD
+
+    out = tmp_path / "out"
+    assert batch(capsys, manifest, out).returncode == 0
+    (out / "row0" / META / RECORD).unlink()  # a row committed by an older batch (no fingerprint)
+    img = manifest.parent / "img"
+    assert run_main(capsys, "process", manifest.parent / "calib.txt", img / "L0.png", img / "R0.png",
+                    "-o", out / "row2", "--method", "sgm", "--mesh").returncode == 0  # not the batch's run
+    summary = json.loads(batch(capsys, manifest, out, "--json").stdout)
+    assert statuses(summary) == ["ok", "skipped", "ok"]
+    assert not (out / "row2" / "mesh.ply").exists()
+
+
+def test_a_users_files_in_out_are_refused_and_kept(manifest, tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.json").write_text("mine")  # the batch's own summary name: refused before any row
+    res = batch(capsys, manifest, out)
+    assert res.returncode == 1 and f"{out / 'report.json'} exists and was not written by stereopipe" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["report.json"] and (out / "report.json").read_text() == "mine"
+    (out / "report.json").unlink()
+    gt = out / "row1" / "disparity.pfm"  # a user's ground truth in a row's folder: that row fails, kept
+    gt.parent.mkdir()
+    shutil.copy(EXAMPLE / "disp0GT.pfm", gt)
+    res = batch(capsys, manifest, out)
+    assert res.returncode == 3, res.stderr
+    assert f"failed row1 (line 3): {gt} exists and was not written by stereopipe" in res.stderr, res.stderr
+    assert gt.read_bytes() == (EXAMPLE / "disp0GT.pfm").read_bytes()
+    assert sorted(p.name for p in gt.parent.iterdir()) == ["disparity.pfm"]
+    assert committed_run(out / "row0") is not None and committed_run(out / "row2") is not None
+
+
 @pytest.mark.parametrize("text, message", [
     ("", "empty manifest"),
     ("calib.txt,img/L0.png,img/R0.png\n", "no header"),
@@ -193,3 +270,62 @@ def test_a_worker_builds_its_pipeline_once(manifest, tmp_path, monkeypatch):
     assert [e["status"] for e in entries] == ["ok"] * 3 and len(built) == 1  # one pipeline for every row
     assert not wants_gpu(config)
     assert wants_gpu(config.replace(pipeline=config.pipeline.override("disparity", device="cuda")))
+
+
+@pytest.mark.slow
+def test_ray_engine_reruns_changed_rows(manifest, tmp_path, capsys, local_ray):
+    out = tmp_path / "ray"
+    assert batch(capsys, manifest, out, "--engine", "ray").returncode == 0
+    img = manifest.parent / "img"
+    cv2.imwrite(str(img / "R2.png"), np.roll(cv2.imread(str(EXAMPLE / "im1.png")), 3, axis=1))
+    summary = json.loads(batch(capsys, manifest, out, "--engine", "ray", "--json").stdout)
+    assert statuses(summary) == ["skipped", "skipped", "ok"]
+    summary = json.loads(batch(capsys, manifest, out, "--engine", "ray", "--json", "--ascii").stdout)
+    assert statuses(summary) == ["ok", "ok", "ok"]
+    summary = json.loads(batch(capsys, manifest, out, "--engine", "ray", "--json", "--ascii").stdout)
+    assert statuses(summary) == ["skipped", "skipped", "skipped"]
+
+
+def test_a_row_named_as_a_process_runs_frame_folder_is_refused(manifest, tmp_path, capsys):
+    out = tmp_path / "out"
+    img = manifest.parent / "img"
+    for side in ("L", "R"):  # a sequence whose frame folders are row0 and row1
+        (tmp_path / side).mkdir()
+        for n in ("row0", "row1"):
+            shutil.copy(img / f"{side}0.png", tmp_path / side / f"{n}.png")
+    assert run_main(capsys, "process", manifest.parent / "calib.txt", tmp_path / "L", tmp_path / "R", "-o", out,
+                    "--method", "sgm").returncode == 0
+    before = outputs(out)
+    res = batch(capsys, manifest, out)
+    assert res.returncode == 1 and f"{out / 'row0'} is an output of an earlier `stereopipe process` run" in res.stderr
+    assert outputs(out) == before and not (out / "row2").exists()
+
+
+def test_the_fingerprint_covers_every_input_and_only_output_options(tmp_path):
+    import os
+
+    from stereopipe.batch.fingerprint import row_fingerprint
+    from stereopipe.batch.manifest import ManifestRow
+    from stereopipe.config import ProcessConfig
+
+    for n in ("left.yaml", "right.yaml", "L.png", "R.png", "w.safetensors"):
+        (tmp_path / n).write_text(n)
+    folder = tmp_path / "rig"
+    folder.mkdir()
+    (folder / "calib.txt").write_text("c")
+    config = ProcessConfig()
+    rows = [ManifestRow(2, "r", tmp_path / "left.yaml", tmp_path / "L.png", tmp_path / "R.png"),
+            ManifestRow(2, "r", folder, tmp_path / "L.png", tmp_path / "R.png")]
+    weights = config.replace(pipeline=config.pipeline.override("disparity", weights=str(tmp_path / "w.safetensors")))
+    before = [row_fingerprint(row, c) for row in rows for c in (config, weights)]
+    assert len(set(before)) == 4
+    assert row_fingerprint(rows[0], config.replace(overlap=False, max_pixels=64)) == before[0]  # same outputs
+    assert row_fingerprint(rows[0], config.replace(ascii_ply=True)) != before[0]
+    for changed in ("right.yaml", "rig/calib.txt", "R.png", "w.safetensors"):  # a ROS pair's partner too
+        st = os.stat(tmp_path / changed)
+        os.utime(tmp_path / changed, ns=(st.st_atime_ns, st.st_mtime_ns + 1))
+        after = [row_fingerprint(row, c) for row in rows for c in (config, weights)]
+        assert after != before, changed
+        before = after
+    (folder / "extra.yml").write_text("x")  # a folder's files decide which one is read
+    assert row_fingerprint(rows[1], config) != before[2]

@@ -61,13 +61,118 @@ def test_folders_and_foreign_files(tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    (out / "a").write_text("old layout")
     with output_transaction(out) as staging:
         (staging / "a").write_text("2")
         (staging / "frame1").mkdir()
         (staging / "frame1" / "x").write_text("2")
     assert visible(out) == {"a": "2", "notes.txt": "mine"}
     assert (out / "frame1" / "x").read_text() == "2"
+
+
+def _tree(out: Path) -> dict[str, str]:
+    """Every entry under ``out`` (links by target, files by content), to tell that nothing changed."""
+    entries = {}
+    for p in sorted(out.rglob("*")):
+        key = str(p.relative_to(out))
+        if p.is_symlink():
+            entries[key] = "-> " + os.readlink(p)
+        elif p.is_file():
+            entries[key] = p.read_text()
+        else:
+            entries[key] = "/"
+    return entries
+
+
+def _foreign(out: Path, kind: str) -> None:
+    """A user's item under the output name ``a``."""
+    a = out / "a"
+    if kind == "file":  # also what a stereopipe before the linked layout wrote: cannot be told apart
+        a.write_text("precious")
+    elif kind == "folder":
+        (a / "sub").mkdir(parents=True)
+        (a / "sub" / "data.txt").write_text("precious")
+    elif kind == "link":
+        (out / "elsewhere.txt").write_text("precious")
+        a.symlink_to("elsewhere.txt")
+    elif kind == "dangling link":
+        a.symlink_to("nowhere")
+    elif kind == "link into a run":  # not the layout's own link for this name
+        a.symlink_to(os.path.join(META, "current", "b"))
+
+
+@pytest.mark.parametrize("kind", ["file", "folder", "link", "dangling link", "link into a run"])
+@pytest.mark.parametrize("previous", [False, True])
+def test_a_foreign_item_with_an_output_name_is_refused_and_kept(tmp_path: Path, kind: str,
+                                                                previous: bool) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    if previous:
+        write(out, "1", "b")
+    _foreign(out, kind)
+    before = _tree(out)
+    body = []
+    with pytest.raises(OutputError) as err:
+        with output_transaction(out) as staging:
+            body.append(1)
+            for n in ("a", "b"):
+                (staging / n).write_text("2")
+    assert str(err.value) == (f"{out / 'a'} exists and was not written by stereopipe; move it away or "
+                              "choose another output folder")
+    assert body  # (found at the commit: the caller did not say which names it writes)
+    assert _tree(out) == before  # nothing moved, deleted or added; no .stereopipe left in a fresh folder
+    assert (META in before) == previous
+
+
+def test_every_foreign_name_is_listed_and_names_are_checked_first(tmp_path: Path) -> None:
+    from stereopipe.output_dir import OutputTransaction
+
+    out = tmp_path / "out"
+    out.mkdir()
+    for n in ("a", "b"):
+        (out / n).write_text("mine")
+    before = _tree(out)
+    with pytest.raises(OutputError, match=rf"^{out / 'a'}, {out / 'b'} exist and were not written by "
+                                          "stereopipe; move them away"):
+        with OutputTransaction(out, names=("a", "b", "c")):
+            raise AssertionError("the run must not start")
+    assert _tree(out) == before
+
+
+def test_own_links_are_replaced_and_foreign_files_beside_them_kept(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    write(out, "1", "a,b")
+    (out / "notes.txt").write_text("mine")
+    with output_transaction(out) as staging:  # dangling own links (names the last run did not write) too
+        (staging / "a").write_text("2")
+    assert visible(out) == {"a": "2", "notes.txt": "mine"}
+    write(out, "3", "a,b")
+    assert visible(out) == {"a": "3", "b": "3", "notes.txt": "mine"}
+
+
+def test_a_foreign_item_appearing_during_the_commit_is_kept(tmp_path: Path, monkeypatch) -> None:
+    from stereopipe.output_dir import OutputTransaction
+
+    out = tmp_path / "out"
+    write(out, "1", "z")
+    checks = []
+    original = OutputTransaction.refuse_foreign
+
+    def late(self, names):  # the commit's check passes, then a user's file appears
+        names = list(names)
+        checks.append(names)
+        if len(checks) == 2:
+            (out / "m").write_text("precious")
+            return None
+        return original(self, names)
+
+    monkeypatch.setattr(OutputTransaction, "refuse_foreign", late)
+    with pytest.raises(OutputError, match="m exists and was not written by stereopipe"):
+        with output_transaction(out) as staging:
+            for n in ("a", "m", "z"):
+                (staging / n).write_text("2")
+    assert (out / "m").read_text() == "precious"
+    assert not (out / "a").is_symlink()  # the links made before it were taken back
+    assert visible(out) == {"z": "1", "m": "precious"}
 
 
 def test_second_writer_is_refused(tmp_path: Path) -> None:

@@ -4,7 +4,8 @@
 - :mod:`stereopipe.batch.worker`: :class:`BatchWorker`, one pipeline built once, one row at a time;
 - :mod:`stereopipe.batch.local_engine`: the rows in this process;
 - :mod:`stereopipe.batch.ray_engine`: the rows on Ray actors (the ``ray`` extra);
-- :mod:`stereopipe.batch.run`: :func:`run_batch`, resumable, with the summary.
+- :mod:`stereopipe.batch.run`: :func:`run_batch`, resumable, with the summary;
+- :mod:`stereopipe.batch.fingerprint`: what a row's outputs were made from (a resume skips only unchanged rows).
 
 Layout of ``OUT``: ``OUT/<name>/`` per row, exactly what ``stereopipe process CALIB LEFT RIGHT -o OUT/<name>``
 writes (an all-or-nothing output folder of its own), and ``OUT/report.json``, the batch's summary.

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from stereopipe.batch.manifest import ManifestRow
@@ -11,8 +11,10 @@ from stereopipe.config import ProcessConfig
 
 
 def run_local(rows: Sequence[ManifestRow], out_dir: str, config: ProcessConfig,
-              on_result: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
-    """Process ``rows`` into ``out_dir`` here; ``on_result`` gets each row's entry as it is done.
+              on_result: Callable[[dict[str, Any]], None],
+              fingerprints: Mapping[str, str | None] | None = None) -> dict[str, Any]:
+    """Process ``rows`` into ``out_dir`` here; ``on_result`` gets each row's entry as it is done;
+    ``fingerprints``: each row's by name (:meth:`BatchWorker.run`).
 
     Returns:
         ``{"workers": 1}`` (what the engine adds to the summary).
@@ -24,7 +26,7 @@ def run_local(rows: Sequence[ManifestRow], out_dir: str, config: ProcessConfig,
     if worker.exception is not None:
         raise worker.exception
     for row in rows:
-        on_result(worker.run(row, out_dir))
+        on_result(worker.run(row, out_dir, (fingerprints or {}).get(row.name)))
     return {"workers": 1}
 
 

@@ -17,7 +17,7 @@ import logging
 import os
 import signal
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from stereopipe.batch.manifest import ManifestRow
@@ -63,13 +63,14 @@ def _connect(ray: Any, address: str | None) -> bool:
 
 def run_ray(rows: Sequence[ManifestRow], out_dir: str, config: ProcessConfig,
             on_result: Callable[[dict[str, Any]], None], address: str | None = None,
-            workers: int | None = None) -> dict[str, Any]:
+            workers: int | None = None, fingerprints: Mapping[str, str | None] | None = None) -> dict[str, Any]:
     """Process ``rows`` on Ray actors (module docstring); ``on_result`` gets each row's entry as it is done.
 
     Args:
         address: the cluster (``ray start --head`` prints it; ``auto`` for the one on this machine).
         workers: how many actors [default: one per GPU with ``--device cuda``, else one per CPU of the
             cluster; never more than rows].
+        fingerprints: each row's by name, recorded with its run (:meth:`BatchWorker.run`).
 
     Returns:
         ``{"workers": n, "ray_address": ...}`` for the summary.
@@ -94,7 +95,7 @@ def run_ray(rows: Sequence[ManifestRow], out_dir: str, config: ProcessConfig,
             if failure is not None:
                 user, message = failure
                 raise (ConfigError if user else RuntimeError)(message)
-        _dispatch(ray, actors, rows, out_dir, on_result)
+        _dispatch(ray, actors, rows, out_dir, on_result, fingerprints or {})
         return {"workers": n, "ray_address": ray.get_runtime_context().gcs_address}
     finally:
         for actor in actors:
@@ -107,7 +108,7 @@ def run_ray(rows: Sequence[ManifestRow], out_dir: str, config: ProcessConfig,
 
 
 def _dispatch(ray: Any, actors: list[Any], rows: Sequence[ManifestRow], out_dir: str,
-              on_result: Callable[[dict[str, Any]], None]) -> None:
+              on_result: Callable[[dict[str, Any]], None], fingerprints: Mapping[str, str | None]) -> None:
     """Keep every actor busy with up to :data:`IN_FLIGHT` rows until all rows are done. A row whose actor
     died is reported failed, and that actor gets no more rows."""
     todo = list(reversed(rows))
@@ -117,7 +118,7 @@ def _dispatch(ray: Any, actors: list[Any], rows: Sequence[ManifestRow], out_dir:
     def submit(actor: Any) -> None:
         if todo:
             row = todo.pop()
-            pending[actor.run.remote(row, out_dir)] = (actor, row)
+            pending[actor.run.remote(row, out_dir, fingerprints.get(row.name))] = (actor, row)
 
     for actor in alive:
         for _ in range(IN_FLIGHT):

@@ -9,17 +9,32 @@ from typing import Any
 
 from stereopipe.batch.manifest import ManifestRow, read_manifest
 from stereopipe.config import ProcessConfig
-from stereopipe.errors import InputError
+from stereopipe.errors import InputError, OutputError
 
 ENGINES = ("local", "ray")
 
 
-def is_complete(out_dir: Path, row: ManifestRow) -> bool:
-    """True when ``OUT/<name>`` holds a committed run with its report (a row done by an earlier batch)."""
+def current_fingerprint(row: ManifestRow, config: ProcessConfig) -> str | None:
+    """The row's fingerprint now (:mod:`stereopipe.batch.fingerprint`); None when an input is missing."""
+    from stereopipe.batch.fingerprint import row_fingerprint
+
+    try:
+        return row_fingerprint(row, config)
+    except OSError:
+        return None
+
+
+def is_complete(out_dir: Path, row: ManifestRow, fingerprint: str | None) -> bool:
+    """True when ``OUT/<name>`` holds a committed run with its report, recorded as made with
+    ``fingerprint`` (the row's inputs as they are now and the batch's options)."""
+    from stereopipe.batch.fingerprint import recorded
     from stereopipe.output_dir import committed_run
 
-    run = committed_run(Path(out_dir) / row.name)
-    return run is not None and (run / "report.json").is_file()
+    folder = Path(out_dir) / row.name
+    run = committed_run(folder)
+    if fingerprint is None or run is None or not (run / "report.json").is_file():
+        return False
+    return recorded(folder) == fingerprint
 
 
 def run_batch(
@@ -37,9 +52,10 @@ def run_batch(
 
     The manifest is read and checked first (:func:`~stereopipe.batch.manifest.read_manifest`: nothing is
     written for a bad one). ``out_dir`` is locked for the run; rows whose folder already holds a complete
-    run are skipped (unless ``redo``), so an interrupted batch resumes where it stopped and a finished one
-    re-runs as a no-op. Each row writes all-or-nothing; a failing row is reported and the others go on.
-    ``out_dir/report.json`` gets the summary at the end.
+    run made from the same inputs and options are skipped (unless ``redo``; :func:`is_complete`), so an
+    interrupted batch resumes where it stopped, a finished one re-runs as a no-op, and rows whose inputs
+    or options changed are processed again. Each row writes all-or-nothing; a failing row is reported and
+    the others go on. ``out_dir/report.json`` gets the summary at the end.
 
     Args:
         engine: "local" (this process, rows one after another) or "ray" (:mod:`stereopipe.batch.ray_engine`).
@@ -54,9 +70,10 @@ def run_batch(
 
     Raises:
         InputError: a bad manifest, an unknown engine, every row failed (nothing new written), Ray missing.
-        OutputError: ``out_dir`` unusable or locked by another run.
+        OutputError: ``out_dir`` unusable, locked by another run, holding a ``report.json`` or a row's name
+            that stereopipe did not write there, or a row's name as an output of a ``process`` run.
     """
-    from stereopipe.output_dir import OutputTransaction
+    from stereopipe.output_dir import OutputTransaction, is_output_link
     from stereopipe.outputs import write_json
 
     if engine not in ENGINES:
@@ -66,11 +83,17 @@ def run_batch(
         raise InputError("--gt applies to a single pair, not a batch")
     rows = read_manifest(manifest)
     out = Path(out_dir)
-    with OutputTransaction(out) as staging:  # locks OUT: one batch at a time writes here
+    # locks OUT (one batch at a time writes here); a foreign report.json is refused before any row
+    with OutputTransaction(out, names=("report.json",)) as staging:
+        linked = [out / row.name for row in rows if is_output_link(out, row.name)]
+        if linked:  # a row written there would go into that run's folder, removed by this batch's commit
+            raise OutputError(f"{linked[0]} is an output of an earlier `stereopipe process` run into {out}, not a "
+                              "batch row's folder; choose another output folder")
         entries: dict[str, dict[str, Any]] = {}
         todo = []
+        fingerprints = {row.name: current_fingerprint(row, config) for row in rows}
         for row in rows:
-            if not redo and is_complete(out, row):
+            if not redo and is_complete(out, row, fingerprints[row.name]):
                 entries[row.name] = {"name": row.name, "line": row.line, "status": "skipped", "folder": row.name}
             else:
                 todo.append(row)
@@ -85,11 +108,12 @@ def run_batch(
         if todo and engine == "local":
             from stereopipe.batch.local_engine import run_local
 
-            info = run_local(todo, str(out.resolve()), config, on_result)
+            info = run_local(todo, str(out.resolve()), config, on_result, fingerprints)
         elif todo:
             from stereopipe.batch.ray_engine import run_ray
 
-            info = run_ray(todo, str(out.resolve()), config, on_result, address=address, workers=workers)
+            info = run_ray(todo, str(out.resolve()), config, on_result, address=address, workers=workers,
+                           fingerprints=fingerprints)
         total_s = time.perf_counter() - t0
         ordered = [entries[row.name] for row in rows]
         counts = {s: sum(e["status"] == s for e in ordered) for s in ("ok", "skipped", "failed")}
@@ -113,4 +137,4 @@ def run_batch(
     return summary
 
 
-__all__ = ["ENGINES", "is_complete", "run_batch"]
+__all__ = ["ENGINES", "current_fingerprint", "is_complete", "run_batch"]

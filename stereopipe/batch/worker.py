@@ -3,11 +3,13 @@
 The same class runs in this process (the local engine) and as a Ray actor (:mod:`stereopipe.batch.ray_engine`),
 so every engine writes a row the same way: :func:`stereopipe.run.process_pairs` for the one pair, into
 ``OUT/<name>/`` with its own output transaction (all-or-nothing; a committed run there is what makes the row
-complete), with the worker's pipeline (its rectification maps, matcher and network reused from row to row).
+complete, with the fingerprint recorded after it: :mod:`stereopipe.batch.fingerprint`), with the worker's
+pipeline (its rectification maps, matcher and network reused from row to row).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import time
@@ -62,21 +64,34 @@ class BatchWorker:
             return None
         return is_user_error(self.exception), error_text(self.exception)
 
-    def run(self, row: ManifestRow, out_dir: str) -> dict[str, Any]:
+    def run(self, row: ManifestRow, out_dir: str, fingerprint: str | None = None) -> dict[str, Any]:
         """Process one row into ``out_dir/<row.name>``; returns its entry for the batch summary (status
         "ok" with the frame's method, fractions, depth, cloud size and warnings, or "failed" with the
-        error). A failing row writes nothing (its output transaction)."""
+        error). A failing row writes nothing (its output transaction). ``fingerprint``: what
+        :func:`~stereopipe.batch.fingerprint.row_fingerprint` gave before the row started (default: computed
+        here), recorded with the row's committed run."""
+        from stereopipe.batch.fingerprint import record, row_fingerprint
         from stereopipe.run import process_pairs
 
         entry = {**row_entry(row), "folder": row.name, "worker": self.where}
+        folder = Path(out_dir) / row.name
         t0 = time.perf_counter()
         try:
             if self.pipeline is None:
                 raise self.exception or RuntimeError("the worker has no pipeline")
-            summary = process_pairs(row.calib, [(row.left, row.right)], Path(out_dir) / row.name, self.config,
-                                    pipeline=self.pipeline)
+            if fingerprint is None:
+                with contextlib.suppress(OSError):  # a missing input: process_pairs says which
+                    fingerprint = row_fingerprint(row, self.config)  # of the inputs before they are read
+            summary = process_pairs(row.calib, [(row.left, row.right)], folder, self.config, pipeline=self.pipeline)
             frame = summary["frames"][0]
             entry.update({"status": "ok", **{k: frame.get(k) for k in ROW_FIELDS}})
+            try:
+                if fingerprint is None:
+                    raise FileNotFoundError("an input was missing when the row started")
+                record(folder, fingerprint)
+            except OSError as exc:  # the outputs stand; a resumed batch processes the row again
+                warning = f"cannot record the row's fingerprint ({exc}); a resumed batch processes it again"
+                entry["warnings"] = [*(entry.get("warnings") or []), warning]
         except Exception as exc:  # one broken row must not stop the batch; reported in the summary
             entry.update({"status": "failed", "folder": None, "error": error_text(exc)})
         entry["seconds"] = time.perf_counter() - t0

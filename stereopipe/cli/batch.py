@@ -11,7 +11,7 @@ from typing import Any
 import click
 
 from stereopipe.cli import console
-from stereopipe.cli.process import EXIT_SOME_FRAMES_FAILED, apply_flags, process
+from stereopipe.cli.process import EXIT_SOME_FRAMES_FAILED, OutputFolder, apply_flags, process
 from stereopipe.config import ProcessConfig, load_config
 
 #: options of ``stereopipe process`` that mean the same here (shared, not redefined): what each row runs
@@ -23,7 +23,7 @@ SHARED_OPTIONS = ("method", "mesh", "device", "weights", "fusion_weights", "dtyp
 
 @click.command("batch")
 @click.argument("manifest", metavar="MANIFEST.csv", type=click.Path(path_type=Path))
-@click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path), required=True,
+@click.option("-o", "--out", "out_dir", type=OutputFolder(), required=True,
               help="Output folder: OUT/<name>/ per row (as `process` writes one pair), OUT/report.json.")
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local: the rows one after another in this process; ray: spread over Ray actors "
@@ -34,7 +34,8 @@ SHARED_OPTIONS = ("method", "mesh", "device", "weights", "fusion_weights", "dtyp
 @click.option("--workers", type=click.IntRange(min=1), default=None, metavar="N",
               help="Ray actors, each with its own pipeline [default: one per CPU of the cluster, one per GPU "
                    "with --device cuda].")
-@click.option("--redo", is_flag=True, help="Process every row again, also those whose outputs are complete.")
+@click.option("--redo", is_flag=True, help="Process every row again, also those whose outputs are complete and "
+              "up to date.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
               help="YAML configuration (see stereopipe.config); the options given here override its fields.")
 def batch(manifest: Path, out_dir: Path, engine: str, address: str | None, workers: int | None, redo: bool,
@@ -43,8 +44,9 @@ def batch(manifest: Path, out_dir: Path, engine: str, address: str | None, worke
 
     MANIFEST.csv has a header line 'calib,left,right[,name]' and one pair per row; paths may be relative to
     the manifest's folder; name (default: the left image's stem) is the row's output folder. A re-run skips
-    the rows whose outputs are complete, so an interrupted batch resumes. Exit status 3 when some rows
-    failed (the others are written, OUT/report.json lists why).
+    the rows whose outputs are complete and were made from the same input files and options, so an
+    interrupted batch resumes. Exit status 3 when some rows failed (the others are written, OUT/report.json
+    lists why).
     """
     from stereopipe.batch import run_batch
 

@@ -14,11 +14,23 @@ from stereopipe.config import MeshConfig, ProcessConfig, load_config
 from stereopipe.errors import InputError
 
 
+class OutputFolder(click.Path):
+    """``-o OUT``: a path, but never the empty string (which would write into the current folder)."""
+
+    def __init__(self) -> None:
+        super().__init__(path_type=Path)
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, (str, bytes)) and not value:
+            self.fail("the output folder is an empty path (give a folder, e.g. -o out)", param, ctx)
+        return super().convert(value, param, ctx)
+
+
 @click.command()
 @click.argument("calib_path", metavar="CALIB", type=click.Path(path_type=Path))
 @click.argument("left", metavar="LEFT")
 @click.argument("right", metavar="RIGHT")
-@click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path), default=Path("out"), show_default=True,
+@click.option("-o", "--out", "out_dir", type=OutputFolder(), default=Path("out"), show_default=True,
               help="Output folder (one sub-folder per frame for sequences).")
 @click.option("--method", type=click.Choice(["sgm", "cfpnet", "fusion", "auto", "compare"]), default=None,
               help="Disparity matcher [default: auto: the best of fusion, cfpnet and sgm by their validation "
