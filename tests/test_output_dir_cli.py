@@ -90,4 +90,7 @@ def test_an_empty_output_path_is_a_usage_error(tmp_path, capsys, monkeypatch, ar
     manifest.write_text(f"calib,left,right\n{CALIB},{LEFT},{RIGHT}\n")
     res = run_main(capsys, "batch", manifest, *args, "--method", "sgm")
     assert res.returncode == 2 and "empty path" in res.stderr, res.stderr
+    for command in (("eval", LEFT.parent), ("process-bag", tmp_path / "x.bag")):
+        res = run_main(capsys, *command, *args)
+        assert res.returncode == 2 and "empty path" in res.stderr, (command, res.stderr)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pairs.csv"]  # nothing written into the cwd

@@ -11,7 +11,8 @@ from typing import Any
 import click
 
 from stereopipe.cli import console
-from stereopipe.cli.process import EXIT_SOME_FRAMES_FAILED, OutputFolder, apply_flags, process
+from stereopipe.cli.params import OutputFolder
+from stereopipe.cli.process import EXIT_SOME_FRAMES_FAILED, apply_flags, process
 from stereopipe.config import ProcessConfig, load_config
 
 #: options of ``stereopipe process`` that mean the same here (shared, not redefined): what each row runs

@@ -9,6 +9,7 @@ import click
 
 from stereopipe.cli import console
 from stereopipe.cli.console import verbosity_options
+from stereopipe.cli.params import OutputFolder
 
 
 @click.command("eval")
@@ -29,7 +30,7 @@ from stereopipe.cli.console import verbosity_options
     "-o",
     "--out",
     "out_dir",
-    type=click.Path(path_type=Path),
+    type=OutputFolder(),
     default=None,
     help="Output folder for metrics.csv, metrics.json and error_maps/ (default: eval_<method>).",
 )

@@ -10,20 +10,9 @@ import click
 
 from stereopipe.cli import console
 from stereopipe.cli.console import verbosity_options
+from stereopipe.cli.params import OutputFolder
 from stereopipe.config import MeshConfig, ProcessConfig, load_config
 from stereopipe.errors import InputError
-
-
-class OutputFolder(click.Path):
-    """``-o OUT``: a path, but never the empty string (which would write into the current folder)."""
-
-    def __init__(self) -> None:
-        super().__init__(path_type=Path)
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        if isinstance(value, (str, bytes)) and not value:
-            self.fail("the output folder is an empty path (give a folder, e.g. -o out)", param, ctx)
-        return super().convert(value, param, ctx)
 
 
 @click.command()

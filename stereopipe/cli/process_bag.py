@@ -11,6 +11,7 @@ from typing import Any
 import click
 
 from stereopipe.cli import console
+from stereopipe.cli.params import OutputFolder
 from stereopipe.cli.process import EXIT_SOME_FRAMES_FAILED, apply_flags, process
 from stereopipe.config import ProcessConfig, load_config
 
@@ -25,7 +26,7 @@ SHARED_OPTIONS = ("method", "mesh", "device", "weights", "fusion_weights", "dtyp
 @click.argument("bag", metavar="[BAG]", required=False, type=click.Path(path_type=Path))
 @click.option("--left-topic", metavar="TOPIC", help="Left image topic (sensor_msgs/Image or CompressedImage).")
 @click.option("--right-topic", metavar="TOPIC", help="Right image topic.")
-@click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path), default=Path("out"), show_default=True,
+@click.option("-o", "--out", "out_dir", type=OutputFolder(), default=Path("out"), show_default=True,
               help="Output folder: one sub-folder per synchronised frame, plus report.json.")
 @click.option("--calib", "calib_path", type=click.Path(path_type=Path), default=None,
               help="Calibration file or folder (any format of `stereopipe process`). Default for a bag: the "
