@@ -27,6 +27,9 @@ from stereopipe.sources import FrameSource
 from stereopipe.sources.files import RESERVED_NAMES, file_pair_sources, frame_folders
 from stereopipe.streaming import FrameStream, Job, Step, ordered_map, usable_cpus
 
+#: Files a single pair's run writes whatever its stages (stereopipe.outputs), checked before any work.
+SINGLE_PAIR_OUTPUTS = ("report.json", "report.html", "rectified_left.png", "rectified_right.png")
+
 __all__ = ["RESERVED_NAMES", "first_image_size", "frame_folders", "frame_from_images", "is_user_error",
            "load_frame", "process_pairs", "process_sources"]
 
@@ -182,7 +185,9 @@ def process_sources(
     from stereopipe.signals import deferred_signals
 
     config = config if config is not None else ProcessConfig()
-    transaction = OutputTransaction(out_dir)  # -o problems are found here, before any work
+    # -o problems are found here, before any work; so is a user's file under a name every pair writes
+    # (the commit checks every name again)
+    transaction = OutputTransaction(out_dir, names=SINGLE_PAIR_OUTPUTS if single else ())
     with transaction as staging:
         calib = calibration() if callable(calibration) else calibration
         if pipeline is None:

@@ -94,3 +94,12 @@ def test_an_empty_output_path_is_a_usage_error(tmp_path, capsys, monkeypatch, ar
         res = run_main(capsys, *command, *args)
         assert res.returncode == 2 and "empty path" in res.stderr, (command, res.stderr)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pairs.csv"]  # nothing written into the cwd
+
+
+def test_a_users_file_under_a_name_every_pair_writes_is_refused_before_any_work(tmp_path, capsys):
+    out = tmp_path / "OUT"
+    (out / "report.html").mkdir(parents=True)
+    res = run_main(capsys, "process", CALIB, LEFT, RIGHT, "-o", out, "--method", "sgm", "-v")
+    assert res.returncode == 1 and "report.html exists and was not written by stereopipe" in res.stderr
+    assert "sgm:" not in res.stderr + res.stdout  # refused before matching
+    assert sorted(p.name for p in out.iterdir()) == ["report.html"]
