@@ -512,6 +512,15 @@ def test_kalibr_unsupported_models(tmp_path: Path, model: str, dist: str, patter
         load_calibration(p)
 
 
+def test_kalibr_resolution_mismatch_names_both_sizes(tmp_path: Path):
+    p = tmp_path / "camchain.yaml"
+    text = _kalibr_text(np.eye(3), np.array([-0.1, 0, 0]))
+    head, sep, tail = text.partition("cam1:")
+    p.write_text(head + sep + tail.replace("resolution: [752, 480]", "resolution: [640, 480]"))
+    with pytest.raises(CalibrationError, match=r"resolution 640 x 480 differs from cam0's 752 x 480"):
+        load_calibration(p)
+
+
 # ----------------------------------------------------------------------------- more OpenCV details
 
 

@@ -65,7 +65,7 @@ def _camera(cam: dict[str, Any], name: str, path: str) -> tuple[np.ndarray, np.n
     )
     size = None
     if cam.get("resolution") is not None:
-        size = tuple(as_array(cam["resolution"], path, f"{name}.resolution", (2,)))
+        size = tuple(float(v) for v in as_array(cam["resolution"], path, f"{name}.resolution", (2,)))
     return K, D, size
 
 
@@ -77,7 +77,8 @@ def read(path: Path, data: dict[str, Any], options: ReadOptions) -> StereoCalibr
     K1, D1, s1 = _camera(data["cam0"], "cam0", where)
     K2, D2, s2 = _camera(data["cam1"], "cam1", where)
     if s1 and s2 and s1 != s2:
-        raise CalibrationError(f"resolution {s2} differs from cam0's {s1}", where, "cam1.resolution")
+        raise CalibrationError(f"resolution {' x '.join(f'{v:g}' for v in s2)} differs from cam0's "
+                               f"{' x '.join(f'{v:g}' for v in s1)}", where, "cam1.resolution")
     Tm = as_array(data["cam1"].get("T_cn_cnm1"), where, "cam1.T_cn_cnm1", (4, 4))
     if not np.allclose(Tm[3], [0, 0, 0, 1]):
         raise CalibrationError("last row must be [0, 0, 0, 1]", where, "cam1.T_cn_cnm1")
