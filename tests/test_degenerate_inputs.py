@@ -101,3 +101,13 @@ def test_a_depth_range_behind_the_zero_disparity_plane_says_only_sgm_searches_th
     res = run_main(capsys, "process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png",
                    "--depth-range", "0.001", "0.002", "-o", tmp_path / "b", "--method", "sgm")
     assert res.returncode == 1 and "px of minimum disparity + 224 disparities" in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize("size, message", [("[450.5, 375]", "whole numbers of pixels, got 450.5 x 375"),
+                                           ("[true, 375]", "expected two whole numbers of pixels")])
+def test_an_image_size_that_is_not_whole_pixels_is_refused(size: str, message: str, tmp_path: Path, capsys) -> None:
+    """450.5 used to be rounded and ``true`` read as 1 px."""
+    calib = tmp_path / "calib.yaml"
+    calib.write_text(CALIB.format(f="1500", d="[0, 0, 0, 0, 0]").replace("[450, 375]", size))
+    res = run_main(capsys, "info", calib)
+    assert res.returncode == 1 and message in res.stderr, res.stderr

@@ -96,6 +96,9 @@ def size_or_error(file_size: tuple[int, int] | None, options: ReadOptions, path:
             path,
             "image_size",
         )
+    if any(abs(float(v) - round(float(v))) > 1e-6 for v in size):
+        shown = " x ".join(f"{float(v):g}" for v in size)
+        raise CalibrationError(f"image size must be whole numbers of pixels, got {shown}", path, "image_size")
     w, h = (int(round(float(v))) for v in size)
     if w <= 0 or h <= 0:
         raise CalibrationError(f"image size must be positive, got {w}x{h}", path, "image_size")

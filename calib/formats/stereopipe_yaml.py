@@ -99,7 +99,10 @@ def read(path: Path, data: dict[str, Any], options: ReadOptions) -> StereoCalibr
     T = as_array(data.get("T"), where, "T", (3,))
     size = None
     if "image_size" in data:
-        size = tuple(as_array(data["image_size"], where, "image_size", (2,)))
+        raw = data["image_size"]
+        if isinstance(raw, list | tuple) and any(isinstance(v, bool) for v in raw):
+            raise CalibrationError(f"expected two whole numbers of pixels, got {raw}", where, "image_size")
+        size = tuple(as_array(raw, where, "image_size", (2,)))
     size = size_or_error(size, options, where)
     t_units = normalize_units(data.get("translation_units", "m"), where, "translation_units")
     source_units = SQUARES if t_units == SQUARES else str(data.get("source_units", t_units))
