@@ -111,3 +111,15 @@ def test_an_image_size_that_is_not_whole_pixels_is_refused(size: str, message: s
     calib.write_text(CALIB.format(f="1500", d="[0, 0, 0, 0, 0]").replace("[450, 375]", size))
     res = run_main(capsys, "info", calib)
     assert res.returncode == 1 and message in res.stderr, res.stderr
+
+
+def test_a_warning_is_shown_once(tmp_path: Path, capsys) -> None:
+    """SGM's range warning reached stderr twice: as it happened and again from the run's summary."""
+    calib = tmp_path / "calib.txt"
+    calib.write_text("\n".join(line if not line.startswith("ndisp") else "ndisp=1000000000"
+                               for line in (EXAMPLE / "calib.txt").read_text().splitlines()))
+    args = ("process", calib, EXAMPLE / "im0.png", EXAMPLE / "im1.png", "--method", "sgm")
+    res = run_main(capsys, *args, "-o", tmp_path / "a")
+    assert res.returncode == 0 and res.stderr.count("calibration ndisp = 1000000000") == 1, res.stderr
+    res = run_main(capsys, *args, "-o", tmp_path / "b", "-q")
+    assert res.returncode == 0 and "warning" not in res.stderr, res.stderr

@@ -37,8 +37,10 @@ def is_user_error(exc: BaseException) -> bool:
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
-    """Warnings reach the user as one plain line (they are also recorded in report.json)."""
-    click.echo(f"stereopipe: warning: {message}", err=True)
+    """Warnings reach the user as one plain line, once (they are also recorded in report.json)."""
+    from stereopipe.cli import console
+
+    console.warn(str(message))
 
 
 def _terminated(signum: int, frame) -> None:  # noqa: ANN001

@@ -15,6 +15,7 @@ import click
 
 QUIET, NORMAL, VERBOSE = 0, 1, 2
 _level = NORMAL
+_shown: set[str] = set()  # warnings already on stderr in this invocation
 _set_by_us: list[bool] = []  # TQDM_DISABLE was set by -q (and is unset again by the next set_level)
 T = TypeVar("T")
 
@@ -25,6 +26,7 @@ def set_level(level: int) -> None:
 
     global _level
     _level = level
+    _shown.clear()
     if not _bars():  # every tqdm bar, the library's too, honours this (tqdm >= 4.66)
         os.environ["TQDM_DISABLE"] = "1"
         _set_by_us.append(True)
@@ -69,10 +71,13 @@ def detail(message: str) -> None:
         click.echo(message, err=True)
 
 
-def warn(message: str) -> None:
-    """A warning: one line on stderr (not with -q)."""
-    if _level >= NORMAL:
+def warn(message: str, key: str | None = None) -> None:
+    """A warning: one line on stderr (not with -q), once per invocation for the same ``key`` (default:
+    the message; a run's warnings reach here both as they happen and from its summary)."""
+    key = message if key is None else key
+    if _level >= NORMAL and key not in _shown:
         click.echo(f"stereopipe: warning: {message}", err=True)
+    _shown.add(key)
 
 
 def emit_json(document: Any) -> None:

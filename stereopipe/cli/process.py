@@ -95,7 +95,7 @@ def report_summary(summary: dict[str, Any], out_dir: Path, single: bool, as_json
         if f.get("reason"):
             console.detail(f"{prefix}matcher: {f['method']} ({f['reason']})")
         for message in f.get("warnings", []):
-            console.warn(f"{prefix}{message}")
+            console.warn(f"{prefix}{message}", key=message)
         for stage, seconds in (f.get("timings") or {}).items():
             console.detail(f"{prefix}{stage}: {seconds:.3f} s")
     failed = [f for f in frames if f["status"] != "ok"]
