@@ -44,13 +44,50 @@ CLOUD_FORMATS = ("ply", "pcd", "xyz")
 MESH_FORMATS = ("ply", "obj", "glb")
 #: Largest SGM block side accepted (OpenCV's penalties P1, P2 grow with its square and must fit an int).
 MAX_SGM_BLOCK = 255
+#: Largest C int: every integer that reaches OpenCV must fit one.
+INT_MAX = 2**31 - 1
+#: Largest SGM penalty factor: ``P2 = p2 · channels · block_size²`` must be a C int for 3 channels and
+#: the largest block (about 11008; the default p2 is 32).
+MAX_SGM_PENALTY = INT_MAX // (3 * MAX_SGM_BLOCK**2)
+#: Largest SGM speckle range (px): OpenCV's disparities are int16 in 1/16 px, so no two differ by more
+#: than 4096 px (and it multiplies the range by 16 in a C int).
+MAX_SPECKLE_RANGE = 4096
+#: Largest SGM pre-filter cap: OpenCV stores the clipped value plus the cap (up to twice the cap) in a
+#: uint8, so larger caps wrap around.
+MAX_PRE_FILTER_CAP = 127
+#: Largest neighbour count of the k-NN normals and the statistical outlier removal: Open3D's search
+#: allocates, and the work grows with, N points x k; local surface fits use 10-100 (default 30, 20).
+MAX_NEIGHBORS = 1000
+#: Fewest neighbours of the k-NN normals: a plane needs 3 points (0 crashes Open3D).
+MIN_KNN_NEIGHBORS = 3
+#: Largest grid-normal averaging window (px): OpenCV's box filter buffers grow with it; wider windows
+#: smooth across whole objects.
+MAX_NORMAL_WINDOW = 255
+#: Largest Poisson octree depth: memory grows up to 8x per level (typical 8-12; 16 resolves 65536
+#: cells across, finer than any camera's pixel grid; 16 already takes ~4.5 GB on examples/teddy).
+MAX_POISSON_DEPTH = 16
+#: Largest CFP-Net confidence radius (bins): one pass over the image per bin; 4096 bins cover the widest
+#: network range cfpnet.config.LIMITS allows.
+MAX_CONFIDENCE_RADIUS = 4096
 
 
 # ------------------------------------------------------------------------------------ checks
 
 
 def _fail(where: str, name: str, expected: str, value: Any) -> ConfigError:
-    return ConfigError(f"{where}.{name}: expected {expected}, got {value!r}")
+    shown = repr(value)
+    if len(shown) > 80:  # a 4000-digit number or a long list: the start is enough
+        shown = shown[:77] + "..."
+    return ConfigError(f"{where}.{name}: expected {expected}, got {shown}")
+
+
+def _options(data: Any, where: str) -> dict[str, Any]:
+    """A stage's (or matcher's) options as a dict: None is none, anything but a mapping a ConfigError."""
+    if data is None:
+        return {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where}: options must be a mapping, got {data!r}")
+    return dict(data)
 
 
 def _check_keys(cls: type, data: Mapping[str, Any], where: str, hint: str = "") -> None:
@@ -72,6 +109,15 @@ def _is_number(v: Any) -> bool:
 
 def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _int_in(where: str, name: str, v: Any, lo: int, hi: int, low: str = "", high: str = "") -> int:
+    """``v`` if it is an integer in ``lo..hi``, else a ConfigError (``low``, ``high``: why the bound)."""
+    if not (_is_int(v) and v >= lo):
+        raise _fail(where, name, f"an integer >= {lo}" + (f" ({low})" if low else ""), v)
+    if v > hi:
+        raise _fail(where, name, f"an integer <= {hi}" + (f" ({high})" if high else ""), v)
+    return v
 
 
 def _bool(where: str, name: str, v: Any) -> bool:
@@ -116,8 +162,9 @@ class _Config:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, where: str | None = None) -> Any:
         """Build from a mapping (a YAML entry); unknown keys are named with the known ones."""
-        data = dict(data or {})
-        _check_keys(cls, data, where or f"stage '{cls.stage}'")
+        where = where or f"stage '{cls.stage}'"
+        data = _options(data, where)
+        _check_keys(cls, data, where)
         return cls(**data)
 
     def replace(self, **changes: Any) -> Any:
@@ -201,11 +248,18 @@ class SGMParams(_Config):
             raise _fail(w, "block_size", f"an odd integer in 1..{MAX_SGM_BLOCK}", self.block_size)
         if not (_is_number(self.p1) and _is_number(self.p2) and 0 < self.p1 < self.p2):
             raise ConfigError(f"{w}.p1, {w}.p2: expected 0 < p1 < p2, got p1={self.p1!r}, p2={self.p2!r}")
-        for name in ("uniqueness_ratio", "speckle_window_size", "speckle_range", "pre_filter_cap"):
-            if not (_is_int(getattr(self, name)) and getattr(self, name) >= 0):
-                raise _fail(w, name, "an integer >= 0", getattr(self, name))
-        if not _is_int(self.disp12_max_diff):
-            raise _fail(w, "disp12_max_diff", "an integer (negative: off)", self.disp12_max_diff)
+        if self.p2 > MAX_SGM_PENALTY:
+            raise _fail(w, "p2", f"a number <= {MAX_SGM_PENALTY} (p2 · 3 · block_size² must fit a C int)", self.p2)
+        # every integer below reaches cv2.StereoSGBM_create as a C int
+        _int_in(w, "uniqueness_ratio", self.uniqueness_ratio, 0, 99,
+                high="a percentage; 100 crashes OpenCV's sgbm_3way mode")
+        _int_in(w, "speckle_window_size", self.speckle_window_size, 0, INT_MAX, high="a C int")
+        _int_in(w, "speckle_range", self.speckle_range, 0, MAX_SPECKLE_RANGE,
+                high="pixels; OpenCV's disparities span at most 4096 px")
+        _int_in(w, "pre_filter_cap", self.pre_filter_cap, 0, MAX_PRE_FILTER_CAP,
+                high="OpenCV keeps twice the cap in 8 bits")
+        if not (_is_int(self.disp12_max_diff) and -INT_MAX - 1 <= self.disp12_max_diff <= INT_MAX):
+            raise _fail(w, "disp12_max_diff", "a C int (negative: off)", self.disp12_max_diff)
         for name in ("lr_check", "wls", "fill_holes"):
             _bool(w, name, getattr(self, name))
         for name in ("lr_tolerance", "wls_lambda", "wls_sigma"):
@@ -252,8 +306,8 @@ class CFPNetParams(_Config):
         _set(self, "on_memory", _choice(w, "on_memory", self.on_memory, ("downscale", "refuse")))
         if not (_is_number(self.max_downscale) and self.max_downscale >= 1):
             raise _fail(w, "max_downscale", "a number >= 1", self.max_downscale)
-        if not (_is_int(self.confidence_radius) and self.confidence_radius >= 0):
-            raise _fail(w, "confidence_radius", "an integer >= 0", self.confidence_radius)
+        _int_in(w, "confidence_radius", self.confidence_radius, 0, MAX_CONFIDENCE_RADIUS,
+                high="disparity bins; more than any network's range")
         _set(self, "outside_right", _choice(w, "outside_right", self.outside_right, ("keep", "drop")))
         _bool(w, "range_downscale", self.range_downscale)
 
@@ -333,7 +387,10 @@ class DisparityConfig(_Config):
     def from_dict(cls, data: Mapping[str, Any] | None, where: str | None = None) -> DisparityConfig:
         """Build from a mapping; keys of the matcher that ``method`` names may be given flat."""
         where = where or "stage 'disparity'"
-        data = dict(data or {})
+        data = _options(data, where)
+        for key, what in (("sgm", "SGM"), ("cfpnet", "CFP-Net")):
+            if data.get(key) is not None and not isinstance(data[key], Mapping):
+                raise ConfigError(f"{where}: option '{key}' must be a mapping of {what} options, got {data[key]!r}")
         own = {f.name for f in dataclasses.fields(cls)}
         flat = {k: v for k, v in data.items() if k not in own}
         method = str(data.get("method", "auto")).lower()
@@ -347,10 +404,7 @@ class DisparityConfig(_Config):
         for key in flat:
             data.pop(key)
         if flat:
-            nested = data.get(method) or {}
-            if not isinstance(nested, Mapping):
-                raise ConfigError(f"{where}, {method}: options must be a mapping, got {nested!r}")
-            data[method] = {**nested, **flat}
+            data[method] = {**(data.get(method) or {}), **flat}
         data["sgm"] = SGMParams.from_dict(data.get("sgm"), f"{where}, sgm")
         data["cfpnet"] = CFPNetParams.from_dict(data.get("cfpnet"), f"{where}, cfpnet")
         return cls(**data)
@@ -407,16 +461,17 @@ class PointCloudConfig(_Config):
             raise _fail(w, "max_depth_jump", "a relative depth difference > 0 (0.05 = 5 %)", self.max_depth_jump)
         _set(self, "max_depth_jump", float(self.max_depth_jump))
         _bool(w, "hole_border", self.hole_border)
-        for name in ("outlier_neighbors", "normal_neighbors"):
-            if not (_is_int(getattr(self, name)) and getattr(self, name) >= 0):
-                raise _fail(w, name, "an integer >= 0", getattr(self, name))
+        _int_in(w, "outlier_neighbors", self.outlier_neighbors, 0, MAX_NEIGHBORS, high="Open3D's search grows with it")
+        _int_in(w, "normal_neighbors", self.normal_neighbors, MIN_KNN_NEIGHBORS, MAX_NEIGHBORS,
+                low="a plane needs 3 points", high="Open3D's search grows with it")
         if not (_is_number(self.outlier_std) and self.outlier_std > 0):
             raise _fail(w, "outlier_std", "a number > 0", self.outlier_std)
         if isinstance(self.normals, bool):  # the former on/off switch: on = the default method
             _set(self, "normals", "grid" if self.normals else "none")
         _set(self, "normals", _choice(w, "normals", self.normals, CLOUD_NORMALS))
-        if not (_is_int(self.normal_window) and self.normal_window >= 1 and self.normal_window % 2 == 1):
-            raise _fail(w, "normal_window", "a positive odd number of pixels", self.normal_window)
+        if not (_is_int(self.normal_window) and 1 <= self.normal_window <= MAX_NORMAL_WINDOW
+                and self.normal_window % 2 == 1):
+            raise _fail(w, "normal_window", f"an odd number of pixels in 1..{MAX_NORMAL_WINDOW}", self.normal_window)
 
 
 @dataclass(frozen=True)
@@ -439,8 +494,8 @@ class MeshConfig(_Config):
     def __post_init__(self) -> None:
         w = "mesh"
         _set(self, "method", _choice(w, "method", self.method, MESH_METHODS))
-        if not (_is_int(self.poisson_depth) and self.poisson_depth >= 1):
-            raise _fail(w, "poisson_depth", "an integer >= 1", self.poisson_depth)
+        _int_in(w, "poisson_depth", self.poisson_depth, 1, MAX_POISSON_DEPTH,
+                high="Open3D's octree: memory grows up to 8x per level; typical 8-12")
         if not (_is_number(self.density_quantile) and 0 <= self.density_quantile < 1):
             raise _fail(w, "density_quantile", "a number in [0, 1)", self.density_quantile)
         if self.radii is not None:
@@ -508,7 +563,7 @@ class PipelineConfig:
                 kind, options = entry, {}
             elif isinstance(entry, dict) and len(entry) == 1:
                 kind, options = next(iter(entry.items()))
-                options = options or {}
+                options = {} if options is None else options
             else:
                 raise ConfigError(f"stages[{i}]: expected a stage name or a one-key mapping, got {entry!r}")
             if kind not in STAGE_CONFIGS:
@@ -633,7 +688,7 @@ def load_config(path: str | Path) -> ProcessConfig:
         data = yaml.safe_load(text)
     except RecursionError:
         raise ConfigError(f"{p}: YAML nested too deeply") from None
-    except yaml.YAMLError as exc:
+    except (yaml.YAMLError, ValueError) as exc:  # ValueError: an integer of over 4300 digits, a bad date
         raise ConfigError(f"{p}: not valid YAML ({exc})") from exc
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: expected a mapping at the top level")
