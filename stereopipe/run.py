@@ -6,6 +6,7 @@ producer (image file pairs, a ROS bag, a video); :func:`process_pairs` is that l
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 import time
@@ -251,7 +252,9 @@ def process_sources(
         # closing() waits for the writes in flight before the stream (and the transaction) is left
         with FrameStream(sources, steps, overlap=overlap) as jobs, \
                 closing(ordered_map(write, jobs, workers=2 if overlap else 1)) as written:
-            frames.extend(tqdm(written, total=total, desc="stereopipe", unit="frame"))
+            # no bar off a terminal (None), none with -q (TQDM_DISABLE, read by tqdm only at its import)
+            quiet = bool(os.environ.get("TQDM_DISABLE"))
+            frames.extend(tqdm(written, total=total, desc="stereopipe", unit="frame", disable=True if quiet else None))
         total_s = time.perf_counter() - t0
         extra = run_info() if callable(run_info) else run_info
         summary = {

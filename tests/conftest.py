@@ -80,3 +80,12 @@ def tmpfs(tmp_path: Path):
     yield mount
     for m in reversed(mounted):
         subprocess.run(["umount", str(m)], check=False, capture_output=True)
+
+
+@pytest.fixture(autouse=True)
+def _cli_verbosity_reset():
+    """A test that ran the CLI with -q in this process must not silence the next one's CliRunner output."""
+    yield
+    from stereopipe.cli import console
+
+    console.set_level(console.NORMAL)
