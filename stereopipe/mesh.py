@@ -249,20 +249,17 @@ class MeshStage(Stage):
         max_depth_jump: float = 0.05,
         max_edge: float | None = None,
     ) -> None:
-        if method not in METHODS:
-            raise ConfigError(f"mesh method must be one of {', '.join(METHODS)}, got {method!r}")
-        if not 0.0 <= density_quantile < 1.0:
-            raise ConfigError(f"density_quantile must be in [0, 1), got {density_quantile}")
-        if not max_depth_jump > 0:
-            raise ConfigError(f"max_depth_jump must be > 0, got {max_depth_jump}")
-        if max_edge is not None and not max_edge > 0:
-            raise ConfigError(f"max_edge must be > 0 metres or None, got {max_edge}")
-        self.method = method
-        self.poisson_depth = poisson_depth
-        self.density_quantile = density_quantile
-        self.radii = radii
-        self.max_depth_jump = float(max_depth_jump)
-        self.max_edge = max_edge
+        from stereopipe.config import MeshConfig
+
+        # the configuration's checks (bounds with their reasons) serve a stage built in Python too
+        cfg = MeshConfig(method=method, poisson_depth=poisson_depth, density_quantile=density_quantile,
+                         radii=radii, max_depth_jump=max_depth_jump, max_edge=max_edge)
+        self.method = cfg.method
+        self.poisson_depth = cfg.poisson_depth
+        self.density_quantile = cfg.density_quantile
+        self.radii = cfg.radii
+        self.max_depth_jump = cfg.max_depth_jump
+        self.max_edge = cfg.max_edge
 
     def __repr__(self) -> str:
         return f"MeshStage(method={self.method!r})"

@@ -155,28 +155,24 @@ class PointCloudStage(Stage):
         normal_window: int = 5,
         normal_neighbors: int = 30,
     ) -> None:
-        if min_confidence != "auto" and min_confidence is not None and not (
-                isinstance(min_confidence, (int, float)) and 0.0 <= min_confidence <= 1.0):
-            raise ConfigError(f"min_confidence must be in [0, 1], 'auto' or None, got {min_confidence!r}")
-        if voxel_size is not None and voxel_size < 0:
-            raise ConfigError(f"voxel_size must be >= 0, got {voxel_size}")
-        if not isinstance(outliers, str) or outliers.lower() not in OUTLIERS:
-            raise ConfigError(f"outliers must be one of {', '.join(OUTLIERS)}, got {outliers!r}")
-        if not max_depth_jump > 0:
-            raise ConfigError(f"max_depth_jump must be > 0, got {max_depth_jump}")
-        if not (isinstance(normal_window, int) and normal_window >= 1 and normal_window % 2 == 1):
-            raise ConfigError(f"normal_window must be a positive odd number of pixels, got {normal_window}")
-        self.z_range = z_range
-        self.min_confidence = min_confidence
-        self.voxel_size = voxel_size
-        self.outliers = outliers.lower()
-        self.max_depth_jump = float(max_depth_jump)
-        self.hole_border = bool(hole_border)
-        self.outlier_neighbors = outlier_neighbors
-        self.outlier_std = outlier_std
-        self.normals = normals_method(normals)
-        self.normal_window = normal_window
-        self.normal_neighbors = normal_neighbors
+        from stereopipe.config import PointCloudConfig
+
+        # the configuration's checks (bounds with their reasons) serve a stage built in Python too
+        cfg = PointCloudConfig(z_range=z_range, min_confidence=min_confidence, voxel_size=voxel_size,
+                               outliers=outliers, max_depth_jump=max_depth_jump, hole_border=hole_border,
+                               outlier_neighbors=outlier_neighbors, outlier_std=outlier_std, normals=normals,
+                               normal_window=normal_window, normal_neighbors=normal_neighbors)
+        self.z_range = cfg.z_range
+        self.min_confidence = cfg.min_confidence
+        self.voxel_size = cfg.voxel_size
+        self.outliers = cfg.outliers
+        self.max_depth_jump = cfg.max_depth_jump
+        self.hole_border = cfg.hole_border
+        self.outlier_neighbors = cfg.outlier_neighbors
+        self.outlier_std = cfg.outlier_std
+        self.normals = normals_method(cfg.normals)
+        self.normal_window = cfg.normal_window
+        self.normal_neighbors = cfg.normal_neighbors
 
     def __repr__(self) -> str:
         return (

@@ -210,3 +210,22 @@ def test_cli_refuses_in_one_line(tmp_path: Path, capsys, stages: str, needle: st
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("stereopipe: error: ") and needle in lines[0], res.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("kwargs", [{"normal_neighbors": 0}, {"normal_neighbors": 10**9}, {"outlier_neighbors": -1},
+                                    {"normal_window": 100001}, {"normals": "magic"}, {"max_depth_jump": 0}])
+def test_a_point_cloud_stage_built_in_python_has_the_same_bounds(kwargs):
+    """``PointCloudStage(normal_neighbors=0)`` used to reach Open3D (a segfault) when built directly."""
+    from stereopipe.pointcloud import PointCloudStage
+
+    with pytest.raises(ConfigError, match=f"pointcloud.{next(iter(kwargs))}"):
+        PointCloudStage(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs", [{"poisson_depth": 30}, {"method": "magic"}, {"radii": [-1.0]},
+                                    {"density_quantile": 1.0}, {"max_edge": 0}])
+def test_a_mesh_stage_built_in_python_has_the_same_bounds(kwargs):
+    from stereopipe.mesh import MeshStage
+
+    with pytest.raises(ConfigError, match=f"mesh.{next(iter(kwargs))}"):
+        MeshStage(**kwargs)
