@@ -153,14 +153,25 @@ def poisson_mesh(cloud: Any, depth: int = 9, density_quantile: float = 0.05, cro
     return mesh
 
 
+#: Largest ball-pivoting radius, in mean point spacings (the default radii are 1, 2 and 4 spacings).
+MAX_BALL_SPACINGS = 20
+
+
 def ball_pivoting_mesh(cloud: Any, radii: tuple[float, ...] | None = None) -> Any:
     """Ball-pivoting surface of an oriented ``open3d.geometry.PointCloud``; ``radii`` default to 1, 2
     and 4 times the mean nearest-neighbour spacing."""
     import open3d as o3d
 
+    spacing = float(np.mean(cloud.compute_nearest_neighbor_distance())) if len(cloud.points) > 1 else 0.0
     if radii is None:
-        spacing = float(np.mean(cloud.compute_nearest_neighbor_distance()))
         radii = (spacing, 2 * spacing, 4 * spacing)
+    elif spacing > 0 and max(radii) > MAX_BALL_SPACINGS * spacing:
+        # a ball holds ~pi (r / spacing)^2 points of a surface, and each pivot visits them all: a 1000 m
+        # ball over a cloud of millimetre spacing ran for more than ten minutes
+        raise ConfigError(
+            f"mesh.radii: a ball of {max(radii):.4g} m is {max(radii) / spacing:.3g} times the cloud's mean "
+            f"point spacing ({spacing:.3g} m); at most {MAX_BALL_SPACINGS} times (coarsen the cloud with "
+            "voxel_size for larger balls)")
     return o3d.geometry.TriangleMesh.create_from_point_cloud_ball_pivoting(
         cloud, o3d.utility.DoubleVector(list(radii))
     )

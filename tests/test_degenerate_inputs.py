@@ -123,3 +123,14 @@ def test_a_warning_is_shown_once(tmp_path: Path, capsys) -> None:
     assert res.returncode == 0 and res.stderr.count("calibration ndisp = 1000000000") == 1, res.stderr
     res = run_main(capsys, *args, "-o", tmp_path / "b", "-q")
     assert res.returncode == 0 and "warning" not in res.stderr, res.stderr
+
+
+def test_a_ball_pivoting_radius_far_beyond_the_point_spacing_is_refused(tmp_path: Path, capsys) -> None:
+    """``radii: [1000.0]`` ran for more than ten minutes (every pivot visits every point)."""
+    cfg = tmp_path / "bp.yaml"
+    cfg.write_text("stages: [rectify, {disparity: {method: sgm}}, depth, pointcloud, "
+                   "{mesh: {method: ball_pivoting, radii: [1000.0]}}]\n")
+    res = run_main(capsys, "process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png",
+                   "--config", cfg, "-o", tmp_path / "out")
+    assert res.returncode == 1 and "times the cloud's mean point spacing" in res.stderr, res.stderr
+    assert not (tmp_path / "out").exists()
