@@ -134,3 +134,23 @@ def test_a_ball_pivoting_radius_far_beyond_the_point_spacing_is_refused(tmp_path
                    "--config", cfg, "-o", tmp_path / "out")
     assert res.returncode == 1 and "times the cloud's mean point spacing" in res.stderr, res.stderr
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("dt, message", [("u", "8-bit unsigned integers"), ("zz", "unknown matrix element type")])
+def test_an_opencv_matrix_type_that_cannot_hold_a_calibration_is_refused(dt: str, message: str, tmp_path: Path,
+                                                                         capsys) -> None:
+    """``dt: u`` made OpenCV read a focal length of 533.98 px as 21 and the run went on (exit 0)."""
+    import cv2
+
+    path = tmp_path / "stereo.yml"
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    K = np.array([[533.98, 0, 328.4], [0, 528.7, 236.8], [0, 0, 1]])
+    for name, value in (("M1", K), ("D1", np.zeros((1, 5))), ("M2", K), ("D2", np.zeros((1, 5))),
+                        ("R", np.eye(3)), ("T", np.array([[-0.1], [0.0], [0.0]]))):
+        fs.write(name, value)
+    fs.release()
+    res = run_main(capsys, "info", path, "--image-size", "640x480")
+    assert res.returncode == 0, res.stderr  # the file as OpenCV wrote it
+    path.write_text(path.read_text().replace("dt: d", f"dt: {dt}", 1))
+    res = run_main(capsys, "info", path, "--image-size", "640x480")
+    assert res.returncode == 1 and message in res.stderr, res.stderr

@@ -61,7 +61,28 @@ def _construct_matrix(loader: Any, node: Any) -> Any:
     return _matrix_from_fields(fields)
 
 
+#: OpenCV FileStorage element types too narrow for calibration values (8- and 16-bit integers: a focal
+#: length of 533.98 px stored as ``u`` becomes 21).
+_NARROW_TYPES = {"u": "8-bit unsigned", "c": "8-bit signed", "w": "16-bit unsigned", "s": "16-bit signed"}
+
+
+class MatrixTypeError(ValueError):
+    """An ``!!opencv-matrix`` whose ``dt`` cannot hold calibration values."""
+
+
+def _check_matrix_type(dt: Any) -> None:
+    code = str(dt).strip() if dt is not None else "d"
+    channels, kind = code[:-1], code[-1:]  # e.g. "3d": three channels of doubles
+    if kind in _NARROW_TYPES and (not channels or channels.isdigit()):
+        raise MatrixTypeError(f"a matrix of dt: {dt} ({_NARROW_TYPES[kind]} integers) cannot hold calibration "
+                              "values; expected dt: d or f")
+    if not kind or kind not in "dfih" or (channels and not channels.isdigit()):
+        raise MatrixTypeError(f"unknown matrix element type dt: {dt!r} (OpenCV's are u c w s i f d h; "
+                              "calibrations use d or f)")
+
+
 def _matrix_from_fields(fields: dict) -> Any:
+    _check_matrix_type(fields.get("dt"))
     try:
         data = np.asarray(fields["data"], dtype=np.float64)
         if "rows" in fields and "cols" in fields:
@@ -95,6 +116,7 @@ def _node_value(node) -> Any:
     if node.isMap():
         keys = list(node.keys())
         if {"rows", "cols", "data"} <= set(keys) or {"sizes", "data"} <= set(keys):
+            _check_matrix_type(node.getNode("dt").string() if "dt" in keys else "d")
             return np.asarray(node.mat(), dtype=np.float64)
         return {k: _node_value(node.getNode(k)) for k in keys}
     if node.isSeq():
@@ -127,6 +149,8 @@ def read_filestorage(text: str) -> dict[str, Any] | None:
         if not root.isMap():
             return None
         return {k: _node_value(root.getNode(k)) for k in root.keys()}
+    except MatrixTypeError:
+        raise
     except (cv2.error, SystemError, ValueError, RecursionError):
         return None
     finally:
@@ -139,11 +163,14 @@ def load_structured(path: Path, text: str) -> dict[str, Any] | None:
     Returns None when the text is neither YAML mapping nor OpenCV XML. Malformed YAML that
     otherwise looks like YAML raises :class:`CalibrationError`.
     """
-    if looks_like_filestorage(text) or looks_like_xml(text):
-        data = read_filestorage(text)
-        if data is not None:
-            return data
-        if looks_like_xml(text):
-            raise CalibrationError("OpenCV could not parse this XML file", str(path))
-    data = parse_yaml(text, str(path))
+    try:
+        if looks_like_filestorage(text) or looks_like_xml(text):
+            data = read_filestorage(text)
+            if data is not None:
+                return data
+            if looks_like_xml(text):
+                raise CalibrationError("OpenCV could not parse this XML file", str(path))
+        data = parse_yaml(text, str(path))
+    except MatrixTypeError as exc:
+        raise CalibrationError(str(exc), str(path)) from None
     return data if isinstance(data, dict) else None
