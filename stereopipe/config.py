@@ -649,7 +649,7 @@ class ProcessConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "config") -> ProcessConfig:
-        """From the YAML document: ``stages`` plus, optionally, the other fields by name."""
+        """From the YAML document: ``stages`` (default: the default pipeline) and the other fields by name."""
         if not isinstance(data, Mapping):
             raise ConfigError(f"{where}: expected a mapping at the top level")
         known = ["stages", *(f.name for f in dataclasses.fields(cls) if f.name != "pipeline")]
@@ -658,7 +658,9 @@ class ProcessConfig:
             noun = "key" if len(unknown) == 1 else "keys"
             raise ConfigError(f"{where}: unknown {noun} {', '.join(map(repr, unknown))} (known: {', '.join(known)})")
         rest = {k: v for k, v in data.items() if k != "stages"}
-        return cls(pipeline=PipelineConfig.from_list(data.get("stages")), **rest)
+        if "stages" not in data:  # only ProcessConfig's own keys (e.g. overlap): the default stages
+            return cls(**rest)
+        return cls(pipeline=PipelineConfig.from_list(data["stages"]), **rest)
 
     def replace(self, **changes: Any) -> ProcessConfig:
         """A copy with ``changes`` applied (validated again)."""

@@ -179,3 +179,11 @@ def test_config_module_is_light() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_a_config_of_only_top_level_keys_keeps_the_default_stages():
+    """``overlap: false`` alone (as README shows it) was refused with "needs a non-empty 'stages' list"."""
+    cfg = ProcessConfig.from_dict({"overlap": False, "ascii_ply": True})
+    assert cfg.overlap is False and cfg.ascii_ply is True and cfg.pipeline == ProcessConfig().pipeline
+    with pytest.raises(ConfigError, match="non-empty 'stages' list"):
+        ProcessConfig.from_dict({"stages": []})
