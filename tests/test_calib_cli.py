@@ -61,7 +61,7 @@ def test_calibrate_one_folder_both_sides_metric_opencv_then_info(capsys, tmp_pat
     out_file = tmp_path / "calib.xml"
     code, out, err = run(
         capsys,
-        ["calibrate", str(CHESS), str(CHESS), "--square", "0.025", "--units", "m", "-o", str(out_file)],
+        ["calibrate", str(CHESS), "--square", "0.025", "--units", "m", "-o", str(out_file)],  # the folder once
     )
     assert code == 0, err
     assert "13 of 13 used" in out and "(opencv format)" in out
@@ -90,6 +90,8 @@ def test_calibrate_bad_input(capsys, tmp_path: Path):
     assert not out_file.exists()
     code, _, err = run(capsys, ["calibrate", str(tmp_path / "nothing*.png"), str(blank), "-o", str(out_file)])
     assert code == 1 and "matches no files" in err
+    code, _, err = run(capsys, ["calibrate", str(blank / "left*.png"), "-o", str(out_file)])
+    assert code == 2 and "give RIGHT_GLOB_OR_DIR too" in err
     code, _, err = run(capsys, ["calibrate", str(blank), str(blank), "--square", "0.02", "-o", str(out_file)])
     assert code == 2 and "--units" in err
     code, _, err = run(

@@ -24,7 +24,7 @@ def parse_pattern(text: str) -> tuple[int, int]:
 
 @click.command()
 @click.argument("left", metavar="LEFT_GLOB_OR_DIR")
-@click.argument("right", metavar="RIGHT_GLOB_OR_DIR")
+@click.argument("right", metavar="[RIGHT_GLOB_OR_DIR]", required=False)
 @click.option(
     "--pattern", default="9x6", show_default=True, help="Inner corners of the chessboard, COLSxROWS."
 )
@@ -64,7 +64,7 @@ def parse_pattern(text: str) -> tuple[int, int]:
 @verbosity_options
 def calibrate(
     left: str,
-    right: str,
+    right: str | None,
     pattern: str,
     square: float | None,
     units: str | None,
@@ -77,8 +77,8 @@ def calibrate(
     """Calibrate a stereo rig from chessboard pairs and write CALIB (-o).
 
     LEFT and RIGHT are two directories, two globs (quote them) or one directory holding both sides
-    (names containing "left" / "right"); images pair up in sorted order. Prints the RMS reprojection
-    error and the baseline.
+    (names containing "left" / "right", given once or twice); images pair up in sorted order. Prints
+    the RMS reprojection error and the baseline.
     """
     from calib.chessboard import calibrate_stereo_chessboard
     from calib.io import save_calibration
@@ -101,6 +101,10 @@ def calibrate(
         raise click.BadParameter(f"must be > 0, got {square}", param_hint="--square")
     assert units is not None
 
+    if right is None:
+        if not Path(left).is_dir():
+            raise click.UsageError("give RIGHT_GLOB_OR_DIR too (LEFT alone must be a folder holding both sides)")
+        right = left
     same_dir = Path(left).is_dir() and Path(left).resolve() == Path(right).resolve()
     lefts = expand_sequence(left, "left" if same_dir else None)
     rights = expand_sequence(right, "right" if same_dir else None)
