@@ -103,6 +103,11 @@ def test_auto_reasons(weights_dir, model):
     not_weights.write_bytes(b"\x89PNG")
     with pytest.raises(MatcherError, match="im0.png: not a CFP-Net checkpoint"):
         select_matcher(config("auto", weights=str(not_weights)))
+    junk = weights_dir / "junk.safetensors"
+    junk.write_bytes(b"garbage")
+    for method in ("cfpnet", "auto"):  # cfpnet's fallback would have hidden it until the run
+        with pytest.raises(MatcherError, match="--weights: .*junk.safetensors is not a readable safetensors"):
+            select_matcher(config(method, weights=str(junk), fallback=True))
     save_checkpoint(weights_dir / "default", model)  # no validation record
     m, reason = select_matcher("auto")
     assert isinstance(m, SGMMatcher) and "no validation record" in reason

@@ -439,12 +439,13 @@ def _check_named_weights(config: DisparityConfig) -> None:
     """MatcherError (naming the option) when weights the user named are missing or unreadable: an input
     error, which no fallback to SGM should hide (the shipped defaults may still be absent)."""
     from cfpnet.errors import CFPNetError
-    from cfpnet.hub import resolve_weights
+    from cfpnet.hub import resolve_weights, weights_metadata
     from stereopipe.fusion.weights import read_fusion_metadata
 
     if config.weights is not None:
         try:
             resolve_weights(config.weights)
+            weights_metadata(config.weights)  # the header only: a file that is no checkpoint says so here
         except CFPNetError as exc:
             raise MatcherError(f"--weights: {str(exc).split('. ')[0]}") from None
     if config.fusion_weights is not None:
