@@ -154,3 +154,13 @@ def test_an_opencv_matrix_type_that_cannot_hold_a_calibration_is_refused(dt: str
     path.write_text(path.read_text().replace("dt: d", f"dt: {dt}", 1))
     res = run_main(capsys, "info", path, "--image-size", "640x480")
     assert res.returncode == 1 and message in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize("flags, message", [(("-q", "-v"), "contradict each other"),
+                                            (("--method", "sgm", "--fusion"), "--method sgm has no network")])
+def test_flags_that_contradict_each_other_are_a_usage_error(flags, message, tmp_path: Path, capsys) -> None:
+    """Both used to be accepted without comment (the last -q/-v won; --fusion was ignored)."""
+    res = run_main(capsys, "process", EXAMPLE / "calib.txt", EXAMPLE / "im0.png", EXAMPLE / "im1.png",
+                   "-o", tmp_path / "out", *flags)
+    assert res.returncode == 2 and message in res.stderr, res.stderr
+    assert not (tmp_path / "out").exists()

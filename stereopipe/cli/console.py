@@ -47,6 +47,10 @@ def _bars() -> bool:
 
 def _apply(ctx: click.Context, param: click.Parameter, value: bool) -> bool:
     if value:
+        other = "verbose" if param.name == "quiet" else "quiet"
+        if ctx.meta.get(f"stereopipe.{other}"):
+            raise click.UsageError("-q/--quiet and -v/--verbose contradict each other: give one")
+        ctx.meta[f"stereopipe.{param.name}"] = True
         set_level(QUIET if param.name == "quiet" else VERBOSE)
     return value
 

@@ -155,6 +155,9 @@ def apply_flags(config: ProcessConfig, flags: Mapping[str, Any]) -> ProcessConfi
     depth_range = flags.get("depth_range")
     if depth_range is not None and not (0 < depth_range[0] < depth_range[1]):
         raise InputError(f"--depth-range: expected 0 < ZMIN < ZMAX, got {depth_range[0]} {depth_range[1]}")
+    if flags.get("method") == "sgm" and flags.get("fusion") is not None:
+        raise click.UsageError("--fusion/--no-fusion is a CFP-Net option (the network's older confidence rule); "
+                               "--method sgm has no network to fuse")
     pipeline = config.pipeline
     process: dict[str, Any] = {}
     for flag, value in flags.items():
