@@ -180,6 +180,49 @@ def _weights(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in model.state_dict().items()}
 
 
+@pytest.mark.parametrize("edit, match", [
+    ({"optimizer": {"lr": float("inf")}}, r"optimizer\.lr.*finite positive"),
+    ({"optimizer": {"lr": float("nan")}}, r"optimizer\.lr.*finite positive"),
+    ({"optimizer": {"grad_clip": float("inf")}}, r"optimizer\.grad_clip"),
+    ({"schedule": {"min_lr": float("nan")}}, r"schedule\.min_lr"),
+    ({"schedule": {"name": "onecycle", "div_factor": 0}}, r"schedule\.div_factor"),
+    ({"train": {"time_budget_s": float("nan")}}, r"train\.time_budget_s"),
+    ({"train": {"threads": 100000}}, r"train\.threads.*at most 1024"),
+    ({"seed": -1}, r"seed.*0\.\.2\*\*63-1"),
+    ({"data": {"crop": [100000, 100000]}}, r"data\.crop\[0\].*at most 8192"),
+    ({"data": {"augment": {"color_jitter": 5}}}, r"data\.augment\.color_jitter.*mapping"),
+    ({"data": {"sources": [{"type": "synthetic", "size": [-5, 10]}]}}, r"data\.sources\[0\]\.size\[0\]"),
+    ({"validation": {"synthetic": {"size": [0, 64]}}}, r"validation\.synthetic\.size\[0\]"),
+    ({"validation": {"max_disparity": -3}}, r"validation\.max_disparity"),
+])
+def test_values_that_only_failed_deep_inside_torch_or_numpy_are_config_errors(tmp_path: Path, edit, match) -> None:
+    """Infinite or NaN learning rates trained to NaN weights with exit 0; the others ended in tracebacks."""
+    data = small_config(tmp_path)
+    for key, value in edit.items():
+        data[key] = {**data[key], **value} if isinstance(value, dict) and isinstance(data.get(key), dict) else value
+    with pytest.raises(TrainConfigError, match=match):
+        config_from_dict(data)
+
+
+def test_resume_with_another_optimizer_or_schedule_is_refused(tmp_path: Path) -> None:
+    """The restored optimizer state kept the old learning rate while config.yaml logged the new one;
+    another schedule failed inside torch (KeyError 'max_lr')."""
+    first = Trainer(config_from_dict(small_config(tmp_path, max_steps=2)), sources=[PlaneSource()])
+    ck = first.train().checkpoints[-1]
+    for section, value in (("optimizer", {"name": "adamw", "lr": 5e-4}), ("schedule", {"name": "onecycle"})):
+        data = small_config(tmp_path / "r", max_steps=3)
+        data[section] = value
+        with pytest.raises(TrainConfigError, match=f"cannot resume with another {section}"):
+            Trainer(config_from_dict(data), sources=[PlaneSource()], resume=ck)
+
+
+def test_a_binary_training_config_is_a_config_error(tmp_path: Path) -> None:
+    bad = tmp_path / "bin.yaml"
+    bad.write_bytes(b"\xff\xfe\x00binary")
+    with pytest.raises(TrainConfigError, match="not UTF-8 text"):
+        load_config(bad)
+
+
 def test_resume_is_bit_exact(tmp_path: Path) -> None:
     """2N steps straight == N steps, a new process-like Trainer resumed from the checkpoint, N more."""
     src = [PlaneSource()]

@@ -27,6 +27,7 @@ Errors name the file, the field and what was expected (:class:`TrainConfigError`
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -326,13 +327,28 @@ _NESTED.update(
 )
 
 
-def _positive(cfg_val: float | int | None, src: str, where: str, *, allow_zero: bool = False) -> None:
+#: Largest training crop side (px) and thread count accepted: beyond them a run only fails deep inside
+#: numpy or torch (a 100000x100000 crop asks for 37 GiB).
+MAX_CROP_SIDE = 8192
+MAX_THREADS = 1024
+#: Seeds go to numpy's SeedSequence (>= 0) and torch.manual_seed (< 2**64).
+MAX_SEED = 2**63 - 1
+
+
+def _positive(cfg_val: float | int | None, src: str, where: str, *, allow_zero: bool = False,
+              most: float | None = None) -> None:
+    """None, or a finite number > 0 (>= 0 with ``allow_zero``; <= ``most`` when given)."""
     if cfg_val is None:
         return
-    if cfg_val < 0 or (cfg_val == 0 and not allow_zero):
-        raise _fail(
-            src, where, f"expected a {'non-negative' if allow_zero else 'positive'} number, got {cfg_val}"
-        )
+    kind = "non-negative" if allow_zero else "positive"
+    try:
+        finite = math.isfinite(cfg_val)
+    except TypeError:
+        finite = False
+    if not finite or cfg_val < 0 or (cfg_val == 0 and not allow_zero):
+        raise _fail(src, where, f"expected a finite {kind} number, got {cfg_val}")
+    if most is not None and cfg_val > most:
+        raise _fail(src, where, f"expected at most {most:g}, got {cfg_val}")
 
 
 def _choice(value: str, options: tuple[str, ...], src: str, where: str) -> None:
@@ -344,8 +360,15 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     """Check value ranges and cross-field rules; return ``cfg``. Raises :class:`TrainConfigError`."""
     s = cfg.source
     d, v, o, sc, t = cfg.data, cfg.validation, cfg.optimizer, cfg.schedule, cfg.train
+    if not (isinstance(cfg.seed, int) and 0 <= cfg.seed <= MAX_SEED):
+        raise _fail(s, "seed", f"expected an integer in 0..2**63-1, got {cfg.seed}")
     for i, hw in enumerate(d.crop):
-        _positive(hw, s, f"data.crop[{i}]")
+        _positive(hw, s, f"data.crop[{i}]", most=MAX_CROP_SIDE)
+    if d.augment is not None and not isinstance(d.augment, dict):
+        raise _fail(s, "data.augment", f"expected a mapping of augmentation options or null, got {d.augment!r}")
+    for name, opts in (d.augment or {}).items():
+        if opts is not None and not isinstance(opts, dict):
+            raise _fail(s, f"data.augment.{name}", f"expected a mapping of options (or {{}}), got {opts!r}")
     _positive(d.batch_size, s, "data.batch_size")
     _positive(d.num_workers, s, "data.num_workers", allow_zero=True)
     if not d.sources:
@@ -354,11 +377,17 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         where = f"data.sources[{i}]" if i < len(d.sources) else f"validation.datasets[{i - len(d.sources)}]"
         _choice(src.type, SOURCE_TYPES, s, f"{where}.type")
         _positive(src.weight, s, f"{where}.weight")
+        for j, side in enumerate(src.size or ()):
+            _positive(side, s, f"{where}.size[{j}]", most=MAX_CROP_SIDE)
         if src.type == "dataset" and not src.path:
             raise _fail(s, f"{where}.path", "a 'dataset' source needs the folder path of the dataset")
     _positive(v.every, s, "validation.every", allow_zero=True)
     if v.synthetic is not None:
         _positive(v.synthetic.count, s, "validation.synthetic.count")
+        for i, side in enumerate(v.synthetic.size):
+            _positive(side, s, f"validation.synthetic.size[{i}]", most=MAX_CROP_SIDE)
+    _positive(v.max_pairs, s, "validation.max_pairs")
+    _positive(v.max_disparity, s, "validation.max_disparity")
     _choice(o.name, OPTIMIZERS, s, "optimizer.name")
     _positive(o.lr, s, "optimizer.lr")
     _positive(o.weight_decay, s, "optimizer.weight_decay", allow_zero=True)
@@ -373,6 +402,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise _fail(s, "schedule.min_lr", f"expected <= optimizer.lr ({o.lr}), got {sc.min_lr}")
     _positive(sc.step_size, s, "schedule.step_size")
     _positive(sc.gamma, s, "schedule.gamma")
+    _positive(sc.div_factor, s, "schedule.div_factor")
+    _positive(sc.final_div_factor, s, "schedule.final_div_factor")
     if not 0.0 < sc.pct_start < 1.0:
         raise _fail(s, "schedule.pct_start", f"expected a number in (0, 1), got {sc.pct_start}")
     _positive(t.max_steps, s, "train.max_steps")
@@ -382,7 +413,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     _positive(t.checkpoint_every, s, "train.checkpoint_every", allow_zero=True)
     _positive(t.keep_checkpoints, s, "train.keep_checkpoints")
     _positive(t.log_every, s, "train.log_every")
-    _positive(t.threads, s, "train.threads")
+    _positive(t.threads, s, "train.threads", most=MAX_THREADS)
     _positive(t.time_budget_s, s, "train.time_budget_s")
     _positive(t.plan_steps, s, "train.plan_steps")
     _positive(t.reserve_s, s, "train.reserve_s", allow_zero=True)
@@ -405,7 +436,9 @@ def load_config(path: str | os.PathLike[str]) -> TrainConfig:
     if not p.is_file():
         raise TrainConfigError(f"training config not found: {p}")
     try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise TrainConfigError(f"{p}: not UTF-8 text (byte {exc.start}); save the config as UTF-8") from None
+    except (yaml.YAMLError, ValueError) as exc:  # ValueError: e.g. an integer of more than 4300 digits
         raise TrainConfigError(f"{p}: not valid YAML: {exc}") from exc
     return config_from_dict(data or {}, source=str(p))

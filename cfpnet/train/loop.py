@@ -327,6 +327,7 @@ class Trainer:
         from safetensors.torch import load_file
 
         cfg_dict, meta = read_checkpoint_header(st)
+        self._check_resumable(st, meta.get("training_config") or {})
         load_state_into(
             self.raw_model,
             load_file(str(st), device="cpu"),
@@ -350,6 +351,22 @@ class Trainer:
             )
         self.step = int(payload["step"])
         self.last_val = dict(meta.get("metrics", {}) or {})
+
+    def _check_resumable(self, st: Path, trained: dict[str, Any]) -> None:
+        """The optimizer and schedule must be the checkpoint's: its restored state carries their settings
+        (a new learning rate would be logged but not used; another schedule fails inside torch)."""
+        import json
+
+        now = json.loads(json.dumps(self.cfg.to_dict(), default=str))  # the checkpoint's JSON form (lists)
+        for section in ("optimizer", "schedule"):
+            was, want = trained.get(section), now.get(section)
+            if was is None or was == want:
+                continue
+            changed = sorted(k for k in {*was, *want} if was.get(k) != want.get(k))
+            detail = ", ".join(f"{k}: {was.get(k)!r} -> {want.get(k)!r}" for k in changed)
+            raise TrainConfigError(
+                f"{st}: cannot resume with another {section} ({detail}); resume with the run's own "
+                "settings (its config.yaml)")
 
     def _scheduler_state(self) -> dict[str, Any]:
         state = self.scheduler.state_dict()
