@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -10,6 +11,8 @@ import pytest
 
 ort = pytest.importorskip("onnxruntime")
 onnx = pytest.importorskip("onnx")
+
+import torch  # noqa: E402
 
 import cfpnet  # noqa: E402
 from stereopipe.cli import main  # noqa: E402
@@ -98,3 +101,18 @@ def test_help_lists_the_command(capsys) -> None:
     assert code == 0 and "export-onnx" in out
     code, out, _ = run(["export-onnx", "--help"], capsys)
     assert code == 0 and "--dynamic" in out and "--opset" in out and "metadata" in out
+
+
+def test_weights_that_make_nan_fail_the_check(tmp_path: Path, capsys, shipped) -> None:
+    """The check compared with max(0.0, nan) == 0.0: an all-NaN network passed with "0 px"."""
+    from cfpnet.checkpoint import save_checkpoint
+
+    model = copy.deepcopy(shipped)
+    with torch.no_grad():
+        next(p for p in model.parameters() if p.dim() > 1).fill_(float("nan"))
+    weights = save_checkpoint(tmp_path / "nan", model)
+    out = tmp_path / "nan.onnx"
+    code, _, err = run(["export-onnx", "--height", "32", "--width", "64", "--weights", str(weights),
+                        "-o", str(out)], capsys)
+    assert code == 1 and "non-finite values" in err and err.count("\n") == 1, err
+    assert not out.exists()

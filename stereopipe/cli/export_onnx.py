@@ -210,6 +210,13 @@ def verify(model: torch.nn.Module, path: Path, height: int, width: int, *, dynam
 
             raise StereopipeError(f"{path}: onnxruntime returned disparity of shape {disp.shape}, "
                                   f"expected {tuple(ref_d.shape)}")
+        for name, out in (("disparity", disp), ("confidence", conf)):
+            if not np.isfinite(out).all():  # max() would pass a NaN difference as 0 (max(0.0, nan) == 0.0)
+                from stereopipe.errors import StereopipeError
+
+                raise StereopipeError(f"{path}: the exported network's {name} has "
+                                      f"{int((~np.isfinite(out)).sum())} non-finite values of {out.size} (the "
+                                      "weights hold NaN or infinite values?)")
         d_max = max(d_max, float(np.max(np.abs(disp.astype(np.float64) - ref_d.double().numpy()))))
         c_max = max(c_max, float(np.max(np.abs(conf.astype(np.float64) - ref_c.double().numpy()))))
         shapes.append(tuple(left.shape))
