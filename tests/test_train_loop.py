@@ -316,3 +316,14 @@ def test_amp_auto_is_bf16_only_where_the_cpu_computes_in_it(monkeypatch) -> None
         assert loop.resolve_amp("auto", cpu) == expected
         assert loop.resolve_amp("bf16", cpu) == torch.bfloat16  # an explicit choice is kept
         assert loop.resolve_amp("none", cpu) is None
+
+
+def test_summary_json_stays_json_when_validation_is_nan() -> None:
+    """A diverged run's summary.json held the bare token NaN, which JSON readers refuse."""
+    import json
+
+    from cfpnet.train.loop import _strict_json
+
+    doc = {"step": 3, "last_validation": {"epe": float("nan"), "bad": [1.0, float("inf")]}}
+    assert json.loads(json.dumps(_strict_json(doc), allow_nan=False)) == {
+        "step": 3, "last_validation": {"epe": None, "bad": [1.0, None]}}

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import random
 import shutil
@@ -598,7 +599,8 @@ class Trainer:
         result.seconds = time.perf_counter() - start
         if self.dist.is_main:
             summary = {"step": self.step, "seconds": result.seconds, "last_validation": self.last_val}
-            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            text = json.dumps(_strict_json(summary), indent=2, allow_nan=False)  # NaN is not JSON: null
+            (self.out_dir / "summary.json").write_text(text + "\n")
         return result
 
 
@@ -633,3 +635,14 @@ def run_training(
         return trainer.train(stop_at=stop_at)
     finally:
         dist_utils.cleanup(trainer.dist)
+
+
+def _strict_json(value: Any) -> Any:
+    """``value`` with every non-finite float as None (a diverged run's validation holds NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _strict_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict_json(v) for v in value]
+    return value
