@@ -61,6 +61,13 @@ class StereoFrame:
     warnings: list[str] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        if self.calibration is not None and not isinstance(self.calibration, StereoCalibration):
+            from stereopipe.errors import InputError
+
+            raise InputError(f"StereoFrame.calibration: expected a calib.model.StereoCalibration (read one with "
+                             f"calib.io.load_calibration) or None, got {type(self.calibration).__name__}")
+
     def warn(self, message: str) -> None:
         """Record a warning for the report."""
         self.warnings.append(message)

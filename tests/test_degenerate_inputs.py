@@ -164,3 +164,13 @@ def test_flags_that_contradict_each_other_are_a_usage_error(flags, message, tmp_
                    "-o", tmp_path / "out", *flags)
     assert res.returncode == 2 and message in res.stderr, res.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_frame_given_a_path_instead_of_a_calibration_says_so() -> None:
+    """``StereoFrame(L, R, "calib.txt")`` failed later with "'str' object has no attribute 'source_units'"."""
+    from stereopipe import StereoFrame
+    from stereopipe.errors import InputError
+
+    img = np.zeros((8, 8, 3), np.uint8)
+    with pytest.raises(InputError, match="expected a calib.model.StereoCalibration .*got str"):
+        StereoFrame(img, img.copy(), "calib.txt")  # type: ignore[arg-type]
