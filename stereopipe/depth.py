@@ -156,20 +156,6 @@ def depth_statistics(depth: np.ndarray) -> dict[str, float]:
     return out
 
 
-def _check_device(device: str) -> str:
-    """``device`` if torch can compute on it, else a ConfigError naming ``depth.device`` (the rectify
-    stage's check: an unknown device type, or CUDA that is absent here; and no "meta")."""
-    from stereopipe.rectify.stage import Rectifier
-
-    try:
-        dev = Rectifier._check_device(device)
-    except ConfigError as exc:  # its message names rectify.device: the same check, this stage's name
-        raise ConfigError(f"depth.device: {device!r} is not usable here ({exc.__cause__})") from exc.__cause__
-    if dev.type == "meta":
-        raise ConfigError(f"depth.device: {device!r} holds no data (use cpu or cuda)")
-    return device
-
-
 class DepthStage(Stage):
     """Fills ``frame.depth`` (H x W, m) and ``frame.points`` (H x W x 3, m) from ``frame.disparity``.
 
@@ -187,7 +173,11 @@ class DepthStage(Stage):
             if lo is not None and hi is not None and not hi > lo:
                 raise ConfigError(f"depth range must satisfy z_min < z_max, got {z_range}")
         self.z_range = z_range
-        self.device = device if str(device) == "cpu" else _check_device(device)
+        if str(device) != "cpu":  # the rectify stage's check (torch only for another device)
+            from stereopipe.rectify.stage import Rectifier
+
+            Rectifier._check_device(device, "depth.device")
+        self.device = device
 
     def __repr__(self) -> str:
         return f"DepthStage(z_range={self.z_range})"

@@ -175,14 +175,18 @@ class Rectifier:
         self._rect_cache: OrderedDict[str, StereoRectification] = OrderedDict()
 
     @staticmethod
-    def _check_device(device: str | torch.device) -> torch.device:
+    def _check_device(device: str | torch.device, where: str = "rectify.device") -> torch.device:
+        """``device`` as a torch device torch can compute on here, else a ConfigError naming ``where``
+        (also the depth stage's check)."""
         import torch
 
         try:
             dev = torch.device(device)
             torch.empty(1, device=dev)
         except (RuntimeError, AssertionError) as exc:
-            raise ConfigError(f"rectify.device: {device!r} is not usable here ({exc})") from exc
+            raise ConfigError(f"{where}: {device!r} is not usable here ({exc})") from exc
+        if dev.type == "meta":
+            raise ConfigError(f"{where}: {device!r} holds no data (use cpu or cuda)")
         return dev
 
     @property
