@@ -90,6 +90,14 @@ def row_fingerprint(row: ManifestRow, config: ProcessConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def current_fingerprint(row: ManifestRow, config: ProcessConfig) -> str | None:
+    """:func:`row_fingerprint` now; None when an input is missing (the row then runs and says which)."""
+    try:
+        return row_fingerprint(row, config)
+    except OSError:
+        return None
+
+
 def record(folder: Path, fingerprint: str) -> None:
     """Record ``fingerprint`` for the run committed in ``folder`` (atomically)."""
     from stereopipe.output_dir import META, committed_run
@@ -122,4 +130,5 @@ def recorded(folder: Path) -> str | None:
     return data["fingerprint"]
 
 
-__all__ = ["NEUTRAL_FIELDS", "RECORD", "options_dump", "record", "recorded", "row_fingerprint"]
+__all__ = ["NEUTRAL_FIELDS", "RECORD", "current_fingerprint", "options_dump", "record", "recorded",
+           "row_fingerprint"]

@@ -14,16 +14,6 @@ from stereopipe.errors import InputError, OutputError
 ENGINES = ("local", "ray")
 
 
-def current_fingerprint(row: ManifestRow, config: ProcessConfig) -> str | None:
-    """The row's fingerprint now (:mod:`stereopipe.batch.fingerprint`); None when an input is missing."""
-    from stereopipe.batch.fingerprint import row_fingerprint
-
-    try:
-        return row_fingerprint(row, config)
-    except OSError:
-        return None
-
-
 def is_complete(out_dir: Path, row: ManifestRow, fingerprint: str | None) -> bool:
     """True when ``OUT/<name>`` holds a committed run with its report, recorded as made with
     ``fingerprint`` (the row's inputs as they are now and the batch's options)."""
@@ -91,6 +81,8 @@ def run_batch(
                               "batch row's folder; choose another output folder")
         entries: dict[str, dict[str, Any]] = {}
         todo = []
+        from stereopipe.batch.fingerprint import current_fingerprint
+
         fingerprints = {row.name: current_fingerprint(row, config) for row in rows}
         for row in rows:
             if not redo and is_complete(out, row, fingerprints[row.name]):
@@ -137,4 +129,4 @@ def run_batch(
     return summary
 
 
-__all__ = ["ENGINES", "current_fingerprint", "is_complete", "run_batch"]
+__all__ = ["ENGINES", "is_complete", "run_batch"]

@@ -9,7 +9,6 @@ pipeline (its rectification maps, matcher and network reused from row to row).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import socket
 import time
@@ -70,7 +69,7 @@ class BatchWorker:
         error). A failing row writes nothing (its output transaction). ``fingerprint``: what
         :func:`~stereopipe.batch.fingerprint.row_fingerprint` gave before the row started (default: computed
         here), recorded with the row's committed run."""
-        from stereopipe.batch.fingerprint import record, row_fingerprint
+        from stereopipe.batch.fingerprint import current_fingerprint, record
         from stereopipe.run import process_pairs
 
         entry = {**row_entry(row), "folder": row.name, "worker": self.where}
@@ -79,9 +78,8 @@ class BatchWorker:
         try:
             if self.pipeline is None:
                 raise self.exception or RuntimeError("the worker has no pipeline")
-            if fingerprint is None:
-                with contextlib.suppress(OSError):  # a missing input: process_pairs says which
-                    fingerprint = row_fingerprint(row, self.config)  # of the inputs before they are read
+            if fingerprint is None:  # of the inputs before they are read
+                fingerprint = current_fingerprint(row, self.config)
             summary = process_pairs(row.calib, [(row.left, row.right)], folder, self.config, pipeline=self.pipeline)
             frame = summary["frames"][0]
             entry.update({"status": "ok", **{k: frame.get(k) for k in ROW_FIELDS}})
