@@ -28,6 +28,14 @@ ndisp: 64
 """
 
 
+def example_calib_with(folder: Path, key: str, value: str) -> Path:
+    """The bundled scene's calib.txt with ``key=value`` in place of its own line, written into ``folder``."""
+    path = folder / "calib.txt"
+    path.write_text("\n".join(line if not line.startswith(f"{key}=") else f"{key}={value}"
+                              for line in (EXAMPLE / "calib.txt").read_text().splitlines()))
+    return path
+
+
 @pytest.mark.parametrize("f, d", [("1e308", "[0, 0, 0, 0, 0]"), ("1e-308", "[0, 0, 0, 0, 0]"),
                                   ("1500", "[1e300, 1e300, 0, 0, 0]"), ("1500", "[0, 0, 5, 5, 0]")])
 def test_a_calibration_whose_rectification_is_not_finite_is_refused(f, d, tmp_path: Path, capsys) -> None:
@@ -84,9 +92,7 @@ def test_a_key_given_twice_is_an_error(tmp_path: Path, capsys) -> None:
 
 
 def test_a_doffs_that_disagrees_with_the_principal_points_is_shown(tmp_path: Path, capsys) -> None:
-    midd = tmp_path / "calib.txt"
-    midd.write_text("\n".join(line if not line.startswith("doffs") else "doffs=1e30"
-                              for line in (EXAMPLE / "calib.txt").read_text().splitlines()))
+    midd = example_calib_with(tmp_path, "doffs", "1e30")
     res = run_main(capsys, "info", midd)
     assert res.returncode == 0 and "doffs=1e+30 differs from cx1 - cx0" in res.stderr, res.stderr
 
@@ -115,9 +121,7 @@ def test_an_image_size_that_is_not_whole_pixels_is_refused(size: str, message: s
 
 def test_a_warning_is_shown_once(tmp_path: Path, capsys) -> None:
     """SGM's range warning reached stderr twice: as it happened and again from the run's summary."""
-    calib = tmp_path / "calib.txt"
-    calib.write_text("\n".join(line if not line.startswith("ndisp") else "ndisp=1000000000"
-                               for line in (EXAMPLE / "calib.txt").read_text().splitlines()))
+    calib = example_calib_with(tmp_path, "ndisp", "1000000000")
     args = ("process", calib, EXAMPLE / "im0.png", EXAMPLE / "im1.png", "--method", "sgm")
     res = run_main(capsys, *args, "-o", tmp_path / "a")
     assert res.returncode == 0 and res.stderr.count("calibration ndisp = 1000000000") == 1, res.stderr
