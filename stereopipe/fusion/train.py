@@ -115,6 +115,17 @@ def parse_family_weights(items: Sequence[str]) -> dict[str, float]:
     return out
 
 
+def parse_synthetic_size(text: str) -> tuple[int, int]:
+    """``"368x1232"`` -> ``(368, 1232)``; ValueError (naming the option) unless HxW of at least 32x32."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--synthetic-size: expected HxW, got {text}") from None
+    if h < 32 or w < 32:
+        raise ValueError(f"--synthetic-size: at least 32x32, got {text}")
+    return h, w
+
+
 def sampling_weights(scenes: Sequence[FusionScene], family_weights: dict[str, float] | None = None) -> np.ndarray:
     """Probability of drawing each scene: its family's weight (1 unless ``family_weights`` names it),
     shared equally by the family's scenes, normalised to sum 1."""
@@ -194,13 +205,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if not (args.data and args.cache):
         p.error("--data and --cache are needed to train")
-    try:
+    try:  # before any data is read
         family_weights = parse_family_weights(args.family_weight)
-        h, w = (int(v) for v in args.synthetic_size.lower().split("x"))
-        if h < 32 or w < 32:
-            raise ValueError(f"--synthetic-size: at least 32x32, got {args.synthetic_size}")
+        h, w = parse_synthetic_size(args.synthetic_size)
     except ValueError as exc:
-        p.error(str(exc) if str(exc).startswith("--") else f"--synthetic-size: expected HxW, got {args.synthetic_size}")
+        p.error(str(exc))
     if args.threads:
         torch.set_num_threads(args.threads)
     datasets, _ = open_datasets(args.data)
