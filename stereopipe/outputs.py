@@ -21,6 +21,11 @@ def write_json(path: Path, data: Any) -> None:
         tmp.write_text(to_json(data))
 
 
+#: Files :func:`write_frame_outputs` writes for every frame, whatever its stages (a run checks the output
+#: folder for a user's file under these names before any work).
+ALWAYS_WRITTEN = ("rectified_left.png", "rectified_right.png", "report.json", "report.html")
+
+
 def _run_all(jobs: list[Callable[[], object]], workers: int) -> None:
     """Call each job, in up to ``workers`` threads (PNG/PLY encoding releases the GIL); the first
     exception is raised once every job has ended."""

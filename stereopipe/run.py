@@ -28,9 +28,6 @@ from stereopipe.sources import FrameSource
 from stereopipe.sources.files import RESERVED_NAMES, file_pair_sources, frame_folders
 from stereopipe.streaming import FrameStream, Job, Step, ordered_map, usable_cpus
 
-#: Files a single pair's run writes whatever its stages (stereopipe.outputs), checked before any work.
-SINGLE_PAIR_OUTPUTS = ("report.json", "report.html", "rectified_left.png", "rectified_right.png")
-
 __all__ = ["RESERVED_NAMES", "first_image_size", "frame_folders", "frame_from_images", "is_user_error",
            "load_frame", "process_pairs", "process_sources"]
 
@@ -181,14 +178,14 @@ def process_sources(
         "overlap": bool, **run_info}`` (a single pair: ``frames``, ``processed``, ``failed``).
     """
     from stereopipe.output_dir import OutputTransaction
-    from stereopipe.outputs import write_frame_outputs, write_json
+    from stereopipe.outputs import ALWAYS_WRITTEN, write_frame_outputs, write_json
     from stereopipe.report import frame_report
     from stereopipe.signals import deferred_signals
 
     config = config if config is not None else ProcessConfig()
     # -o problems are found here, before any work; so is a user's file under a name every pair writes
     # (the commit checks every name again)
-    transaction = OutputTransaction(out_dir, names=SINGLE_PAIR_OUTPUTS if single else ())
+    transaction = OutputTransaction(out_dir, names=ALWAYS_WRITTEN if single else ())
     with transaction as staging:
         calib = calibration() if callable(calibration) else calibration
         if pipeline is None:
