@@ -155,6 +155,34 @@ def test_batch_one_training_on_small_maps() -> None:
     assert disp.shape == (1, 32, 32)
 
 
+@pytest.mark.parametrize("kind", ["deconv3d", "conv3d", "conv2d"])
+def test_bf16_weight_gradients_on_tiny_maps_are_finite_and_match_float32(kind: str) -> None:
+    """Under CPU bf16 autocast, torch 2.13's oneDNN weight gradient is NaN in most draws on CPUs with
+    avx512_bf16 for maps smaller than the kernel (a 5x5x5 stride-2 transposed conv on a 2-deep volume,
+    a 5x5x5 stride-2 conv on a 3-deep one, a 3x3 stride-2 conv on a 1-wide map); the project's convbn
+    blocks convolve those in float32. (On other CPUs this checks the same numbers, trivially finite.)"""
+    from cfpnet.model.blocks import convbn, convbn_3d, deconvbn_3d
+
+    torch.manual_seed(0)
+    block, shape = {"deconv3d": (deconvbn_3d(16, 8, 5), (2, 16, 2, 4, 6)),
+                    "conv3d": (convbn_3d(16, 8, 5, stride=2), (2, 16, 3, 4, 6)),
+                    "conv2d": (convbn(16, 8, 3, stride=2), (2, 16, 8, 1))}[kind]
+    conv = block[0]
+    for _ in range(6):
+        x = torch.randn(shape)
+        g = torch.randn_like(conv(x)) * 1e-3
+        conv.weight.grad = None
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            y = conv(x)
+        assert y.dtype == torch.bfloat16
+        y.float().backward(g)
+        got = conv.weight.grad.clone()
+        conv.weight.grad = None
+        conv(x).backward(g)
+        assert torch.isfinite(got).all()
+        assert float((got - conv.weight.grad).norm()) <= 1e-2 * float(conv.weight.grad.norm())  # bf16 output
+
+
 @pytest.mark.parametrize("max_disparity", [32, 36])
 @pytest.mark.parametrize("force_phases", [False, True])
 @pytest.mark.parametrize("force_winograd", [False, True])

@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from cfpnet.config import CFPNetConfig
-from cfpnet.model.blocks import convbn_3d, deconvbn_3d
+from cfpnet.model.blocks import SafeConv3d, convbn_3d, deconvbn_3d
 
 
 def _relu() -> nn.ReLU:
@@ -70,7 +70,7 @@ class DecoderPath(nn.Module):
         self.up16 = deconvbn_3d(c2, c2, kernel)
         self.up8 = deconvbn_3d(c2, c, kernel)
         self.up4 = deconvbn_3d(c, c, kernel)
-        self.classif = nn.Sequential(convbn_3d(4 * c, c2), _relu(), nn.Conv3d(c2, c, 3, 1, 1, bias=True))
+        self.classif = nn.Sequential(convbn_3d(4 * c, c2), _relu(), SafeConv3d(c2, c, 3, 1, 1, bias=True))
         if keep_unused:
             self.unused = deconvbn_3d(c, c, kernel)
 

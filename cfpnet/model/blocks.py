@@ -1,4 +1,5 @@
-"""Building blocks: conv+BN, BasicBlock, and batch norms that survive a single value per channel.
+"""Building blocks: conv+BN, BasicBlock, batch norms that survive a single value per channel, and
+convolutions whose bf16 weight gradient stays finite on tiny maps.
 
 Module layout (and so state-dict keys) follows the PSMNet family the authors' code derives from:
 ``convbn`` is ``Sequential(Conv, BatchNorm)`` (keys ``.0.weight``, ``.1.weight`` ...), a BasicBlock
@@ -38,11 +39,46 @@ class SafeBatchNorm3d(nn.BatchNorm3d):
         return super().forward(x)
 
 
+def _bf16_backward_on_a_tiny_map(x: torch.Tensor, kernel: tuple[int, ...]) -> bool:
+    """True under CPU bfloat16 autocast with gradients on, for an input map smaller than the kernel in
+    some dimension. There torch 2.13's oneDNN bf16 weight gradient is NaN in many draws on CPUs with
+    avx512_bf16 (measured on 3-D and 2-D, plain and transposed convolutions: e.g. a 5x5x5 stride-2
+    ``ConvTranspose3d`` on a 2-deep cost volume; DEVELOPERS.md, "Conventions")."""
+    return (x.device.type == "cpu" and torch.is_grad_enabled() and torch.is_autocast_enabled("cpu")
+            and torch.get_autocast_dtype("cpu") == torch.bfloat16 and min(x.shape[2:]) < max(kernel))
+
+
+class _TinyMapsInFloat32:
+    """Mixin for convolution modules: such inputs (:func:`_bf16_backward_on_a_tiny_map`) are convolved
+    in float32 and the result given back in bfloat16, as autocast would. A few kilobytes of work; the
+    same module, parameters and state dict otherwise."""
+
+    kernel_size: tuple[int, ...]
+
+    def forward(self, x: torch.Tensor, *args: object) -> torch.Tensor:
+        if _bf16_backward_on_a_tiny_map(x, self.kernel_size):
+            with torch.autocast("cpu", enabled=False):
+                return super().forward(x.float(), *args).to(torch.bfloat16)  # type: ignore[misc]
+        return super().forward(x, *args)  # type: ignore[misc]
+
+
+class SafeConv2d(_TinyMapsInFloat32, nn.Conv2d):
+    """``nn.Conv2d`` with :class:`_TinyMapsInFloat32`."""
+
+
+class SafeConv3d(_TinyMapsInFloat32, nn.Conv3d):
+    """``nn.Conv3d`` with :class:`_TinyMapsInFloat32`."""
+
+
+class SafeConvTranspose3d(_TinyMapsInFloat32, nn.ConvTranspose3d):
+    """``nn.ConvTranspose3d`` with :class:`_TinyMapsInFloat32`."""
+
+
 def convbn(cin: int, cout: int, kernel: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
     """Bias-free Conv2d + BN; padding = dilation for 3x3 (0 for 1x1). Keys ``0.weight``, ``1.*``."""
     pad = 0 if kernel == 1 else dilation * (kernel // 2)
     return nn.Sequential(
-        nn.Conv2d(cin, cout, kernel, stride=stride, padding=pad, dilation=dilation, bias=False),
+        SafeConv2d(cin, cout, kernel, stride=stride, padding=pad, dilation=dilation, bias=False),
         SafeBatchNorm2d(cout),
     )
 
@@ -55,7 +91,7 @@ def convbn_relu(cin: int, cout: int, kernel: int = 3, stride: int = 1, dilation:
 def convbn_3d(cin: int, cout: int, kernel: int = 3, stride: int = 1) -> nn.Sequential:
     """Bias-free Conv3d (padding kernel//2) + BN3d. Keys ``0.weight``, ``1.*``."""
     return nn.Sequential(
-        nn.Conv3d(cin, cout, kernel, stride=stride, padding=kernel // 2, bias=False),
+        SafeConv3d(cin, cout, kernel, stride=stride, padding=kernel // 2, bias=False),
         SafeBatchNorm3d(cout),
     )
 
@@ -66,7 +102,7 @@ def deconvbn_3d(cin: int, cout: int, kernel: int) -> nn.Sequential:
     Keys ``0.weight`` (shape cin x cout x k x k x k), ``1.*``. No ReLU follows (as in the authors' code).
     """
     return nn.Sequential(
-        nn.ConvTranspose3d(cin, cout, kernel, stride=2, padding=kernel // 2, output_padding=1, bias=False),
+        SafeConvTranspose3d(cin, cout, kernel, stride=2, padding=kernel // 2, output_padding=1, bias=False),
         SafeBatchNorm3d(cout),
     )
 
