@@ -221,6 +221,11 @@ class SGMParams(_Config):
         wls: apply ``cv2.ximgproc`` 's WLS disparity filter (uses the right-view disparity).
         wls_lambda, wls_sigma: the filter's smoothness and colour sensitivity.
         fill_holes: fill invalid pixels from the background side.
+        pad_border: match the pixels near the image's left edge too. OpenCV's SGBM gives no disparity
+            to the first ``min_disparity + num_disparities`` columns (and to the last ``-min_disparity``),
+            whose full search window leaves the image; with this option the images are widened by
+            repeating their edge columns first, so those pixels are matched over the disparities that
+            stay inside the image (cost: that many more columns per SGBM pass).
     """
 
     stage: ClassVar[str] = "disparity"
@@ -240,6 +245,7 @@ class SGMParams(_Config):
     wls_lambda: float = 8000.0
     wls_sigma: float = 1.5
     fill_holes: bool = True
+    pad_border: bool = True
 
     def __post_init__(self) -> None:
         w = "sgm"
@@ -260,7 +266,7 @@ class SGMParams(_Config):
                 high="OpenCV keeps twice the cap in 8 bits")
         if not (_is_int(self.disp12_max_diff) and -INT_MAX - 1 <= self.disp12_max_diff <= INT_MAX):
             raise _fail(w, "disp12_max_diff", "a C int (negative: off)", self.disp12_max_diff)
-        for name in ("lr_check", "wls", "fill_holes"):
+        for name in ("lr_check", "wls", "fill_holes", "pad_border"):
             _bool(w, name, getattr(self, name))
         for name in ("lr_tolerance", "wls_lambda", "wls_sigma"):
             if not (_is_number(getattr(self, name)) and getattr(self, name) > 0):

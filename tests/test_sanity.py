@@ -48,7 +48,7 @@ def test_a_correct_pair_gives_no_warning_and_separates_measured_from_filled(tedd
     assert frame.warnings == []
     report = frame_report(frame)
     assert np.isfinite(frame.disparity).mean() == 1.0  # SGM filled every hole...
-    assert report["measured_fraction"] == pytest.approx(0.81, abs=0.02)  # ...but measured 81 %
+    assert report["measured_fraction"] == pytest.approx(0.87, abs=0.02)  # ...but measured 87 %
     assert report["valid_fraction"] == report["measured_fraction"]
     assert report["filled_fraction"] == pytest.approx(1 - report["measured_fraction"], abs=1e-9)
     assert report["disparity"]["measured_fraction"] == report["measured_fraction"]

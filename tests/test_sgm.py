@@ -16,7 +16,7 @@ from stereopipe.errors import ConfigError, InputError
 from stereopipe.frame import StereoFrame
 from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers import DisparityStage, SGMMatcher, disparity_range, make_matcher
-from stereopipe.matchers.range import round_up
+from stereopipe.matchers.range import DisparityRange, round_up
 from stereopipe.matchers.sgm import fill_background, local_agreement
 from tests.conftest import data_path
 
@@ -46,7 +46,10 @@ def test_output_is_float_pixels_with_nan_invalid(venus) -> None:
     d = res.disparity
     assert d.dtype == np.float32 and d.shape == gt.shape
     assert np.isnan(d).any() and np.nanmax(d) < 32  # NaN holes, pixels (not x16 fixed point)
-    assert np.all(np.isnan(d[:, :16]))  # no match possible left of the search range
+    unpadded = SGMMatcher(fill_holes=False, pad_border=False).match(left, right, max_disparity=20).disparity
+    assert np.all(np.isnan(unpadded[:, :16]))  # OpenCV alone: no match left of the search range
+    band = np.isfinite(d[:, :16])  # padded (default): matched where the block's match lies in the image
+    assert band.mean() > 0.2 and bad_pixel_rate(d[:, :16], gt[:, :16], 1.0, invalid_as_bad=False) < 0.05
     assert bad_pixel_rate(d, gt, 1.0, invalid_as_bad=False) < 0.05  # sub-pixel values right where valid
     assert not np.allclose(d[np.isfinite(d)] % 1, 0)  # sub-pixel, not integers
     filled = SGMMatcher().match(left, right, max_disparity=20)
@@ -87,9 +90,7 @@ def test_wls_filter_dense_and_accurate(venus) -> None:
     res = SGMMatcher(wls=True, fill_holes=False).match(left, right, max_disparity=20)
     assert res.info["wls"] and "wls" in res.info["timings"]
     raw = SGMMatcher(fill_holes=False).match(left, right, max_disparity=20)
-    inner = np.zeros(gt.shape, bool)
-    inner[:, res.info["num_disparities"] :] = True  # right of the unmatched left band
-    assert density(raw.disparity, gt, inner) < 0.99 and density(res.disparity, gt, inner) > 0.999
+    assert density(res.disparity, gt) > 0.99 > density(raw.disparity, gt)  # the left band too
     assert bad_pixel_rate(res.disparity, gt, 2.0) < bad_pixel_rate(raw.disparity, gt, 2.0) - 0.02
     assert bad_pixel_rate(res.disparity, gt, 2.0, invalid_as_bad=False) < 0.02
     assert np.all((res.confidence >= 0) & (res.confidence <= 1))
@@ -208,3 +209,36 @@ def test_sgm_params_are_validated_once_and_shape_the_matcher(venus) -> None:
         params.block_size = 4  # type: ignore[misc]
     with pytest.raises(ConfigError, match="block_size"):
         params.replace(block_size=4)
+
+
+def test_pad_border_matches_the_left_band_opencv_leaves_unmatched() -> None:
+    """OpenCV's SGBM leaves the first num_disparities columns unmatched (step 5 only fills them from the
+    right); with pad_border they are matched over the disparities that stay inside the right image, and
+    the band's error drops while the rest of the image is unchanged."""
+    p = data_path("middlebury2003", "teddy")
+    left, right = _rgb(p / "im2.png"), _rgb(p / "im6.png")
+    gt = read_disparity(p / "disp2.png", 4)
+    plain = SGMMatcher(pad_border=False).match(left, right, max_disparity=64)
+    padded = SGMMatcher().match(left, right, max_disparity=64)
+    n = plain.info["num_disparities"]
+    assert padded.info["pad_border"] and not plain.info["pad_border"]
+    assert plain.info["density_raw"] < padded.info["density_raw"]
+    band = np.zeros_like(gt, dtype=bool)
+    band[:, :n] = True
+    band &= np.isfinite(gt) & (gt > 0)
+    err_plain = np.abs(plain.disparity - gt)[band]
+    err_padded = np.abs(padded.disparity - gt)[band]
+    assert (err_padded > 1).mean() < 0.5 * (err_plain > 1).mean()
+    rest = np.zeros_like(band)
+    rest[:, 2 * n :] = True
+    same = np.isclose(plain.disparity[rest], padded.disparity[rest], atol=1e-6, equal_nan=True)
+    assert same.mean() > 0.99
+
+
+def test_pad_border_with_negative_min_disparity_matches_both_edges(venus) -> None:
+    """A window reaching below 0 px (doffs > 0 rigs) leaves a band on the right too; both are matched."""
+    left, right, _ = venus
+    res = SGMMatcher(fill_holes=False)._match(left, right, DisparityRange(-16, 48, "test"), 3)
+    plain = SGMMatcher(fill_holes=False, pad_border=False)._match(left, right, DisparityRange(-16, 48, "test"), 3)
+    assert np.isnan(plain[0][:, -16:]).all() and np.isnan(plain[0][:, :32]).all()
+    assert np.isfinite(res[0][:, -16:]).mean() > 0.5 and np.isfinite(res[0][:, :32]).mean() > 0.5
