@@ -117,6 +117,25 @@ def test_synthetic_training_scenes_have_ground_truth_in_the_left_strip():
     np.testing.assert_array_equal(again["left"].numpy(), ds[1]["left"].numpy())  # deterministic
 
 
+def test_the_cache_is_remade_when_the_matchers_change(tmp_path):
+    """A cached scene remembers the SGM parameters and network weights it was made with: training with
+    other ones computes it again instead of reading features of the old candidates."""
+    from stereopipe.fusion.data import SyntheticScenes, cached_scenes, matchers_fingerprint
+    from stereopipe.fusion.matcher import default_candidate_matchers
+
+    ds = SyntheticScenes(1, seed=5, size=(48, 128), max_disparity=24.0)
+    net, sgm = default_candidate_matchers()
+    other = SGMMatcher(keep_layers=True, pad_border=False)
+    assert matchers_fingerprint(net, sgm) != matchers_fingerprint(net, other)
+    logs: list[str] = []
+    first = cached_scenes([ds], net, sgm, tmp_path, log=logs.append)
+    cached_scenes([ds], net, sgm, tmp_path, log=logs.append)  # same matchers: read back
+    redone = cached_scenes([ds], net, other, tmp_path, log=logs.append)
+    assert len(logs) == 2 and "other matchers" in logs[1], logs
+    assert len(list(tmp_path.glob("*.npz"))) == 1
+    assert not np.array_equal(first[0].sgm, redone[0].sgm)  # the band SGBM leaves unmatched differs
+
+
 def test_families_weigh_equally_unless_told():
     scenes = [*_synthetic_scenes(3), *(FusionScene(s.features, s.net, s.sgm, s.gt, s.name, "real")
                                        for s in _synthetic_scenes(1))]
@@ -249,10 +268,19 @@ def test_merged_members_average_and_the_fused_form_computes_the_same(tmp_path):
     cfg = FusionModelConfig(in_channels=len(FEATURE_NAMES))
     paths = []
     for i in range(3):
-        paths.append(save_fusion_weights(FusionModel(cfg), tmp_path / f"m{i}.safetensors", {"trained_on": [f"s{i}"]}))
+        paths.append(save_fusion_weights(FusionModel(cfg), tmp_path / f"m{i}.safetensors", {
+            "trained_on": [f"s{i}"], "seed": i, "steps": 10, "network_weights": "n.safetensors",
+            "network_sha256": "ab" * 32}))
     merged = merge_fusion_weights(paths, tmp_path / "merged.safetensors")
     model, meta = load_fusion_model(merged)
     assert model.config.members == 3 and meta["trained_on"] == ["s0", "s1", "s2"]
+    # what auto checks carries over, and each member's recipe is kept
+    assert meta["network_sha256"] == "ab" * 32 and meta["network_weights"] == "n.safetensors"
+    assert [m["seed"] for m in meta["members"]] == [0, 1, 2]
+    other = save_fusion_weights(FusionModel(cfg), tmp_path / "other.safetensors", {"network_sha256": "cd" * 32})
+    with pytest.raises(MatcherError, match="different network weights"):
+        merge_fusion_weights([paths[0], other], tmp_path / "bad.safetensors")
+    assert not (tmp_path / "bad.safetensors").exists()
     x = torch.randn(1, len(FEATURE_NAMES), 40, 56)
     singles = [load_fusion_model(p)[0] for p in paths]
     with torch.inference_mode():

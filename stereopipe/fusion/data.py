@@ -1,8 +1,9 @@
 """Training data of the fusion model: both matchers and the features on dataset scenes, cached.
 
 One ``.npz`` per scene under a cache folder holds the C x H x W features (float16), both candidates,
-the ground truth (NaN = unknown) and the scene's family and name, so that training re-reads them in
-seconds instead of re-running the network.
+the ground truth (NaN = unknown), the scene's family and name and the fingerprint of the matchers that
+made it (:func:`matchers_fingerprint`), so that training re-reads them in seconds instead of re-running
+the network, and a scene cached with other SGM parameters or network weights is computed again.
 """
 
 from __future__ import annotations
@@ -90,31 +91,59 @@ class SyntheticScenes:
         return sample
 
 
+def matchers_fingerprint(net: Matcher, sgm: Matcher) -> str:
+    """A short hash of what a cached scene depends on: the SGM parameters, the network's weights (SHA-256)
+    and precision, and the feature list."""
+    import dataclasses
+    import json
+
+    from stereopipe.hashing import file_sha256
+
+    weights = Path(str(getattr(net, "weights", "")))
+    params = getattr(sgm, "params", None)
+    made_of = {
+        "sgm": dataclasses.asdict(params) if dataclasses.is_dataclass(params) else repr(sgm),
+        "network": file_sha256(weights) if weights.is_file() else repr(net),
+        "dtype": str(getattr(net, "dtype", "")),
+        "features": list(FEATURE_NAMES),
+    }
+    return hashlib.sha1(json.dumps(made_of, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
 def _cache_path(cache: Path, family: str, name: str) -> Path:
     tag = hashlib.sha1(f"{family}/{name}".encode()).hexdigest()[:8]
     return cache / f"{family}__{str(name).replace('/', '_')}__{tag}.npz"
 
 
+def _cached_source(path: Path) -> str:
+    """The fingerprint a cached scene was made with ("" for caches older than the fingerprint)."""
+    with np.load(path) as z:
+        return str(z["source"]) if "source" in z.files else ""
+
+
 def cached_scenes(
     datasets: Iterable[Any], net: Matcher, sgm: Matcher, cache: str | Path, log: Any = print
 ) -> list[FusionScene]:
-    """Every scene of ``datasets`` as :class:`FusionScene`, computed once and kept in ``cache``."""
+    """Every scene of ``datasets`` as :class:`FusionScene`, computed once and kept in ``cache`` (again
+    when the cached file was made by matchers of another :func:`matchers_fingerprint`)."""
     from stereopipe.evaluate import iter_loaders
 
     cache = Path(cache)
     cache.mkdir(parents=True, exist_ok=True)
+    source = matchers_fingerprint(net, sgm)
     out: list[FusionScene] = []
     for label, load in iter_loaders(list(datasets)):
         sample = None
         family, _, name = label.partition("/") if "/" in label else ("", "", label)
         path = _cache_path(cache, family, name)
-        if not path.exists():
+        if not path.exists() or _cached_source(path) != source:
+            stale = path.exists()
             sample = load()
             scene = scene_inputs(sample, net, sgm)
             np.savez(path, features=scene.features.astype(np.float16), net=scene.net, sgm=scene.sgm,
                      gt=scene.gt, name=scene.name, family=scene.family,
-                     feature_names=np.array(FEATURE_NAMES))
-            log(f"cached {label}")
+                     feature_names=np.array(FEATURE_NAMES), source=source)
+            log(f"cached {label}" + (" (its cache was made by other matchers)" if stale else ""))
         z = np.load(path)
         if tuple(z["feature_names"].tolist()) != FEATURE_NAMES:
             raise ValueError(f"{path}: cached with other features; delete the cache folder")

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from stereopipe.errors import MatcherError
 from stereopipe.fusion.data import FusionScene
 from stereopipe.fusion.features import FEATURE_NAMES
 from stereopipe.fusion.model import FusionModel, FusionModelConfig
@@ -200,7 +201,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="scenes (family/name) left out, e.g. for cross-validation")
     args = p.parse_args(argv)
     if args.merge:
-        merge_fusion_weights(args.merge, args.out)
+        try:
+            merge_fusion_weights(args.merge, args.out)
+        except MatcherError as exc:
+            p.error(str(exc))
         print(f"wrote {args.out} ({len(args.merge)} models merged)")
         return 0
     if not (args.data and args.cache):
@@ -237,7 +241,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = "python -m stereopipe.fusion.train " + " ".join(argv if argv is not None else sys.argv[1:])
     save_fusion_weights(model, args.out, {
         "trained_on": sorted({f"{s.family}/{s.name}" for s in scenes}), "steps": args.steps, "seed": args.seed,
-        "family_weights": family_weights,
+        "select_weighting": args.select_weighting, "family_weights": family_weights,
         "network_weights": network.name, "network_sha256": file_sha256(network), "command": command})
     print(f"wrote {args.out}")
     return 0

@@ -1,0 +1,61 @@
+"""Two-fold cross-validation of the fusion model on the KITTI 2012 frames, from the training cache.
+
+The 10 frames are training data of the shipped model, so they are scored by models trained without
+them: ``FOLD_A`` (trained with ``--exclude`` frames 0-4) scores frames 0-4, ``FOLD_B`` frames 5-9.
+Prints the markdown table of FUSION_CARD.md (bad-2 and D1 in %, over the ``disp_noc`` pixels):
+
+    python scripts/fusion_kitti_cv.py runs/fusion_cache runs/fusion_foldA.safetensors runs/fusion_foldB.safetensors
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from stereopipe.fusion.matcher import apply_fusion  # noqa: E402
+from stereopipe.fusion.weights import load_fusion_model  # noqa: E402
+
+
+def bad2_d1(disparity: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
+    """bad-2 and D1 (> 3 px and > 5 %) in % over the finite ``gt`` pixels."""
+    v = np.isfinite(gt)
+    e = np.abs(disparity[v] - gt[v])
+    return 100 * float((e > 2).mean()), 100 * float(((e > 3) & (e > 0.05 * gt[v])).mean())
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("cache", help="the --cache folder of python -m stereopipe.fusion.train")
+    p.add_argument("fold_a", help="model trained without frames 000000-000004")
+    p.add_argument("fold_b", help="model trained without frames 000005-000009")
+    args = p.parse_args(argv)
+    models = {"foldA": load_fusion_model(args.fold_a)[0], "foldB": load_fusion_model(args.fold_b)[0]}
+    files = sorted(Path(args.cache).glob("kitti2012__*.npz"))
+    if not files:
+        raise SystemExit(f"fusion_kitti_cv: no kitti2012 scenes cached in {args.cache}")
+    print("| frame | fold | SGM bad-2 | SGM D1 | network bad-2 | network D1 | fusion bad-2 | fusion D1 |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    rows = []
+    for path in files:
+        with np.load(path) as z:
+            name, net, sgm, gt = str(z["name"]), z["net"], z["sgm"], z["gt"]
+            features = z["features"].astype(np.float32)
+        fold = "foldA" if int(name[:6]) < 5 else "foldB"
+        fused, _, _ = apply_fusion(models[fold], features, net, sgm, (0.0, float(np.nanmax(gt)) + 64))
+        row = (*bad2_d1(sgm, gt), *bad2_d1(net, gt), *bad2_d1(fused, gt))
+        rows.append(row)
+        print(f"| {name} | {fold} | " + " | ".join(f"{x:.1f}" for x in row) + " |")
+    mean = np.mean(rows, axis=0)
+    print("| **mean** | | " + " | ".join(f"**{x:.1f}**" for x in mean) + " |")
+    print(f"\nmean D1: fusion {mean[5]:.2f} %, SGM {mean[1]:.2f} % ({mean[5] / mean[1]:.2f}x)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
