@@ -12,8 +12,9 @@ and ``python bare.py``), interleaved, ``--repeat`` times after one warm-up each 
 bytecode cache, see main); the medians and their ratio are printed. The bare script (written to a
 temporary folder, below) parses the same calib.txt by hand and uses the same SGBM parameters as
 stereopipe's defaults (3-way, block 5, P1/P2 = 8/32·3·25, uniqueness 10, speckle 100/2, disp12 1,
-numDisparities = ndisp rounded up to 16), then writes the finite points with their colours as a binary
-float32 PLY.
+numDisparities = ndisp rounded up to 16) on the images widened by ``numDisparities`` repeated edge
+columns, as the default SGM's border padding (``SGMParams.pad_border``) does, then writes the finite
+points with their colours as a binary float32 PLY.
 
 Run: ``.venv/bin/python benchmarks/bench_process_lean.py [--scene Adirondack] [--repeat 5]``
 """
@@ -49,7 +50,8 @@ c = 3 * 5 * 5
 sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=n, blockSize=5, P1=8 * c, P2=32 * c,
                              disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
                              preFilterCap=63, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-disp = sgbm.compute(im0, im1).astype(np.float32) / 16.0
+wide = [cv2.copyMakeBorder(im, 0, 0, n, 0, cv2.BORDER_REPLICATE) for im in (im0, im1)]  # border padding
+disp = sgbm.compute(*wide)[:, n:].astype(np.float32) / 16.0
 Q = np.array([[1, 0, 0, -cx], [0, 1, 0, -cy], [0, 0, 0, f], [0, 0, 1 / baseline, doffs / baseline]])
 pts = cv2.reprojectImageTo3D(disp, Q)
 keep = (disp > 0) & np.isfinite(pts).all(axis=2)

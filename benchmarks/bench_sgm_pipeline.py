@@ -12,8 +12,9 @@ separately for both sides):
 | --- | --- | --- |
 - rectify: ``stereopipe.rectify.RectifyStage`` (maps cached) against ``cv2.remap`` x2 with
   ``cv2.initUndistortRectifyMap`` fixed-point maps;
-- disparity: ``DisparityStage(SGMMatcher())`` (defaults: 3-way SGBM, hole filling, confidence)
-  against ``cv2.StereoSGBM`` with the same SGBM parameters, ``/16`` to float;
+- disparity: ``DisparityStage(SGMMatcher())`` (defaults: 3-way SGBM, border padding, hole filling,
+  confidence) against ``cv2.StereoSGBM`` with the same SGBM parameters on the same edge-replicated
+  widening (``cv2.copyMakeBorder``), cropped back, ``/16`` to float;
 - depth: ``DepthStage`` (numpy on the CPU, depth + points) against ``cv2.reprojectImageTo3D``;
 - pointcloud: ``PointCloudStage`` (colours, outlier removal, normals) against the same Open3D calls
   on ``reprojectImageTo3D``'s valid points.
@@ -140,8 +141,14 @@ def main() -> None:
         state["l"] = cv2.remap(left, m1[0], m1[1], cv2.INTER_LINEAR)
         state["r"] = cv2.remap(right, m2[0], m2[1], cv2.INTER_LINEAR)
 
+    # the default SGM matches the left band SGBM leaves unmatched (SGMParams.pad_border): the same work
+    # bare is SGBM on images widened by repeated edge columns, cropped back
+    before = max(0, rng.min_disparity + rng.num_disparities) if matcher.params.pad_border else 0
+    after = max(0, -rng.min_disparity) if matcher.params.pad_border else 0
+
     def cv_sgbm() -> None:
-        state["d"] = sgbm.compute(state["l"], state["r"]).astype(np.float32) / 16.0
+        wide = [cv2.copyMakeBorder(state[k], 0, 0, before, after, cv2.BORDER_REPLICATE) for k in ("l", "r")]
+        state["d"] = sgbm.compute(*wide)[:, before : before + W].astype(np.float32) / 16.0
 
     def cv_reproject() -> None:
         state["p"] = cv2.reprojectImageTo3D(state["d"], Q)

@@ -13,7 +13,7 @@ What :meth:`SGMMatcher.match` does, in order:
    matched over the disparities whose match stays inside the image instead of only filled in step 5.
    A match whose block does not lie wholly in the other image (within ``block_size // 2`` px of its
    edge, or in the repeated columns) is dropped as "no match". On the 17 held-out scenes of
-   MODEL_CARD.md this moves the default SGM's mean bad-2 from 14.7 to 12.1 %.
+   MODEL_CARD.md this moves the default SGM's mean bad-2 from 14.7 to 12.0 %.
 3. Optionally (``lr_check``) matches the right image against the left with
    ``cv2.ximgproc.createRightMatcher`` and invalidates left pixels whose right-view disparity differs by
    more than ``lr_tolerance`` px (occlusions, mismatches).
