@@ -46,9 +46,10 @@ MESH_FORMATS = ("ply", "obj", "glb")
 MAX_SGM_BLOCK = 255
 #: Largest C int: every integer that reaches OpenCV must fit one.
 INT_MAX = 2**31 - 1
-#: Largest SGM penalty factor: ``P2 = p2 · channels · block_size²`` must be a C int for 3 channels and
-#: the largest block (about 11008; the default p2 is 32).
-MAX_SGM_PENALTY = INT_MAX // (3 * MAX_SGM_BLOCK**2)
+#: Largest SGM penalty ``P2 = p2 · channels · block_size²`` (for 3 channels): OpenCV's SGBM keeps its
+#: path costs in 16 bits, and with a larger P2 it silently matches nothing (measured: density 0 on
+#: Middlebury venus at P2 = 32775, block 5). The default p2 is 32: P2 = 2400.
+MAX_SGM_P2 = 32767
 #: Largest SGM speckle range (px): OpenCV's disparities are int16 in 1/16 px, so no two differ by more
 #: than 4096 px (and it multiplies the range by 16 in a C int).
 MAX_SPECKLE_RANGE = 4096
@@ -254,8 +255,11 @@ class SGMParams(_Config):
             raise _fail(w, "block_size", f"an odd integer in 1..{MAX_SGM_BLOCK}", self.block_size)
         if not (_is_number(self.p1) and _is_number(self.p2) and 0 < self.p1 < self.p2):
             raise ConfigError(f"{w}.p1, {w}.p2: expected 0 < p1 < p2, got p1={self.p1!r}, p2={self.p2!r}")
-        if self.p2 > MAX_SGM_PENALTY:
-            raise _fail(w, "p2", f"a number <= {MAX_SGM_PENALTY} (p2 · 3 · block_size² must fit a C int)", self.p2)
+        if round(self.p2 * 3 * self.block_size**2) > MAX_SGM_P2:
+            top = MAX_SGM_P2 / (3 * self.block_size**2)
+            raise _fail(w, "p2", f"p2 · 3 · block_size² <= {MAX_SGM_P2}, i.e. p2 <= {top:.4g} for block_size "
+                        f"{self.block_size} (OpenCV's SGBM keeps path costs in 16 bits and matches nothing "
+                        "beyond)", self.p2)
         # every integer below reaches cv2.StereoSGBM_create as a C int
         _int_in(w, "uniqueness_ratio", self.uniqueness_ratio, 0, 99,
                 high="a percentage; 100 crashes OpenCV's sgbm_3way mode")

@@ -17,7 +17,7 @@ from stereopipe.config import (
     MAX_POISSON_DEPTH,
     MAX_PRE_FILTER_CAP,
     MAX_SGM_BLOCK,
-    MAX_SGM_PENALTY,
+    MAX_SGM_P2,
     MAX_SPECKLE_RANGE,
     CFPNetParams,
     DepthConfig,
@@ -88,7 +88,10 @@ def test_confidence_radius_bound_covers_the_widest_network() -> None:
     ("pre_filter_cap", 128, "an integer <= 127 (OpenCV keeps twice the cap in 8 bits)"),
     ("disp12_max_diff", 2**31, "a C int (negative: off)"),
     ("disp12_max_diff", -(2**31) - 1, "a C int (negative: off)"),
-    ("p2", 1e12, f"a number <= {MAX_SGM_PENALTY} (p2 · 3 · block_size² must fit a C int)"),
+    ("p2", 1e12, f"p2 · 3 · block_size² <= {MAX_SGM_P2}, i.e. p2 <= 436.9 for block_size 5 (OpenCV's SGBM "
+                 "keeps path costs in 16 bits and matches nothing beyond)"),
+    ("p2", 437, f"p2 · 3 · block_size² <= {MAX_SGM_P2}, i.e. p2 <= 436.9 for block_size 5 (OpenCV's SGBM "
+                "keeps path costs in 16 bits and matches nothing beyond)"),
 ])
 def test_sgm_integers_fit_opencv(field: str, value: Any, expected: str) -> None:
     for options in ({"method": "sgm", field: value}, {"method": "auto", "sgm": {field: value}}):
@@ -104,13 +107,16 @@ def test_the_largest_sgm_settings_reach_opencv() -> None:
     from stereopipe.matchers.sgm import SGMMatcher
 
     rng = DisparityRange(min_disparity=0, num_disparities=16, source="max_disparity", warnings=[])
-    top = SGMParams(block_size=MAX_SGM_BLOCK, p1=MAX_SGM_PENALTY - 1, p2=MAX_SGM_PENALTY, uniqueness_ratio=99,
+    top = SGMParams(block_size=MAX_SGM_BLOCK, p1=0.1, p2=MAX_SGM_P2 / (3 * MAX_SGM_BLOCK**2), uniqueness_ratio=99,
                     speckle_window_size=INT_MAX, speckle_range=MAX_SPECKLE_RANGE, disp12_max_diff=-INT_MAX - 1,
                     pre_filter_cap=MAX_PRE_FILTER_CAP)
     SGMMatcher(top).create(rng, channels=3)
     img = np.random.default_rng(0).integers(0, 255, (48, 64, 3)).astype(np.uint8)
     res = SGMMatcher(SGMParams(uniqueness_ratio=99, speckle_range=MAX_SPECKLE_RANGE)).match(img, img, max_disparity=16)
     assert res.disparity.shape == (48, 64)
+    # the largest accepted P2 still matches (one more and OpenCV's int16 path costs match nothing)
+    top_p2 = SGMMatcher(p2=MAX_SGM_P2 // 75, fill_holes=False).match(img, img, max_disparity=16)
+    assert top_p2.info["density_raw"] > 0.5
 
 
 # ------------------------------------------------------------------------------------ nested options
