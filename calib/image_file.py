@@ -70,7 +70,7 @@ def read_file_bytes(path: str | os.PathLike, what: str = "input", limit: int = M
     """
     st = check_regular_file(path, what)
     if st.st_size > limit:
-        raise FileReadError(f"{_show(path)}: {st.st_size} bytes, more than the {limit} an {what} file may hold")
+        raise FileReadError(f"{_show(path)}: {st.st_size} bytes, more than the {limit} bytes {what} file may hold")
     try:
         # O_NONBLOCK: should the file have been swapped for a FIFO since the stat, the open does not block
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
@@ -83,7 +83,7 @@ def read_file_bytes(path: str | os.PathLike, what: str = "input", limit: int = M
     except OSError as exc:
         raise FileReadError(f"{_show(path)}: cannot read ({exc.strerror or exc})") from None
     if len(data) > limit:
-        raise FileReadError(f"{_show(path)}: more than the {limit} bytes an {what} file may hold")
+        raise FileReadError(f"{_show(path)}: more than the {limit} bytes {what} file may hold")
     return data
 
 

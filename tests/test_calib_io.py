@@ -536,6 +536,21 @@ def test_pyyaml_fallback_reads_opencv_yaml_like_filestorage():
             np.testing.assert_array_equal(via_yaml[key], via_cv2[key], err_msg=f"{name} {key}")
 
 
+def test_an_oversized_calibration_is_refused_before_parsing(tmp_path: Path):
+    """A calibration is a few KB; a hostile multi-megabyte YAML took 85 s to parse and reject before the
+    cap (now refused from its size, and the largest accepted one parses with libyaml in seconds)."""
+    from calib.formats._common import MAX_CALIBRATION_BYTES
+
+    big = tmp_path / "calib.yaml"
+    big.write_text("a: [" + ",".join(["1.0"] * (MAX_CALIBRATION_BYTES // 4 + 10)) + "]\n")
+    with pytest.raises(CalibrationError, match=rf"more than the {MAX_CALIBRATION_BYTES} bytes a calibration file"):
+        load_calibration(big)  # from its size, before reading
+    ok = tmp_path / "ok.yaml"
+    ok.write_text("a: [" + ",".join(["1.0"] * (MAX_CALIBRATION_BYTES // 8)) + "]\n")  # half the cap
+    with pytest.raises(CalibrationError, match="unknown calibration format"):
+        load_calibration(ok)
+
+
 def _write_opencv_stereo(path: Path, rig: StereoCalibration, **override: np.ndarray) -> Path:
     """An OpenCV stereo_calib-style FileStorage file of ``rig`` (M1 D1 M2 D2 R T), with fields overridden."""
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)

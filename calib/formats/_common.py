@@ -30,14 +30,19 @@ class ReadOptions:
     kitti_raw: bool = False
 
 
+#: Bytes a calibration file may hold: real ones are a few kilobytes (a KITTI calib_cam_to_cam.txt 5 KB, a
+#: Kalibr camchain 2 KB); YAML parses at about 1 s per MB, so 4 MiB bounds a hostile file to seconds.
+MAX_CALIBRATION_BYTES = 4 << 20
+
+
 def read_text(path: Path) -> str:
-    """The file's text (a regular file of at most 64 MiB, UTF-8); anything else raises
-    :class:`CalibrationError`."""
+    """The file's text (a regular file of at most :data:`MAX_CALIBRATION_BYTES`, UTF-8); anything else
+    raises :class:`CalibrationError`."""
     from calib.errors import FileReadError
     from calib.image_file import read_file_bytes
 
     try:
-        data = read_file_bytes(path, "a calibration", limit=64 << 20)
+        data = read_file_bytes(path, "a calibration", limit=MAX_CALIBRATION_BYTES)
     except FileReadError as exc:
         raise CalibrationError(str(exc)) from None
     try:
