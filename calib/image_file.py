@@ -36,12 +36,26 @@ MAX_FILE_BYTES = 1 << 31
 SUPPORTED = "PNG, JPEG, BMP, TIFF, WebP, PPM/PGM/PBM"
 
 
+def require_path(path: object, what: str = "input") -> None:
+    """Refuse what is not a path (``str``, ``bytes``, ``os.PathLike``): ``os.stat(5)`` would read file
+    descriptor 5, and ``None`` gives a message about ``stat``.
+
+    Raises:
+        TypeError: naming what was expected and the value's type.
+    """
+    if not isinstance(path, str | bytes | os.PathLike):
+        raise TypeError(f"expected the path of {what} file (str or os.PathLike), "
+                        f"got {type(path).__name__} {path!r:.60}")
+
+
 def check_regular_file(path: str | os.PathLike, what: str = "input") -> os.stat_result:
     """Stat ``path`` and refuse anything but an existing regular file (FIFOs, devices, sockets, folders).
 
     Raises:
         FileReadError: naming the path and what it is.
+        TypeError: ``path`` is no path (:func:`require_path`).
     """
+    require_path(path, what)
     try:
         st = os.stat(path)
     except FileNotFoundError:

@@ -144,7 +144,11 @@ def load_calibration(
     Raises:
         CalibrationError: unknown format, missing or malformed fields, NaN, non-rotation R,
             zero or negative baseline, no image size — naming the file and the field.
+        TypeError: ``path`` is not a path.
     """
+    from calib.image_file import require_path
+
+    require_path(path, "a calibration")
     opts = ReadOptions(
         image_size=tuple(image_size) if image_size is not None else None,  # type: ignore[arg-type]
         units=units,

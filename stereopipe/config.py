@@ -549,7 +549,12 @@ class PipelineConfig:
 
     @classmethod
     def default(cls, method: str = "auto", mesh: bool = False) -> PipelineConfig:
-        """The standard flow: rectify, disparity, depth, point cloud [, mesh]."""
+        """The standard flow: rectify, disparity, depth, point cloud [, mesh].
+
+        Raises:
+            ConfigError: ``mesh`` not a bool (``mesh="no"`` would otherwise add a mesh).
+        """
+        _bool("pipeline", "mesh", mesh)
         stages: list[StageConfig] = [
             RectifyConfig(),
             DisparityConfig(method=method),

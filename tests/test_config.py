@@ -149,6 +149,9 @@ def test_default_pipeline_config_is_the_standard_flow() -> None:
     assert config.get("pointcloud").min_confidence == "auto"
     assert ProcessConfig().pipeline == PipelineConfig.default()
     assert PipelineConfig.default().override("disparity", method="sgm") == PipelineConfig.default(method="sgm")
+    for bad in ("no", "yes", 1, None):  # a truthy "no" added a mesh
+        with pytest.raises(ConfigError, match=r"pipeline.mesh: expected true or false, got"):
+            PipelineConfig.default(mesh=bad)
 
 
 def test_config_choices_match_the_stages() -> None:

@@ -77,6 +77,18 @@ def test_device_and_folder_are_refused(tmp_path) -> None:
         read_image_file(tmp_path / "missing.png")
 
 
+def test_what_is_no_path_is_a_type_error_not_a_file_descriptor() -> None:
+    """``os.stat(0)`` stats standard input: an int given for a path must not read a descriptor."""
+    from calib.io import load_calibration
+    from stereopipe.images import read_image
+
+    for value in (0, 5, None, 3.5, ["left.png"]):
+        with pytest.raises(TypeError, match=r"expected the path of an image file \(str or os.PathLike\), got"):
+            read_image(value)  # type: ignore[arg-type]
+        with pytest.raises(TypeError, match=r"expected the path of a calibration file"):
+            load_calibration(value)  # type: ignore[arg-type]
+
+
 def test_file_name_that_is_not_utf8(tmp_path) -> None:
     raw = os.fsencode(tmp_path) + b"/im\xff\xfe0.png"
     img = np.arange(60, dtype=np.uint8).reshape(4, 5, 3)
