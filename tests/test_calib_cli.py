@@ -113,6 +113,10 @@ def test_info_middlebury(capsys):
     assert s["depth_range_from"] == "ndisp"
     assert s["depth_range"]["z_min"] == pytest.approx(1038.018 * 0.176252 / (73 + 53.271), rel=1e-9)
     assert s["left"]["cx"] == 322.037 and s["right"]["cx"] == 375.308
+    # a size the file overrides is said, not silently dropped
+    code, out, err = run(capsys, ["info", str(path), "--image-size", "100x80"])
+    assert code == 0 and "image size:   718 x 496 px" in out, (out, err)
+    assert "--image-size 100x80 not used" in err and "(718x496)" in err
 
 
 def test_info_errors_are_one_line(capsys, tmp_path: Path):

@@ -144,14 +144,20 @@ def info(
         )
     if not (alpha == -1.0 or 0.0 <= alpha <= 1.0):
         raise click.BadParameter(f"expected -1 or a value in [0, 1], got {alpha:g}", param_hint="--alpha")
+    size = parse_size(image_size)
     calib = load_calibration(
         calib_path,
-        parse_size(image_size),
+        size,
         units=units,
         square_size=square_size,
         cameras=cameras,
         kitti_raw=kitti_raw,
     )
+    if size is not None and tuple(size) != tuple(calib.image_size):
+        from stereopipe.cli.console import warn
+
+        warn(f"--image-size {size[0]}x{size[1]} not used: {calib_path} gives the image size itself "
+             f"({calib.image_size[0]}x{calib.image_size[1]})")
     summary = rig_summary(calib, disparity_range, alpha)
     if as_json:
         click.echo(to_json(summary), nl=False)
