@@ -560,10 +560,14 @@ def load_training_state(
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"training state file not found: {path}")
+    if path.stat().st_size == 0:  # torch.load says only "EOFError" with no text
+        raise CheckpointError(f"{path} is empty (0 bytes), not a training-state file; resume from another "
+                              "checkpoint")
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # torch raises many types for a bad file
-        raise CheckpointError(f"{path} is not a readable training-state file: {exc}") from exc
+    except Exception as exc:  # torch raises many types for a bad file; its texts advise weights_only=False
+        raise CheckpointError(f"{path} is not a readable training-state file (corrupt, or not written by "
+                              f"stereopipe train; torch.load raised {type(exc).__name__})") from exc
     if not isinstance(payload, dict) or payload.get("format") != TRAINING_STATE_FORMAT:
         raise CheckpointError(f"{path}: field 'format' is not {TRAINING_STATE_FORMAT!r}")
     for name, obj in (("model", model), ("optimizer", optimizer), ("scheduler", scheduler)):

@@ -226,6 +226,22 @@ def test_training_state_resume_is_bit_exact(tmp_path):
                                                   strict=True))
 
 
+def test_an_empty_or_corrupt_training_state_says_so(tmp_path):
+    """An empty file made torch.load raise an EOFError with no text (the message ended in a colon); random
+    bytes gave torch's advice to load with weights_only=False."""
+    from cfpnet.errors import CheckpointError
+
+    empty = tmp_path / "step_1.train.pt"
+    empty.write_bytes(b"")
+    with pytest.raises(CheckpointError, match=r"step_1.train.pt is empty \(0 bytes\), not a training-state file"):
+        load_training_state(empty)
+    junk = tmp_path / "step_2.train.pt"
+    junk.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(CheckpointError, match=r"not a readable training-state file \(corrupt") as err:
+        load_training_state(junk)
+    assert "weights_only" not in str(err.value)
+
+
 def test_authors_layout_of_the_paper_network_maps_every_tensor():
     paper = cfpnet.build(CFPNetConfig())
     blob = _authors_layout(paper, CFPNetConfig())
