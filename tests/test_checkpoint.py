@@ -229,8 +229,6 @@ def test_training_state_resume_is_bit_exact(tmp_path):
 def test_an_empty_or_corrupt_training_state_says_so(tmp_path):
     """An empty file made torch.load raise an EOFError with no text (the message ended in a colon); random
     bytes gave torch's advice to load with weights_only=False."""
-    from cfpnet.errors import CheckpointError
-
     empty = tmp_path / "step_1.train.pt"
     empty.write_bytes(b"")
     with pytest.raises(CheckpointError, match=r"step_1.train.pt is empty \(0 bytes\), not a training-state file"):
