@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import cv2
@@ -390,6 +391,19 @@ def test_ros_errors(tmp_path: Path):
     right.write_text(right.read_text().replace("plumb_bob", "equidistant"))
     with pytest.raises(CalibrationError, match="equidistant.*not supported"):
         load_calibration(tmp_path / "fish")
+    for i, cam in ((0, "right"), (5, "left")):  # fx' or fy' of P zero: said so (it was "T contains NaN")
+        _write_ros_pair(tmp_path / f"p{i}{cam}", rig)
+        f = tmp_path / f"p{i}{cam}" / f"{cam}.yaml"
+        text = f.read_text()
+        j = text.index("data: [", text.index("projection_matrix")) + len("data: [")
+        values = text[j:text.index("]", j)].split(", ")
+        values[i] = "0.0"
+        f.write_text(text[:j] + ", ".join(values) + text[text.index("]", j):])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # no division-by-zero RuntimeWarning on the way
+            with pytest.raises(CalibrationError, match=rf"{cam}.yaml: field 'projection_matrix': P\[0,0\] and "
+                                                       r"P\[1,1\] \(the rectified camera's fx, fy\) must be positive"):
+                load_calibration(tmp_path / f"p{i}{cam}")
 
 
 # ----------------------------------------------------------------------------- KITTI

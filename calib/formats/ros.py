@@ -194,6 +194,11 @@ def rig_from_camera_infos(
         raise CalibrationError(
             f"image size {cr['size']} differs from the left camera's {cl['size']}", rp, "image_width"
         )
+    for cam, path in ((cl, lp), (cr, rp)):
+        fx, fy = cam["P"][0, 0], cam["P"][1, 1]
+        if not (fx > 0 and fy > 0):  # the baseline is P[0,3] / fx: a zero fx gave "T contains NaN"
+            raise CalibrationError(f"P[0,0] and P[1,1] (the rectified camera's fx, fy) must be positive, "
+                                   f"got {fx:g} and {fy:g}", path, "projection_matrix")
     P2 = cr["P"]
     t = np.array([P2[0, 3] / P2[0, 0], P2[1, 3] / P2[1, 1], 0.0])
     if not np.any(t):
