@@ -54,7 +54,7 @@ def test_output_is_float_pixels_with_nan_invalid(venus) -> None:
     assert not np.allclose(d[np.isfinite(d)] % 1, 0)  # sub-pixel, not integers
     filled = SGMMatcher().match(left, right, max_disparity=20)
     assert np.isfinite(filled.disparity).all()
-    assert filled.info["density_raw"] == pytest.approx(res.info["density"], abs=1e-6)
+    assert filled.info["density_lr"] == pytest.approx(res.info["density"], abs=1e-6)  # matched, then LR-checked
     assert filled.info["filled_fraction"] == pytest.approx(1 - res.info["density"], abs=1e-6)
 
 
@@ -76,7 +76,7 @@ def test_penalties_scale_with_channels_and_block() -> None:
 
 def test_lr_check_trades_density_for_accuracy(venus) -> None:
     left, right, gt = venus
-    base = SGMMatcher(fill_holes=False, disp12_max_diff=-1).match(left, right, max_disparity=20)
+    base = SGMMatcher(fill_holes=False, disp12_max_diff=-1, lr_check=False).match(left, right, max_disparity=20)
     lr = SGMMatcher(fill_holes=False, disp12_max_diff=-1, lr_check=True).match(left, right, max_disparity=20)
     assert lr.info["density_lr"] < lr.info["density_raw"]
     assert density(lr.disparity, gt) < density(base.disparity, gt)
@@ -218,8 +218,8 @@ def test_pad_border_matches_the_left_band_opencv_leaves_unmatched() -> None:
     p = data_path("middlebury2003", "teddy")
     left, right = _rgb(p / "im2.png"), _rgb(p / "im6.png")
     gt = read_disparity(p / "disp2.png", 4)
-    plain = SGMMatcher(pad_border=False).match(left, right, max_disparity=64)
-    padded = SGMMatcher().match(left, right, max_disparity=64)
+    plain = SGMMatcher(pad_border=False, lr_check=False).match(left, right, max_disparity=64)
+    padded = SGMMatcher(lr_check=False).match(left, right, max_disparity=64)
     n = plain.info["num_disparities"]
     assert padded.info["pad_border"] and not plain.info["pad_border"]
     assert plain.info["density_raw"] < padded.info["density_raw"]

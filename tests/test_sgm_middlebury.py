@@ -81,7 +81,7 @@ def test_defaults_no_worse_than_plain_sgbm_on_every_scene() -> None:
         ours = compute_metrics(res.disparity, gt)
         raw = unfilled.match(left, right, max_disparity=ndisp).disparity  # the same, before hole filling
         ours_raw = compute_metrics(raw, gt)
-        assert abs(ours_raw["density"] - res.info["density_raw"]) < 0.05  # GT covers nearly all pixels
+        assert abs(ours_raw["density"] - res.info["density_lr"]) < 0.05  # GT covers nearly all pixels
         plain = compute_metrics(plain_sgbm(left, right, ndisp), gt)
         rows.append((name, plain, ours_raw, ours))
         if ours["bad-2"] > plain["bad-2"]:
