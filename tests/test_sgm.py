@@ -169,6 +169,8 @@ def test_disparity_stage_and_factory(venus) -> None:
         SGMMatcher(block_size=4)
     with pytest.raises(InputError):
         SGMMatcher().match(left, right[:, :-1])
+    with pytest.raises(InputError, match="the disparity stage needs both a left and a right image"):
+        DisparityStage(matcher)(StereoFrame(left=None, right=None))  # was an AttributeError on .shape
     with pytest.raises(InputError):
         SGMMatcher().match(left.astype(np.float32), right)
     with warnings.catch_warnings():

@@ -102,6 +102,9 @@ class DisparityStage(Stage):
     def run(self, frame: StereoFrame) -> StereoFrame:
         left = frame.rectified_left if frame.rectified_left is not None else frame.left
         right = frame.rectified_right if frame.rectified_right is not None else frame.right
+        if not (isinstance(left, np.ndarray) and isinstance(right, np.ndarray)):
+            raise InputError("the disparity stage needs both a left and a right image (numpy arrays), got "
+                             f"{type(left).__name__} and {type(right).__name__}")
         if left.shape != right.shape:
             raise InputError(f"left and right images differ in size: {left.shape} vs {right.shape}")
         geometry = frame.geometry
