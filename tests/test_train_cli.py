@@ -92,6 +92,26 @@ def test_cli_reports_config_errors_in_one_line(tmp_path: Path, capsys) -> None:
     assert "not found" in capsys.readouterr().err
 
 
+def test_an_unusable_export_dir_is_refused_before_the_first_step(tmp_path: Path, capsys) -> None:
+    """train.export_dir naming a file was found only at the first checkpoint (after the first interval of
+    training); now before any step, in one line, with nothing trained."""
+    taken = tmp_path / "taken"
+    taken.write_text("a file, not a folder\n")
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump({
+        "seed": 2, "model": {"width": 0.125, "max_disparity": 32, "blocks": [1, 1, 1]},
+        "data": {"crop": [64, 96], "batch_size": 1, "sources": [{"type": "synthetic", "weight": 1.0}]},
+        "validation": {"every": 0, "at_start": False, "synthetic": {"count": 1, "size": [64, 96]}},
+        "train": {"max_steps": 1, "threads": 1, "progress": False, "export_dir": str(taken / "weights")},
+    }))
+    with pytest.raises(SystemExit) as exc:
+        main(["train", str(cfg), "--out", str(tmp_path / "run")])
+    assert exc.value.code == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "train.export_dir" in err and "cannot create" in err, err
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
 def test_python_m_cfpnet_train_entry_point(tmp_path: Path, capsys) -> None:
     from cfpnet.train.__main__ import main as module_main
 

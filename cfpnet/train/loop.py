@@ -162,6 +162,18 @@ def run_dir_of(checkpoint: Path) -> Path:
     return parent.parent if parent.name == "checkpoints" else parent
 
 
+def _writable_dir(path: Path, what: str) -> None:
+    """Create ``path`` (and its parents) or raise :class:`TrainConfigError` saying why it cannot be."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise TrainConfigError(f"{what}: {path} exists and is not a folder") from None
+    except OSError as exc:
+        raise TrainConfigError(f"{what}: cannot create {path} ({exc.strerror or exc})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise TrainConfigError(f"{what}: {path} is not writable")
+
+
 @dataclass
 class TrainResult:
     """What a run did: per-step losses (this process's mean over its micro-batches), validations,
@@ -520,7 +532,9 @@ class Trainer:
         end = min(t.max_steps, stop_at) if stop_at is not None else t.max_steps
         result = TrainResult(step=self.step, out_dir=self.out_dir)
         if self.dist.is_main:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
+            _writable_dir(self.out_dir, "the run directory (--out / out_dir)")
+            if t.export_dir:  # before any step: it was found unusable only at the first checkpoint
+                _writable_dir(Path(t.export_dir), "train.export_dir")
             (self.out_dir / "config.yaml").write_text(cfg.to_yaml())
         logger = TrainLogger(
             self.out_dir,
