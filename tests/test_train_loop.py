@@ -119,6 +119,22 @@ def test_config_file_errors_name_file_and_field(tmp_path: Path) -> None:
     assert config_from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
 
 
+def test_validation_datasets_take_plain_paths_as_documented(tmp_path: Path) -> None:
+    """``validation.datasets: [path]`` (the documented form) was refused; an untyped {path, family} was
+    taken as a synthetic source."""
+    mb = tmp_path / "mb"
+    mb.mkdir()
+    p = tmp_path / "v.yaml"
+    p.write_text(f"validation: {{datasets: ['{mb}', {{path: '{mb}', family: middlebury2005_2006}}]}}\n")
+    cfg = load_config(p)
+    assert [(d.type, d.path, d.family) for d in cfg.validation.datasets] == [
+        ("dataset", str(mb), None), ("dataset", str(mb), "middlebury2005_2006")]
+    assert config_from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
+    p.write_text("validation: {datasets: [5]}\n")
+    with pytest.raises(TrainConfigError, match=r"validation\.datasets\[0\].*expected a mapping"):
+        load_config(p)
+
+
 def test_schedules_follow_their_formulas() -> None:
     def lrs(sched: dict, steps: int = 10) -> list[float]:
         cfg = config_from_dict({"optimizer": {"lr": 1.0}, "schedule": sched, "train": {"max_steps": steps}})

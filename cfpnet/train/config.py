@@ -277,6 +277,16 @@ def _is_num(v: Any) -> bool:
 _NESTED: dict[str, Any] = {}
 
 
+def _dataset_entry(value: Any) -> Any:
+    """A ``validation.datasets`` entry as a source mapping: a path string is ``{type: dataset, path}``, a
+    mapping without ``type`` is a dataset (not the sources' default, synthetic); anything else as given."""
+    if isinstance(value, str):
+        return {"type": "dataset", "path": value}
+    if isinstance(value, dict) and "type" not in value:
+        return {"type": "dataset", **value}
+    return value
+
+
 def _build(cls: Any, data: Any, src: str, where: str) -> Any:
     """A dataclass ``cls`` from a mapping, rejecting unknown keys and checking types."""
     if data is None:
@@ -307,6 +317,8 @@ def _build(cls: Any, data: Any, src: str, where: str) -> Any:
             else:
                 if not isinstance(value, list):
                     raise _fail(src, key, f"expected a list, got {value!r}")
+                if f"{cls.__name__}.{name}" == "ValidationConfig.datasets":  # entries are dataset folders:
+                    value = [_dataset_entry(v) for v in value]  # a plain path, or {path, family} untyped
                 kwargs[name] = [_build(sub, v, src, f"{key}[{i}]") for i, v in enumerate(value)]
         else:
             kwargs[name] = _coerce(value, f.type, src, key)
