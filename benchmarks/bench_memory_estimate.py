@@ -5,13 +5,16 @@ against the model's own forward.
     .venv/bin/python benchmarks/bench_memory_estimate.py                      # 384x1248, all configs
     .venv/bin/python benchmarks/bench_memory_estimate.py --size 192x624 --configs slim,paper
     .venv/bin/python benchmarks/bench_memory_estimate.py --skip-memory        # only the time ratio
+    .venv/bin/python benchmarks/bench_memory_estimate.py --skip-memory --time-model paper --dtype auto
 
 Memory: each configuration runs in a fresh child process (random weights, eval mode, inference
 mode). After a small warm-up forward (library start-up is not what the estimate covers), the peak
 RSS (``VmHWM``) is reset to the current RSS through ``/proc/self/clear_refs``; the measured peak is
 ``VmHWM - VmRSS`` after one forward at the given size, with transparent huge pages off for the
-process. Time: the shipped weights (``cfpnet.load("default")``), one random-texture pair, the matcher
-and ``model(l, r)`` alternated in one process, minimum over ``--repeats``.
+process. Time: the shipped weights (``cfpnet.load("default")``, or with ``--time-model paper`` the
+paper's network with random weights, D = 192), one random-texture pair, the matcher and ``model(l, r)``
+alternated in one process, minimum over ``--repeats``; ``--dtype auto`` runs both as ``process``'s
+default does (bfloat16 autocast on CPUs with native bf16, float32 elsewhere).
 """
 
 from __future__ import annotations
@@ -66,8 +69,10 @@ def child_memory(config_expr: str, height: int, width: int) -> None:
     print(json.dumps({"measured": measured, "estimate": cfpnet.estimate_memory(config, height, width)}))
 
 
-def time_ratio(height: int, width: int, repeats: int) -> dict[str, float]:
-    """Seconds of ``CFPNetMatcher.match`` and of ``model(l, r)`` with the shipped weights (same process)."""
+def time_ratio(height: int, width: int, repeats: int, which: str = "shipped",
+               dtype: str = "float32") -> dict[str, float]:
+    """Seconds of ``CFPNetMatcher.match`` and of ``model(l, r)`` (same process, same precision) with the
+    shipped weights or (``which="paper"``) the paper's network, random weights."""
     import numpy as np
     import torch
 
@@ -75,8 +80,13 @@ def time_ratio(height: int, width: int, repeats: int) -> dict[str, float]:
     from cfpnet.normalise import normalise
     from stereopipe.matchers.cfpnet import CFPNetMatcher
 
-    model = cfpnet.load("default")
-    matcher = CFPNetMatcher(model=model)
+    if which == "paper":
+        torch.manual_seed(0)
+        model = cfpnet.build(cfpnet.CFPNetConfig()).eval()
+    else:
+        model = cfpnet.load("default")
+    matcher = CFPNetMatcher(model=model, dtype=dtype)
+    autocast = matcher.dtype != torch.float32
     rng = np.random.default_rng(0)
     wide = rng.integers(0, 256, size=(height, width + 8, 3), dtype=np.uint8)
     left, right = np.ascontiguousarray(wide[:, 8:]), np.ascontiguousarray(wide[:, :width])
@@ -92,7 +102,7 @@ def time_ratio(height: int, width: int, repeats: int) -> dict[str, float]:
 
     def run_forward() -> None:
         t0 = time.perf_counter()
-        with torch.inference_mode():
+        with torch.inference_mode(), torch.autocast("cpu", dtype=matcher.dtype, enabled=autocast):
             model(lt, rt)
         t_fwd.append(time.perf_counter() - t0)
 
@@ -112,6 +122,10 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     ap.add_argument("--skip-memory", action="store_true")
     ap.add_argument("--skip-time", action="store_true")
+    ap.add_argument("--time-model", choices=("shipped", "paper"), default="shipped",
+                    help="the network the time ratio runs (paper: random weights, D = 192)")
+    ap.add_argument("--dtype", choices=("float32", "auto"), default="float32",
+                    help="precision of the timed matcher and forward (auto: as process's default)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     h, w = (int(v) for v in args.size.split("x"))
@@ -141,8 +155,9 @@ def main() -> None:
             print(f"{name:16s} {r['estimate'] / 2**20:13.0f} {r['measured'] / 2**20:13.0f} {err:+8.1%}",
                   flush=True)
     if not args.skip_time:
-        t = time_ratio(h, w, args.repeats)
-        print(f"shipped weights: matcher.match {t['match_s']:.2f} s (network {t['match_network_s']:.2f} s), "
+        t = time_ratio(h, w, args.repeats, args.time_model, args.dtype)
+        print(f"{args.time_model} network, dtype {args.dtype}: matcher.match {t['match_s']:.2f} s "
+              f"(network {t['match_network_s']:.2f} s), "
               f"model(l, r) {t['forward_s']:.2f} s, ratio match/forward {t['match_s'] / t['forward_s']:.2f}, "
               f"network/forward {t['match_network_s'] / t['forward_s']:.2f}")
 
