@@ -232,6 +232,40 @@ def test_resume_with_another_optimizer_or_schedule_is_refused(tmp_path: Path) ->
             Trainer(config_from_dict(data), sources=[PlaneSource()], resume=ck)
 
 
+def test_a_non_finite_gradient_skips_the_step_and_a_run_of_them_stops_training(tmp_path: Path) -> None:
+    """A NaN loss used to reach the optimizer and make every weight NaN, training on to exit 0. Now the
+    step is skipped (weights unchanged, schedule and data stream go on) and 10 in a row stop the run."""
+    from cfpnet.errors import CFPNetError
+    from cfpnet.train.loop import MAX_NONFINITE_STEPS
+
+    trainer = Trainer(config_from_dict(small_config(tmp_path, max_steps=30, checkpoint_every=0)),
+                      sources=[PlaneSource()])
+    loss_fn = trainer.loss_fn
+
+    def nan_on_step_2(pred, gt, mask):
+        loss = loss_fn(pred, gt, mask)
+        return loss * float("nan") if trainer.step == 1 else loss
+    # (the model's BN statistics move in the forward; a skipped step puts them back too)
+
+    trainer.loss_fn = nan_on_step_2
+    batches = trainer._batches()
+    trainer.train_step(batches)
+    before = _weights(trainer.raw_model)
+    trainer.train_step(batches)  # step 2: NaN
+    after = _weights(trainer.raw_model)
+    assert all(torch.equal(before[k], after[k]) for k in before) and trainer.step == 2
+    assert trainer.nonfinite_steps == 1
+    trainer.train_step(batches)  # step 3 trains again
+    trained = _weights(trainer.raw_model)
+    assert trainer.nonfinite_in_a_row == 0 and all(torch.isfinite(v).all() for v in trained.values())
+    assert not all(torch.equal(after[k], v) for k, v in trained.items())
+
+    trainer.loss_fn = lambda pred, gt, mask: loss_fn(pred, gt, mask) * float("nan")
+    with pytest.raises(CFPNetError, match=f"training diverged: {MAX_NONFINITE_STEPS} steps in a row"):
+        trainer.train()
+    assert all(torch.isfinite(v).all() for v in _weights(trainer.raw_model).values())
+
+
 def test_a_binary_training_config_is_a_config_error(tmp_path: Path) -> None:
     bad = tmp_path / "bin.yaml"
     bad.write_bytes(b"\xff\xfe\x00binary")

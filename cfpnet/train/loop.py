@@ -2,7 +2,9 @@
 
 One optimizer step = ``accumulate`` micro-batches of ``batch_size`` crops per process. Inputs are
 ImageNet-normalised RGB (the model's convention); the loss is :func:`cfpnet.loss.disparity_loss`
-on pixels with ground truth ``0 <= d < max_disparity``.
+on pixels with ground truth ``0 <= d < max_disparity``. A step whose gradient is not finite (bf16 or
+float32; fp16's GradScaler skips its own) leaves the weights and BN statistics as they were and is
+logged; ``MAX_NONFINITE_STEPS`` of them in a row stop the run with a :class:`CFPNetError`.
 
 Run directory (``out_dir``)::
 
@@ -162,6 +164,18 @@ def run_dir_of(checkpoint: Path) -> Path:
     return parent.parent if parent.name == "checkpoints" else parent
 
 
+#: optimizer steps in a row with a non-finite gradient after which training stops as diverged
+MAX_NONFINITE_STEPS = 10
+
+
+def _gradients_finite(model: torch.nn.Module) -> bool:
+    """Whether every parameter gradient is finite (one fused reduction over the model)."""
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    if not grads:
+        return True
+    return bool(torch.stack([torch.isfinite(g).all() for g in grads]).all())
+
+
 def _writable_dir(path: Path, what: str) -> None:
     """Create ``path`` (and its parents) or raise :class:`TrainConfigError` saying why it cannot be."""
     try:
@@ -307,6 +321,9 @@ class Trainer:
         use_scaler = self.amp_dtype == torch.float16
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=use_scaler)
         self.step = 0
+        #: optimizer steps skipped for a non-finite gradient: in all, and in a row up to now
+        self.nonfinite_steps = 0
+        self.nonfinite_in_a_row = 0
 
         if sources is None:
             defaults = {"max_disparity": float(self.max_disparity)}
@@ -470,6 +487,8 @@ class Trainer:
         """One optimizer step over ``accumulate`` micro-batches; returns this process's mean loss."""
         t = self.cfg.train
         self.optimizer.zero_grad(set_to_none=True)
+        # BN running statistics (a few KB): put back should the step's gradient be non-finite
+        buffers = [b.detach().clone() for b in self.raw_model.buffers()]
         total = 0.0
         for m in range(t.accumulate):
             batch = next(batches)
@@ -491,8 +510,22 @@ class Trainer:
         if self.cfg.optimizer.grad_clip:
             self.scaler.unscale_(self.optimizer)
             torch.nn.utils.clip_grad_norm_(self.raw_model.parameters(), self.cfg.optimizer.grad_clip)
-        self.scaler.step(self.optimizer)
-        self.scaler.update()
+        if self.scaler.is_enabled() or _gradients_finite(self.raw_model):  # fp16's scaler skips its own
+            self.scaler.step(self.optimizer)
+            self.scaler.update()
+            self.nonfinite_in_a_row = 0
+        else:  # the weights (and BN statistics) stay as they were; the schedule and the data stream go on
+            with torch.no_grad():
+                for buf, saved in zip(self.raw_model.buffers(), buffers, strict=True):
+                    buf.copy_(saved)
+            self.nonfinite_in_a_row += 1
+            self.nonfinite_steps += 1
+            if self.nonfinite_in_a_row >= MAX_NONFINITE_STEPS:
+                raise CFPNetError(
+                    f"training diverged: {self.nonfinite_in_a_row} steps in a row up to step {self.step + 1} had "
+                    "non-finite gradients (skipped, the weights are those of the last good step); lower the "
+                    "learning rate, set optimizer.grad_clip, or check the data")
+            self._log(f"step {self.step + 1}: non-finite gradient (loss {total:.4g}); optimizer step skipped")
         self.scheduler.step()
         self.step += 1
         return total
