@@ -124,6 +124,13 @@ def test_impossible_settings_are_refused(teddy) -> None:
         tiny = np.zeros(shape, np.uint8)
         with pytest.raises(InputError, match="too small for SGM"):
             SGMMatcher().match(tiny, tiny)
+    # --method cfpnet fuses with SGM by default: its message says why SGM's size limit applies
+    from stereopipe.matchers.select import select_matcher
+
+    cfpnet_matcher, _ = select_matcher(DisparityConfig(method="cfpnet", fusion=True))
+    tiny = np.zeros((8, 8, 3), np.uint8)
+    with pytest.raises(InputError, match=r"too small for SGM.*--method cfpnet runs SGM beside the network"):
+        cfpnet_matcher.match(tiny, tiny)
 
 
 def test_cli_refuses_a_nan_voxel_size_and_a_huge_image_size(tmp_path: Path, capsys) -> None:

@@ -118,8 +118,13 @@ class LearnedFusionMatcher:
     ) -> MatchResult:
         """Fused disparity (H x W float32 px, NaN where neither matcher has one) and its confidence
         (H x W float32, the probability of an error within ``confidence_px``)."""
+        from stereopipe.matchers.sgm import SGMTooSmallError, sgm_part_of
+
         t0 = time.perf_counter()
-        a, b, timings = run_candidates(self.net, self.sgm, left, right, geometry, max_disparity)
+        try:
+            a, b, timings = run_candidates(self.net, self.sgm, left, right, geometry, max_disparity)
+        except SGMTooSmallError as exc:
+            raise sgm_part_of("fusion", exc) from None
         result = self.combine(left, right, a, b, geometry)
         result.info["timings"] = {**timings, **result.info["timings"]}
         result.info["time_s"] = time.perf_counter() - t0

@@ -247,9 +247,14 @@ class FusionMatcher:
 
     def match(self, left: np.ndarray, right: np.ndarray, geometry: RectifiedGeometry | None = None,
               max_disparity: int | None = None) -> MatchResult:
+        from stereopipe.matchers.sgm import SGMTooSmallError, sgm_part_of
+
         t0 = time.perf_counter()
         a = self.net.match(left, right, geometry, max_disparity)
-        b = self.sgm.match(left, right, geometry, max_disparity)
+        try:
+            b = self.sgm.match(left, right, geometry, max_disparity)
+        except SGMTooSmallError as exc:
+            raise sgm_part_of("cfpnet", exc) from None  # the threshold fusion is --method cfpnet's
         result, self.last_source = fuse_results(a, b, self.net_threshold, self.sgm_threshold)
         result.info["time_s"] = time.perf_counter() - t0
         result.info["timings"] = {"cfpnet_s": a.info.get("time_s"), "sgm_s": b.info.get("time_s")}

@@ -53,6 +53,18 @@ from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers.range import DisparityRange, disparity_range
 from stereopipe.results import MatchResult
 
+
+class SGMTooSmallError(InputError):
+    """Images smaller than SGM's block and search window; a matcher that runs SGM beside the network
+    adds that to the message (:func:`sgm_part_of`)."""
+
+
+def sgm_part_of(method: str, exc: SGMTooSmallError) -> InputError:
+    """``exc`` said from a matcher that runs SGM as one of its parts (the fusions)."""
+    return InputError(f"{exc} (--method {method} runs SGM beside the network; for the network alone: "
+                      "--method cfpnet --no-fusion)")
+
+
 #: SGBM modes by name (the names are ``stereopipe.config.SGM_MODES``).
 MODES: dict[str, int] = {
     "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
@@ -264,7 +276,7 @@ class SGMMatcher:
         if across < b or along < need:
             w, h = (across, along) if vertical else (along, across)
             offset = f" + {abs(rng.min_disparity):.6g} px of minimum disparity" if rng.min_disparity else ""
-            raise InputError(f"the images are {w}x{h} px, too small for SGM: it needs at least {need:.6g} px "
+            raise SGMTooSmallError(f"the images are {w}x{h} px, too small for SGM: it needs at least {need:.6g} px "
                              f"along the baseline ({b} px block{offset} + {rng.num_disparities:.6g} disparities) "
                              f"and {b} px across")
 
