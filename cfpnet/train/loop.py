@@ -169,7 +169,7 @@ MAX_NONFINITE_STEPS = 10
 
 
 def _gradients_finite(model: torch.nn.Module) -> bool:
-    """Whether every parameter gradient is finite (one fused reduction over the model)."""
+    """Whether every parameter gradient is finite (one reduction per gradient, one sync)."""
     grads = [p.grad for p in model.parameters() if p.grad is not None]
     if not grads:
         return True
@@ -177,7 +177,7 @@ def _gradients_finite(model: torch.nn.Module) -> bool:
 
 
 def _writable_dir(path: Path, what: str) -> None:
-    """Create ``path`` (and its parents) or raise :class:`TrainConfigError` saying why it cannot be."""
+    """Create ``path`` (and its parents), or raise :class:`TrainConfigError` saying why it cannot be."""
     try:
         path.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
