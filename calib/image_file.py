@@ -156,7 +156,12 @@ def decode_raw(data: bytes, source: str | os.PathLike, max_pixels: int = DEFAULT
     if w * h > max_pixels:
         raise FileReadError(f"{_show(source)}: the header declares {w}x{h} = {w * h} pixels, more than the limit "
                             f"of {max_pixels} (raise it with --max-pixels if the image is genuine)")
-    raw = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # the failure is said below, once
+    try:
+        raw = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
     if raw is None or raw.size == 0:
         raise FileReadError(f"{_show(source)}: cannot decode the image (corrupt or truncated file)")
     if raw.shape[0] != h or raw.shape[1] != w:

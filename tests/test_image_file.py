@@ -77,6 +77,21 @@ def test_device_and_folder_are_refused(tmp_path) -> None:
         read_image_file(tmp_path / "missing.png")
 
 
+def test_a_corrupt_png_is_said_once_without_opencvs_own_warning(capfd) -> None:
+    """OpenCV printed '[ WARN:0@...] ... PNG input buffer is incomplete' on stderr before our one-line
+    error; the decode now runs with OpenCV's log at ERROR level (and puts the level back)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", np.zeros((20, 20, 3), np.uint8))
+    data = bytearray(buf.tobytes())
+    data[40] ^= 0xFF  # inside the compressed data: the header still parses
+    level = cv2.utils.logging.getLogLevel()
+    with pytest.raises(InputError, match="cannot decode the image"):
+        decode_image(bytes(data), "bad.png")
+    assert "WARN" not in capfd.readouterr().err
+    assert cv2.utils.logging.getLogLevel() == level
+
+
 def test_what_is_no_path_is_a_type_error_not_a_file_descriptor() -> None:
     """``os.stat(0)`` stats standard input: an int given for a path must not read a descriptor."""
     from calib.io import load_calibration
