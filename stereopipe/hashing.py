@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+from pathlib import Path
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
@@ -15,4 +16,27 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-__all__ = ["file_sha256"]
+def tensors_sha256(path: str | os.PathLike[str]) -> str | None:
+    """Hex SHA-256 of the tensors of a ``.safetensors`` file, blind to its metadata and to the tensors'
+    names (the sorted digests of each tensor's dtype, shape and bytes): a network whose validation record
+    is rewritten, or whose keys are saved in another layout, keeps it. None for other files or a file
+    safetensors cannot read."""
+    if Path(path).suffix != ".safetensors":
+        return None
+    import torch
+    from safetensors import SafetensorError, safe_open
+
+    digests = []
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            for name in f.keys():
+                t = f.get_tensor(name).contiguous().reshape(-1)  # 0-d tensors too
+                one = hashlib.sha256(f"{t.dtype}|{tuple(f.get_slice(name).get_shape())}|".encode())
+                one.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+                digests.append(one.hexdigest())
+    except (SafetensorError, OSError):
+        return None
+    return hashlib.sha256("".join(sorted(digests)).encode()).hexdigest()
+
+
+__all__ = ["file_sha256", "tensors_sha256"]

@@ -237,6 +237,29 @@ def test_fusion_beats_sgm_on_a_held_out_real_scene():
 
 
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
+def test_the_fusion_record_follows_the_network_tensors_not_its_metadata(tmp_path):
+    """Re-recording the network's validation (ship_weights.py record) rewrites the file and its SHA-256;
+    the fusion record still applies (same tensors, any key layout). Other tensors do not."""
+    from cfpnet.checkpoint import load_checkpoint, save_checkpoint
+    from cfpnet.hub import resolve_weights
+    from stereopipe.matchers.select import fusion_evidence
+
+    shipped = resolve_weights(None)
+    record, _ = fusion_evidence(DisparityConfig(), shipped)
+    assert record is not None
+    model, config, meta = load_checkpoint(shipped)
+    relabelled = save_checkpoint(tmp_path / "relabelled", model, config, {**meta, "note": "re-recorded"},
+                                 dtype=torch.float16)
+    record, why = fusion_evidence(DisparityConfig(), relabelled)
+    assert record is not None, why
+    with torch.no_grad():
+        next(model.parameters()).add_(1.0)
+    other = save_checkpoint(tmp_path / "other", model, config, meta, dtype=torch.float16)
+    record, why = fusion_evidence(DisparityConfig(), other)
+    assert record is None and "validated with other network weights" in why
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
 def test_compare_takes_its_primary_output_by_autos_evidence(monkeypatch):
     _, auto_reason = select_matcher("auto")
     from stereopipe.matchers import cfpnet as cfpnet_matcher

@@ -92,18 +92,18 @@ class SyntheticScenes:
 
 
 def matchers_fingerprint(net: Matcher, sgm: Matcher) -> str:
-    """A short hash of what a cached scene depends on: the SGM parameters, the network's weights (SHA-256)
-    and precision, and the feature list."""
+    """A short hash of what a cached scene depends on: the SGM parameters, the network's weights (their
+    tensors' SHA-256, else the file's) and precision, and the feature list."""
     import dataclasses
     import json
 
-    from stereopipe.hashing import file_sha256
+    from stereopipe.hashing import file_sha256, tensors_sha256
 
     weights = Path(str(getattr(net, "weights", "")))
     params = getattr(sgm, "params", None)
     made_of = {
         "sgm": dataclasses.asdict(params) if dataclasses.is_dataclass(params) else repr(sgm),
-        "network": file_sha256(weights) if weights.is_file() else repr(net),
+        "network": (tensors_sha256(weights) or file_sha256(weights)) if weights.is_file() else repr(net),
         "dtype": str(getattr(net, "dtype", "")),
         "features": list(FEATURE_NAMES),
     }

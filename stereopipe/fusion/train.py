@@ -174,7 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from stereopipe.fusion.data import cached_scenes
     from stereopipe.fusion.matcher import default_candidate_matchers
     from stereopipe.fusion.weights import merge_fusion_weights, save_fusion_weights
-    from stereopipe.hashing import file_sha256
+    from stereopipe.hashing import file_sha256, tensors_sha256
 
     p = argparse.ArgumentParser(prog="python -m stereopipe.fusion.train", description=__doc__.split("\n")[0])
     p.add_argument("--data", nargs="+", help="training dataset folders")
@@ -242,7 +242,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     save_fusion_weights(model, args.out, {
         "trained_on": sorted({f"{s.family}/{s.name}" for s in scenes}), "steps": args.steps, "seed": args.seed,
         "select_weighting": args.select_weighting, "family_weights": family_weights,
-        "network_weights": network.name, "network_sha256": file_sha256(network), "command": command})
+        "network_weights": network.name, "network_sha256": file_sha256(network),
+        "network_tensors_sha256": tensors_sha256(network), "command": command})
     print(f"wrote {args.out}")
     return 0
 

@@ -462,17 +462,20 @@ def _check_named_weights(config: DisparityConfig) -> None:
 
 def fusion_evidence(config: DisparityConfig, network_path: Any) -> tuple[ValidationRecord | None, str]:
     """The learned fusion model's validation record when it applies to the network weights at
-    ``network_path`` (the record was made with them: same SHA-256), else ``(None, why)``."""
+    ``network_path`` (the record was made with them: the same tensors, ``network_tensors_sha256``, or the
+    same file, ``network_sha256``), else ``(None, why)``."""
     from stereopipe.fusion.weights import SHIPPED, read_fusion_metadata
-    from stereopipe.hashing import file_sha256
+    from stereopipe.hashing import file_sha256, tensors_sha256
 
     path = config.fusion_weights or SHIPPED
     try:
         meta = read_fusion_metadata(path)
     except MatcherError as exc:
         return None, str(exc)
-    made_with = meta.get("network_sha256")
-    if made_with is None or made_with != file_sha256(network_path):
+    tensors, made_with = meta.get("network_tensors_sha256"), meta.get("network_sha256")
+    same = ((tensors is not None and tensors == tensors_sha256(network_path))
+            or (made_with is not None and made_with == file_sha256(network_path)))
+    if not same:
         return None, f"the fusion model {Path(path).name} was validated with other network weights"
     record, why = _record(meta)
     return record, why
