@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from stereopipe.config import DisparityConfig
+from stereopipe.config import DisparityConfig, SGMParams
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.data import FusionScene
 from stereopipe.fusion.features import FEATURE_NAMES, _signal, census, census_cost, fusion_features, grey, matching_cost
@@ -203,6 +203,11 @@ def test_fusion_method_runs_and_reports(tmp_path):
     assert set(result.info["timings"]) == {"sgm_s", "cfpnet_s", "features_s", "model_s"}
     inner = result.disparity[10:-10, 40:-10]
     assert np.median(np.abs(inner - 7.0)) < 0.5
+    assert not any("trained on SGM with other settings" in w for w in result.info["warnings"])
+    # SGM options other than those the model was trained on: the run says its record does not apply
+    other, _ = select_matcher(DisparityConfig(method="fusion", sgm=SGMParams(lr_check=True)))
+    warned = other.match(left, right, max_disparity=32).info["warnings"]
+    assert any("lr_check=True, trained with False" in w and "record does not apply" in w for w in warned), warned
 
 
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")

@@ -13,6 +13,7 @@ validation; ``info["timings"]`` the network, SGM, feature and model times.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -156,6 +157,15 @@ class LearnedFusionMatcher:
         net_reach = a.info.get("network_max_disparity", 0) * a.info.get("scale_factor", 1.0)
         warnings = [w for w in a.info.get("warnings", []) if "exceeds the network's range" not in w]
         notes = []
+        trained_sgm = self.metadata.get("sgm_params")
+        sgm_params = getattr(self.sgm, "params", None)
+        if isinstance(trained_sgm, dict) and sgm_params is not None:
+            now = dataclasses.asdict(sgm_params)
+            changed = sorted(k for k, v in trained_sgm.items() if k in now and now[k] != v)
+            if changed:  # the model reads SGM's outputs: its validation record does not cover these
+                warnings.append("the fusion model was trained on SGM with other settings ("
+                                + ", ".join(f"{k}={now[k]!r}, trained with {trained_sgm[k]!r}" for k in changed)
+                                + "); its validation record does not apply to this run")
         if lo + ndisp > net_reach:
             notes.append(f"the network searches up to {net_reach:g} px; beyond it the fusion takes SGM, "
                          f"whose search covers {lo}-{lo + ndisp} px")

@@ -17,6 +17,7 @@ Random crops of ``crop`` px, Adam with a cosine decay. Deterministic for a seed.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -243,7 +244,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "trained_on": sorted({f"{s.family}/{s.name}" for s in scenes}), "steps": args.steps, "seed": args.seed,
         "select_weighting": args.select_weighting, "family_weights": family_weights,
         "network_weights": network.name, "network_sha256": file_sha256(network),
-        "network_tensors_sha256": tensors_sha256(network), "command": command})
+        "network_tensors_sha256": tensors_sha256(network), "sgm_params": dataclasses.asdict(sgm.params),
+        "command": command})
     print(f"wrote {args.out}")
     return 0
 

@@ -117,7 +117,7 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
     meta: dict[str, Any] = {"trained_on": trained, "members_from": [str(p) for p in paths],
                             "members": [{k: m[k] for k in ("seed", "steps", "select_weighting", "command") if k in m}
                                         for _, m in loaded]}
-    for key in ("network_weights", "network_sha256", "network_tensors_sha256"):
+    for key in ("network_weights", "network_sha256", "network_tensors_sha256", "sgm_params"):
         if key in loaded[0][1]:
             meta[key] = loaded[0][1][key]
     return save_fusion_weights(model, out, meta)
