@@ -18,15 +18,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from cfpnet.metrics import bad_pixel_rate, d1_error  # noqa: E402
 from stereopipe.fusion.matcher import apply_fusion  # noqa: E402
 from stereopipe.fusion.weights import load_fusion_model  # noqa: E402
 
 
 def bad2_d1(disparity: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
-    """bad-2 and D1 (> 3 px and > 5 %) in % over the finite ``gt`` pixels."""
-    v = np.isfinite(gt)
-    e = np.abs(disparity[v] - gt[v])
-    return 100 * float((e > 2).mean()), 100 * float(((e > 3) & (e > 0.05 * gt[v])).mean())
+    """bad-2 and D1 (> 3 px and > 5 %) in % over the finite ``gt`` pixels (``cfpnet.metrics``)."""
+    return 100 * bad_pixel_rate(disparity, gt, 2.0), 100 * d1_error(disparity, gt)
 
 
 def main(argv: list[str] | None = None) -> int:
