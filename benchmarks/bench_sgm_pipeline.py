@@ -14,8 +14,7 @@ separately for both sides):
   ``cv2.initUndistortRectifyMap`` fixed-point maps;
 - disparity: ``DisparityStage(SGMMatcher())`` (defaults: 3-way SGBM, border padding, hole filling,
   confidence) against ``cv2.StereoSGBM`` with the same SGBM parameters on the same edge-replicated
-  widening (``cv2.copyMakeBorder``), cropped back, ``/16`` to float (plus, should the matcher's
-  ``lr_check`` be on, ``cv2.ximgproc.createRightMatcher``'s right view and a vectorised left-right check);
+  widening (``cv2.copyMakeBorder``), cropped back, ``/16`` to float;
 - depth: ``DepthStage`` (numpy on the CPU, depth + points) against ``cv2.reprojectImageTo3D``;
 - pointcloud: ``PointCloudStage`` (colours, outlier removal, normals) against the same Open3D calls
   on ``reprojectImageTo3D``'s valid points.
@@ -147,19 +146,9 @@ def main() -> None:
     before = max(0, rng.min_disparity + rng.num_disparities) if matcher.params.pad_border else 0
     after = max(0, -rng.min_disparity) if matcher.params.pad_border else 0
 
-    # and (SGMParams.lr_check) a right-view pass and a left-right consistency check
-    right_sgbm = cv2.ximgproc.createRightMatcher(sgbm) if matcher.params.lr_check else None
-    cols = np.arange(W)[None, :]
-
     def cv_sgbm() -> None:
         wide = [cv2.copyMakeBorder(state[k], 0, 0, before, after, cv2.BORDER_REPLICATE) for k in ("l", "r")]
-        d = sgbm.compute(*wide)[:, before : before + W].astype(np.float32) / 16.0
-        if right_sgbm is not None:
-            wide = [cv2.copyMakeBorder(state[k], 0, 0, after, before, cv2.BORDER_REPLICATE) for k in ("r", "l")]
-            d_r = -right_sgbm.compute(*wide)[:, after : after + W].astype(np.float32) / 16.0
-            x_r = np.clip(np.rint(cols - d).astype(np.int32), 0, W - 1)
-            d[np.abs(np.take_along_axis(d_r, x_r, axis=1) - d) > matcher.params.lr_tolerance] = rng.min_disparity - 1
-        state["d"] = d
+        state["d"] = sgbm.compute(*wide)[:, before : before + W].astype(np.float32) / 16.0
 
     def cv_reproject() -> None:
         state["p"] = cv2.reprojectImageTo3D(state["d"], Q)
