@@ -309,7 +309,8 @@ def _build(cls: Any, data: Any, src: str, where: str) -> Any:
         value = data[name]
         nested = _NESTED.get(f"{cls.__name__}.{name}")
         if nested is not None:
-            kind, sub = nested
+            kind, sub, *shorthand = nested
+            entry = shorthand[0] if shorthand else None
             if kind == "one":
                 kwargs[name] = (
                     None if value is None and "None" in str(f.type) else _build(sub, value, src, key)
@@ -317,8 +318,8 @@ def _build(cls: Any, data: Any, src: str, where: str) -> Any:
             else:
                 if not isinstance(value, list):
                     raise _fail(src, key, f"expected a list, got {value!r}")
-                if f"{cls.__name__}.{name}" == "ValidationConfig.datasets":  # entries are dataset folders:
-                    value = [_dataset_entry(v) for v in value]  # a plain path, or {path, family} untyped
+                if entry is not None:  # the field's own shorthand for an entry
+                    value = [entry(v) for v in value]
                 kwargs[name] = [_build(sub, v, src, f"{key}[{i}]") for i, v in enumerate(value)]
         else:
             kwargs[name] = _coerce(value, f.type, src, key)
@@ -334,7 +335,7 @@ _NESTED.update(
         "TrainConfig.train": ("one", LoopConfig),
         "DataConfig.sources": ("list", SourceConfig),
         "ValidationConfig.synthetic": ("one", SyntheticValConfig),
-        "ValidationConfig.datasets": ("list", SourceConfig),
+        "ValidationConfig.datasets": ("list", SourceConfig, _dataset_entry),  # a plain path, or untyped
     }
 )
 
