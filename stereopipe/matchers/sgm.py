@@ -291,8 +291,9 @@ class SGMMatcher:
         # the band SGBM leaves unmatched, in the left view (the right view's is mirrored)
         band_left = max(0, rng.min_disparity + rng.num_disparities) if p.pad_border else 0
         band_right = max(0, -rng.min_disparity) if p.pad_border else 0
+        wide_left = _widen(left, band_left, band_right)  # also the WLS guide's canvas
         try:
-            raw = sgbm.compute(_widen(left, band_left, band_right), _widen(right, band_left, band_right))
+            raw = sgbm.compute(wide_left, _widen(right, band_left, band_right))
         except cv2.error as exc:
             raise MatcherError(f"StereoSGBM failed on {left.shape} images: {exc}") from exc
         raw = raw[:, band_left : band_left + w]
@@ -338,12 +339,11 @@ class SGMMatcher:
             wls.setLambda(p.wls_lambda)
             wls.setSigmaColor(p.wls_sigma)
             raw_left = np.where(matched, np.round(np.nan_to_num(disp) * 16), (lo - 1) * 16).astype(np.int16)
-            guide = left if left.ndim == 2 else np.ascontiguousarray(left[..., ::-1])
             # the filter drops SGBM's unmatched band itself: give it the widened canvas, crop back after
+            guide = wide_left if wide_left.ndim == 2 else np.ascontiguousarray(wide_left[..., ::-1])
             cols = ((0, 0), (band_left, band_right))
             raw_left = np.pad(raw_left, cols, constant_values=(lo - 1) * 16)
             raw_right_w = np.pad(raw_right, cols, mode="edge")
-            guide = _widen(guide, band_left, band_right)
             filtered = wls.filter(raw_left, guide, None, raw_right_w)[:, band_left : band_left + w]
             filtered = filtered.astype(np.float32) / 16.0
             wls_conf = wls.getConfidenceMap()[:, band_left : band_left + w]
