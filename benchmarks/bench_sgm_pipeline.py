@@ -14,7 +14,9 @@ separately for both sides):
   ``cv2.initUndistortRectifyMap`` fixed-point maps;
 - disparity: ``DisparityStage(SGMMatcher())`` (defaults: 3-way SGBM, border padding, hole filling,
   confidence) against ``cv2.StereoSGBM`` with the same SGBM parameters on the same edge-replicated
-  widening (``cv2.copyMakeBorder``), cropped back, ``/16`` to float;
+  widening (``cv2.copyMakeBorder``), cropped back, ``/16`` to float; with the default
+  ``photometric="auto"`` both sides also match the local-contrast normalised pair
+  (``stereopipe.matchers.photometric.normalize_contrast``) and keep the pass with more matches;
 - depth: ``DepthStage`` (numpy on the CPU, depth + points) against ``cv2.reprojectImageTo3D``;
 - pointcloud: ``PointCloudStage`` (colours, outlier removal, normals) against the same Open3D calls
   on ``reprojectImageTo3D``'s valid points.
@@ -40,6 +42,7 @@ from calib.model import StereoCalibration
 from stereopipe.depth import DepthStage
 from stereopipe.frame import StereoFrame
 from stereopipe.matchers import DisparityStage, SGMMatcher
+from stereopipe.matchers.photometric import normalize_contrast
 from stereopipe.pointcloud import PointCloudStage
 
 W, H = 1280, 720
@@ -146,9 +149,21 @@ def main() -> None:
     before = max(0, rng.min_disparity + rng.num_disparities) if matcher.params.pad_border else 0
     after = max(0, -rng.min_disparity) if matcher.params.pad_border else 0
 
+    # with photometric="auto" (the default) SGBM also matches the local-contrast normalised pair and
+    # keeps the pass with more matches: the same work bare is that normalisation and a second SGBM pass
+    inputs_of = {"raw": lambda im: im, "normalized": normalize_contrast}
+    kinds = list(inputs_of) if matcher.params.photometric == "auto" else [matcher.params.photometric]
+
     def cv_sgbm() -> None:
-        wide = [cv2.copyMakeBorder(state[k], 0, 0, before, after, cv2.BORDER_REPLICATE) for k in ("l", "r")]
-        state["d"] = sgbm.compute(*wide)[:, before : before + W].astype(np.float32) / 16.0
+        best = None
+        for kind in kinds:
+            wide = [cv2.copyMakeBorder(inputs_of[kind](state[k]), 0, 0, before, after, cv2.BORDER_REPLICATE)
+                    for k in ("l", "r")]
+            d = sgbm.compute(*wide)[:, before : before + W]
+            n = int(np.count_nonzero(d >= 16 * rng.min_disparity))
+            if best is None or n > best[0]:
+                best = (n, d)
+        state["d"] = best[1].astype(np.float32) / 16.0
 
     def cv_reproject() -> None:
         state["p"] = cv2.reprojectImageTo3D(state["d"], Q)

@@ -35,6 +35,8 @@ RECTIFY_INTERPOLATIONS = ("linear", "cubic", "nearest")
 RECTIFY_BACKENDS = ("auto", "cv2", "kornia")
 DISPARITY_METHODS = ("sgm", "cfpnet", "fusion", "auto", "compare")
 SGM_MODES = ("sgbm", "hh", "sgbm_3way", "hh4")
+#: What SGM matches (``SGMParams.photometric``).
+SGM_PHOTOMETRIC = ("auto", "raw", "normalized")
 CFPNET_DTYPES = ("auto", "float32", "fp32", "float16", "fp16", "bfloat16", "bf16")
 MESH_METHODS = ("grid", "poisson", "ball_pivoting")
 CLOUD_NORMALS = ("grid", "knn", "none")
@@ -227,6 +229,10 @@ class SGMParams(_Config):
             whose full search window leaves the image; with this option the images are widened by
             repeating their edge columns first, so those pixels are matched over the disparities that
             stay inside the image (cost: that many more columns per SGBM pass).
+        photometric: the input SGBM matches: "raw" (the images), "normalized" (each mixed with its
+            local-contrast normalisation, robust to exposure and lighting differences between the views,
+            :mod:`stereopipe.matchers.photometric`) or "auto" (default: both are matched and the one
+            under which more pixels pass SGBM's uniqueness and speckle checks is kept; one more SGBM pass).
     """
 
     stage: ClassVar[str] = "disparity"
@@ -247,10 +253,12 @@ class SGMParams(_Config):
     wls_sigma: float = 1.5
     fill_holes: bool = True
     pad_border: bool = True
+    photometric: str = "auto"
 
     def __post_init__(self) -> None:
         w = "sgm"
         _set(self, "mode", _choice(w, "mode", self.mode, SGM_MODES))
+        _set(self, "photometric", _choice(w, "photometric", self.photometric, SGM_PHOTOMETRIC))
         if not (_is_int(self.block_size) and 1 <= self.block_size <= MAX_SGM_BLOCK and self.block_size % 2 == 1):
             raise _fail(w, "block_size", f"an odd integer in 1..{MAX_SGM_BLOCK}", self.block_size)
         if not (_is_number(self.p1) and _is_number(self.p2) and 0 < self.p1 < self.p2):

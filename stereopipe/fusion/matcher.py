@@ -31,6 +31,9 @@ from stereopipe.results import MatchResult
 
 #: Advised cloud threshold on the fusion's confidence when the weights' metadata gives none.
 CLOUD_MIN_CONFIDENCE = 0.5
+#: SGM options added after fusion records began to store ``sgm_params``, with the behaviour SGM had
+#: before each existed: a record that lacks one was made with that value.
+SGM_BEFORE_FIELDS: dict[str, Any] = {"photometric": "raw"}
 
 
 def _prepared(model: Any, dtype: str) -> Any:
@@ -161,6 +164,7 @@ class LearnedFusionMatcher:
         sgm_params = getattr(self.sgm, "params", None)
         if isinstance(trained_sgm, dict) and sgm_params is not None:
             now = dataclasses.asdict(sgm_params)
+            trained_sgm = {**SGM_BEFORE_FIELDS, **trained_sgm}
             changed = sorted(k for k, v in trained_sgm.items() if k in now and now[k] != v)
             if changed:  # the model reads SGM's outputs: its validation record does not cover these
                 warnings.append("the fusion model was trained on SGM with other settings ("

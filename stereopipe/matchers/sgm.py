@@ -14,6 +14,10 @@ What :meth:`SGMMatcher.match` does, in order:
    A match whose block does not lie wholly in the other image (within ``block_size // 2`` px of its
    edge, or in the repeated columns) is dropped as "no match". On the 17 held-out scenes of
    MODEL_CARD.md this moves the default SGM's mean bad-2 from 14.7 to 12.0 %.
+   With ``photometric="auto"`` (default) SGBM runs twice, on the images and on their local-contrast
+   normalisation (:mod:`stereopipe.matchers.photometric`, robust to exposure and lighting differences
+   between the views), and the pass under which more pixels survive its uniqueness and speckle checks
+   is kept (``info["photometric_used"]``); the later steps use that pass's input.
 3. Optionally (``lr_check``) matches the right image against the left with
    ``cv2.ximgproc.createRightMatcher`` and invalidates left pixels whose right-view disparity differs by
    more than ``lr_tolerance`` px (occlusions, mismatches).
@@ -50,6 +54,7 @@ import numpy as np
 from stereopipe.config import SGMParams
 from stereopipe.errors import InputError, MatcherError
 from stereopipe.geometry import RectifiedGeometry
+from stereopipe.matchers.photometric import normalize_contrast
 from stereopipe.matchers.range import DisparityRange, disparity_range
 from stereopipe.results import MatchResult
 
@@ -193,7 +198,7 @@ class SGMMatcher:
         p = self.params
         return (
             f"SGMMatcher(mode={p.mode!r}, block_size={p.block_size}, lr_check={p.lr_check}, "
-            f"wls={p.wls}, fill_holes={p.fill_holes})"
+            f"wls={p.wls}, fill_holes={p.fill_holes}, photometric={p.photometric!r})"
         )
 
     def search_range(
@@ -291,19 +296,32 @@ class SGMMatcher:
         # the band SGBM leaves unmatched, in the left view (the right view's is mirrored)
         band_left = max(0, rng.min_disparity + rng.num_disparities) if p.pad_border else 0
         band_right = max(0, -rng.min_disparity) if p.pad_border else 0
-        wide_left = _widen(left, band_left, band_right)  # also the WLS guide's canvas
-        try:
-            raw = sgbm.compute(wide_left, _widen(right, band_left, band_right))
-        except cv2.error as exc:
-            raise MatcherError(f"StereoSGBM failed on {left.shape} images: {exc}") from exc
-        raw = raw[:, band_left : band_left + w]
-        disp = raw.astype(np.float32) / 16.0
         lo, hi = rng.min_disparity, rng.max_disparity
-        disp[(disp < lo) | (disp > hi)] = np.nan
-        if p.pad_border:
-            _drop_outside(disp, -1, p.block_size // 2)
+
+        def left_pass(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            try:
+                raw = sgbm.compute(_widen(a, band_left, band_right), _widen(b, band_left, band_right))
+            except cv2.error as exc:
+                raise MatcherError(f"StereoSGBM failed on {left.shape} images: {exc}") from exc
+            d = raw[:, band_left : band_left + w].astype(np.float32) / 16.0
+            d[(d < lo) | (d > hi)] = np.nan
+            if p.pad_border:
+                _drop_outside(d, -1, p.block_size // 2)
+            return d
+
+        # which input SGBM matches (SGMParams.photometric): in "auto", the one with more checked matches
+        inputs: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        if p.photometric in ("auto", "raw"):
+            inputs["raw"] = (left, right)
+        if p.photometric in ("auto", "normalized"):
+            inputs["normalized"] = (normalize_contrast(left), normalize_contrast(right))
+        passes = {name: left_pass(a, b) for name, (a, b) in inputs.items()}
+        densities = {name: float(np.isfinite(d).mean()) for name, d in passes.items()}
+        used = max(densities, key=lambda k: (densities[k], k == "raw"))
+        disp = passes[used]
+        match_left, match_right = inputs[used]
         timings["sgbm"] = time.perf_counter() - t0
-        density_raw = float(np.isfinite(disp).mean())
+        density_raw = densities[used]
         layers: dict[str, np.ndarray] = {"raw": disp.copy()} if self.keep_layers else {}
 
         lr_term = None
@@ -312,7 +330,9 @@ class SGMMatcher:
         if p.lr_check or p.wls or self.keep_layers:
             t0 = time.perf_counter()
             right_matcher = cv2.ximgproc.createRightMatcher(sgbm)
-            raw_right = right_matcher.compute(_widen(right, band_right, band_left), _widen(left, band_right, band_left))
+            raw_right = right_matcher.compute(
+                _widen(match_right, band_right, band_left), _widen(match_left, band_right, band_left)
+            )
             raw_right = np.ascontiguousarray(raw_right[:, band_right : band_right + w])
             disp_r = -raw_right.astype(np.float32) / 16.0
             disp_r[(disp_r < lo) | (disp_r > hi)] = np.nan
@@ -340,6 +360,7 @@ class SGMMatcher:
             wls.setSigmaColor(p.wls_sigma)
             raw_left = np.where(matched, np.round(np.nan_to_num(disp) * 16), (lo - 1) * 16).astype(np.int16)
             # the filter drops SGBM's unmatched band itself: give it the widened canvas, crop back after
+            wide_left = _widen(left, band_left, band_right)
             guide = wide_left if wide_left.ndim == 2 else np.ascontiguousarray(wide_left[..., ::-1])
             cols = ((0, 0), (band_left, band_right))
             raw_left = np.pad(raw_left, cols, constant_values=(lo - 1) * 16)
@@ -377,6 +398,9 @@ class SGMMatcher:
             "wls": p.wls,
             "fill_holes": p.fill_holes,
             "pad_border": p.pad_border,
+            "photometric": p.photometric,
+            "photometric_used": used,
+            "density_raw_by_input": densities,
             "density_raw": density_raw,
             "density_lr": density_lr,
             "density": float(valid.mean()),
