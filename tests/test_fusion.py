@@ -117,6 +117,32 @@ def test_synthetic_training_scenes_have_ground_truth_in_the_left_strip():
     np.testing.assert_array_equal(again["left"].numpy(), ds[1]["left"].numpy())  # deterministic
 
 
+def test_relit_scenes_change_only_the_right_view_deterministically():
+    """``--relit``: each scene again with its right view under another exposure and lighting; the left
+    view and the ground truth are the scene's own, the family and name say what was done."""
+    from stereopipe.evaluate import iter_loaders
+    from stereopipe.fusion.data import RelitScenes, SyntheticScenes, relight, source_label
+
+    base = SyntheticScenes(2, seed=3, size=(64, 160), max_disparity=48.0)
+    relit = RelitScenes(base)
+    labels = [label for label, _ in iter_loaders([relit])]
+    assert labels == ["synthetic+relit/s3_64x160_d48_r1_0~relit0", "synthetic+relit/s3_64x160_d48_r1_1~relit0"]
+    for i in range(2):
+        a, b = base[i], relit[i]
+        np.testing.assert_array_equal(a["left"].numpy(), b["left"].numpy())
+        np.testing.assert_array_equal(a["disparity"].numpy(), b["disparity"].numpy())
+        assert b["right"].dtype == a["right"].dtype and b["right"].shape == a["right"].shape
+        diff = np.abs(b["right"].numpy().astype(np.float32) - a["right"].numpy().astype(np.float32))
+        assert diff.mean() > 0.02 * (255 if a["right"].dtype == torch.uint8 else 1)
+        np.testing.assert_array_equal(b["right"].numpy(), RelitScenes(base)[i]["right"].numpy())
+    # --exclude family/name leaves out the scene and its relit copy (cross-validation stays clean)
+    assert source_label(*labels[0].split("/")) == "synthetic/s3_64x160_d48_r1_0"
+    assert source_label("kitti2012", "000003_10") == "kitti2012/000003_10"
+    img = np.full((20, 30, 3), 128, np.uint8)
+    out = relight(img, np.random.default_rng(0))
+    assert out.dtype == np.uint8 and out.shape == img.shape and not np.array_equal(out, img)
+
+
 def test_the_cache_is_remade_when_the_matchers_change(tmp_path):
     """A cached scene remembers the SGM parameters and network weights it was made with: training with
     other ones computes it again instead of reading features of the old candidates."""

@@ -91,6 +91,55 @@ class SyntheticScenes:
         return sample
 
 
+def relight(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``image`` (H x W x 3 uint8, or a 3 x H x W tensor in [0, 1]) as another exposure and lighting would
+    show it: gamma 0.6-1.6, gain 0.6-1.4 and a smooth illumination field of ±40 % (same type back)."""
+    arr = image.numpy() if hasattr(image, "numpy") else np.asarray(image)
+    chw = arr.ndim == 3 and arr.shape[0] == 3 and arr.shape[2] != 3
+    x = arr.transpose(1, 2, 0) if chw else arr
+    x = x.astype(np.float32) / (255.0 if x.dtype == np.uint8 else 1.0)
+    h, w = x.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    field = 1 + 0.4 * np.sin(xx / w * rng.uniform(1, 4) + rng.uniform(0, 6)) * np.cos(yy / h * rng.uniform(1, 3))
+    y = np.clip((x ** rng.uniform(0.6, 1.6)) * rng.uniform(0.6, 1.4) * field[..., None], 0.0, 1.0)
+    if arr.dtype == np.uint8:
+        y = np.rint(y * 255.0).astype(np.uint8)
+    y = y.transpose(2, 0, 1) if chw else y
+    if hasattr(image, "numpy"):
+        import torch
+
+        return torch.from_numpy(np.ascontiguousarray(y)).to(image.dtype)
+    return np.ascontiguousarray(y.astype(arr.dtype))
+
+
+class RelitScenes:
+    """The scenes of ``dataset`` with the right view relit (:func:`relight`, drawn per scene from ``seed``
+    and the scene's index): pairs whose views differ in exposure and lighting, for the fusion to learn
+    where SGM's photometric choice and the network hold up. Family ``<family>+relit``.
+    """
+
+    def __init__(self, dataset: Any, seed: int = 0) -> None:
+        self.dataset, self.seed = dataset, seed
+        self.family = f"{getattr(dataset, 'family', 'scenes')}+relit"
+        names = [getattr(sc, "name", str(i)) for i, sc in enumerate(getattr(dataset, "scenes", range(len(dataset))))]
+        self.scenes = [SimpleNamespace(name=f"{n}~relit{seed}") for n in names]
+
+    def __len__(self) -> int:
+        return len(self.scenes)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        sample = dict(self.dataset[index])
+        sample["right"] = relight(sample["right"], np.random.default_rng([self.seed, index]))
+        sample["meta"] = {**sample["meta"], "name": self.scenes[index].name, "family": self.family}
+        return sample
+
+
+def source_label(family: str, name: str) -> str:
+    """``family/name`` of the dataset scene a training scene comes from: a :class:`RelitScenes` copy
+    (``family+relit/name~relitN``) names its original, so that ``--exclude`` leaves both out."""
+    return f"{family.split('+')[0]}/{name.split('~')[0]}"
+
+
 def matchers_fingerprint(net: Matcher, sgm: Matcher) -> str:
     """A short hash of what a cached scene depends on: the SGM parameters, the network's weights (their
     tensors' SHA-256, else the file's) and precision, and the feature list."""

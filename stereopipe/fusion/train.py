@@ -172,7 +172,7 @@ def train_fusion(scenes: Sequence[FusionScene], cfg: FusionTrainConfig | None = 
 def main(argv: Sequence[str] | None = None) -> int:
     from cfpnet.data.detect import open_datasets
     from cfpnet.hub import resolve_weights
-    from stereopipe.fusion.data import cached_scenes
+    from stereopipe.fusion.data import cached_scenes, source_label
     from stereopipe.fusion.matcher import default_candidate_matchers
     from stereopipe.fusion.weights import merge_fusion_weights, save_fusion_weights
     from stereopipe.hashing import file_sha256, tensors_sha256
@@ -196,6 +196,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--synthetic-seed", type=int, default=0, help="their generator's seed [0]")
     p.add_argument("--synthetic-road", type=float, default=1.0, metavar="P",
                    help="share of road layouts among them [1.0]")
+    p.add_argument("--relit", action="store_true",
+                   help="also each real training scene with its right view relit (family '<family>+relit': "
+                        "another exposure, gamma and a smooth illumination field)")
     p.add_argument("--family-weight", nargs="*", default=[], metavar="FAMILY=W",
                    help="relative sampling weight of a family (default 1 each), e.g. synthetic=0.3")
     p.add_argument("--exclude", nargs="*", default=[],
@@ -218,6 +221,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     datasets, _ = open_datasets(args.data)
+    if args.relit:
+        from stereopipe.fusion.data import RelitScenes
+
+        datasets = [*datasets, *(RelitScenes(d) for d in datasets)]
     if args.synthetic:
         from stereopipe.fusion.data import SyntheticScenes
 
@@ -225,7 +232,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                road_prob=args.synthetic_road)]
     net, sgm = default_candidate_matchers()
     scenes = cached_scenes(datasets, net, sgm, args.cache)
-    scenes = [s for s in scenes if f"{s.family}/{s.name}" not in set(args.exclude)]
+    excluded = set(args.exclude)  # a relit copy goes with its scene
+    scenes = [s for s in scenes if source_label(s.family, s.name) not in excluded]
     unknown = sorted(set(family_weights) - {s.family for s in scenes})
     if unknown:
         p.error(f"--family-weight: no training scenes of {', '.join(unknown)} "
