@@ -4,7 +4,8 @@ OpenCV's SGBM compares grey levels and their x-derivatives directly, so a pair w
 different exposure or lighting (cameras with their own auto-exposure, Middlebury's ``E``/``L`` pairs)
 matches poorly. :func:`normalize_contrast` replaces each channel by a mix of itself and its local
 contrast: ``(1 - a) * x + a * ((x - mean_w(x)) / (std_w(x) + eps) * gain + 128)`` over a ``w x w`` box,
-which is unchanged by a gain and offset that vary slowly across the image. Which input SGM uses is
+whose second term is unchanged by a gain and offset that vary slowly across the image (the first keeps
+some of the absolute grey level, which helps on pairs shot alike). Which input SGM uses is
 decided per pair by SGBM itself (:mod:`stereopipe.matchers.sgm`, ``photometric="auto"``): the input
 under which more pixels pass its uniqueness and speckle checks.
 
