@@ -10,19 +10,16 @@ from cfpnet.data.disparity_io import read_disparity, read_pfm
 from cfpnet.metrics import bad_pixel_rate
 from stereopipe.config import SGMParams
 from stereopipe.errors import ConfigError
+from stereopipe.images import read_image
 from stereopipe.matchers import SGMMatcher
 from stereopipe.matchers.photometric import normalize_contrast
 from tests.conftest import data_path
 
 
-def _rgb(path) -> np.ndarray:
-    return np.ascontiguousarray(cv2.imread(str(path), cv2.IMREAD_COLOR)[..., ::-1])
-
-
 @pytest.fixture(scope="module")
 def teddy():
     p = data_path("middlebury2003", "teddy")
-    return _rgb(p / "im2.png"), _rgb(p / "im6.png"), read_disparity(p / "disp2.png", 4)
+    return read_image(p / "im2.png"), read_image(p / "im6.png"), read_disparity(p / "disp2.png", 4)
 
 
 def _relit(img: np.ndarray) -> np.ndarray:
@@ -89,7 +86,7 @@ def test_auto_keeps_the_input_with_more_checked_matches(teddy) -> None:
 def test_auto_on_a_real_pair_with_other_lighting() -> None:
     """Middlebury 2014 PianoL: the right view was taken under other lighting (quarter size)."""
     p = data_path("middlebury2014_q", "PianoL")
-    left, right = _rgb(p / "im0.png"), _rgb(p / "im1.png")
+    left, right = read_image(p / "im0.png"), read_image(p / "im1.png")
     gt = read_pfm(p / "disp0GT.pfm")
     raw = _bad2(SGMMatcher(photometric="raw").match(left, right, max_disparity=96).disparity, gt)
     res = SGMMatcher().match(left, right, max_disparity=96)

@@ -302,7 +302,7 @@ class SGMMatcher:
 
         def left_pass(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             try:
-                raw = sgbm.compute(_widen(a, band_left, band_right), _widen(b, band_left, band_right))
+                raw = sgbm.compute(a, b)
             except cv2.error as exc:
                 raise MatcherError(f"StereoSGBM failed on {left.shape} images: {exc}") from exc
             d = raw[:, band_left : band_left + w].astype(np.float32) / 16.0
@@ -317,7 +317,9 @@ class SGMMatcher:
             inputs["raw"] = (left, right)
         if p.photometric in ("auto", "normalized"):
             inputs["normalized"] = (normalize_contrast(left), normalize_contrast(right))
-        passes = {name: left_pass(a, b) for name, (a, b) in inputs.items()}
+        wide = {name: (_widen(a, band_left, band_right), _widen(b, band_left, band_right))
+                for name, (a, b) in inputs.items()}
+        passes = {name: left_pass(*pair) for name, pair in wide.items()}
         densities = {name: float(np.isfinite(d).mean()) for name, d in passes.items()}
         used = max(densities, key=lambda k: (densities[k], k == "raw"))
         disp = passes[used]
@@ -362,7 +364,8 @@ class SGMMatcher:
             wls.setSigmaColor(p.wls_sigma)
             raw_left = np.where(matched, np.round(np.nan_to_num(disp) * 16), (lo - 1) * 16).astype(np.int16)
             # the filter drops SGBM's unmatched band itself: give it the widened canvas, crop back after
-            wide_left = _widen(left, band_left, band_right)
+            # the raw pass's widened left image when it ran, else the same widening of the left image
+            wide_left = wide["raw"][0] if "raw" in wide else _widen(left, band_left, band_right)
             guide = wide_left if wide_left.ndim == 2 else np.ascontiguousarray(wide_left[..., ::-1])
             cols = ((0, 0), (band_left, band_right))
             raw_left = np.pad(raw_left, cols, constant_values=(lo - 1) * 16)
