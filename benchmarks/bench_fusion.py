@@ -5,8 +5,9 @@
 The KITTI 2015 frame 000046 (1242x375) is padded by edge replication to 1248x384. SGM (with the layers
 the fusion reads) and the network run once; then, interleaved ``--repeats`` times, the network's match
 (``CFPNetMatcher.match``, the shipped weights in the default dtype) and the fusion stage alone
-(``LearnedFusionMatcher.combine``: features + model). Prints the medians and their ratio (target <= 0.20)
-and the split of the fusion stage into features and model.
+(``LearnedFusionMatcher.combine``: features + model + the weighted-median refinement). Prints the medians
+and their ratio (target <= 0.20), the split of the fusion stage into features, model and refinement, and
+the ratio without the refinement (``refine="none"``).
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def main() -> None:
     top = int(b.info["min_disparity"]) + int(b.info["num_disparities"])
     a = net.match(left, right, None, top)  # warm-up
     fusion.combine(left, right, a, b)
-    t_net, t_fus, t_feat, t_model = [], [], [], []
+    t_net, t_fus, t_feat, t_model, t_refine = [], [], [], [], []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         a = net.match(left, right, None, top)
@@ -55,6 +56,7 @@ def main() -> None:
         t_fus.append(time.perf_counter() - t0)
         t_feat.append(r.info["timings"]["features_s"])
         t_model.append(r.info["timings"]["model_s"])
+        t_refine.append(r.info["timings"]["refine_s"])
     med = statistics.median
     print(f"384x1248, {args.threads} threads, median of {args.repeats}, network dtype {a.info['dtype']}")
     print("| | s |\n| --- | ---: |")
@@ -62,6 +64,9 @@ def main() -> None:
     print(f"| fusion stage (`combine`) | {med(t_fus):.3f} ({med(t_fus) / med(t_net):.2f}x the network) |")
     print(f"| of which features | {med(t_feat):.3f} |")
     print(f"| of which the model | {med(t_model):.3f} |")
+    print(f"| of which the refinement | {med(t_refine):.3f} |")
+    bare = med(t_fus) - med(t_refine)
+    print(f"| fusion stage without the refinement | {bare:.3f} ({bare / med(t_net):.2f}x the network) |")
     print(f"| SGM with its layers (once) | {b.info['timings'].get('sgbm', 0) + b.info['timings'].get('lr', 0):.3f} |")
 
 

@@ -29,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 from cfpnet.data.detect import open_datasets  # noqa: E402
 from stereopipe.evaluate import evaluate  # noqa: E402
 from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_matchers  # noqa: E402
+from stereopipe.fusion.refine import REFINE_METHODS  # noqa: E402
 from stereopipe.fusion.weights import update_fusion_metadata  # noqa: E402
 from stereopipe.matchers.base import MatchResult  # noqa: E402
 from stereopipe.matchers.validation_record import ValidationRecord  # noqa: E402
@@ -86,9 +87,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--extra", nargs="*", default=[], help="more folders, scored but not recorded")
     p.add_argument("--table", default=None, help="write the markdown tables here")
     p.add_argument("--dry-run", action="store_true", help="score only; leave the weights file alone")
+    p.add_argument("--refine", choices=REFINE_METHODS, default="wmf",
+                   help="the refinement the record is measured with (stored with it) [wmf]")
     args = p.parse_args(argv)
     net, sgm = default_candidate_matchers()
-    matcher = LearnedFusionMatcher(net, sgm, args.weights)
+    matcher = LearnedFusionMatcher(net, sgm, args.weights, refine=args.refine)
     rows = score_all(matcher, args.data)
     extra = score_all(matcher, args.extra) if args.extra else []
     text = "## Held-out scenes\n\n" + table(rows) + "\n"
@@ -100,13 +103,13 @@ def main(argv: list[str] | None = None) -> int:
     per = {c: {r["scene"]: r[c][METRIC] for r in rows} for c in COLUMNS}
     record = ValidationRecord.from_scores(
         METRIC, per["cfpnet"], per["sgm"], fusion=per["fusion"],
-        command="python scripts/ship_fusion.py WEIGHTS " + " ".join(args.data),
+        command=f"python scripts/ship_fusion.py WEIGHTS --refine {args.refine} " + " ".join(args.data),
         tables={"rows": json.loads(json.dumps(rows, default=float)),
                 "extra": json.loads(json.dumps(extra, default=float))})
     print(f"mean {METRIC} (%): fusion {100 * record.fusion_mean:.2f}  SGM {100 * record.sgm_mean:.2f}  "
           f"network {100 * record.cfpnet_mean:.2f}  (fusion/SGM {record.fusion_mean / record.sgm_mean:.3f})")
     if not args.dry_run:
-        update_fusion_metadata(args.weights, validation=record.to_dict())
+        update_fusion_metadata(args.weights, validation=record.to_dict(), refine=args.refine)
         print(f"stored the record in {args.weights}")
     return 0
 

@@ -37,6 +37,9 @@ DISPARITY_METHODS = ("sgm", "cfpnet", "fusion", "auto", "compare")
 SGM_MODES = ("sgbm", "hh", "sgbm_3way", "hh4")
 #: What SGM matches (``SGMParams.photometric``).
 SGM_PHOTOMETRIC = ("auto", "raw", "normalized")
+#: refinements of the fused disparity (stereopipe.fusion.refine.REFINE_METHODS; not imported here: the
+#: configuration stays free of the fusion package)
+FUSION_REFINE = ("wmf", "none")
 CFPNET_DTYPES = ("auto", "float32", "fp32", "float16", "fp16", "bfloat16", "bf16")
 MESH_METHODS = ("grid", "poisson", "ball_pivoting")
 CLOUD_NORMALS = ("grid", "knn", "none")
@@ -349,6 +352,8 @@ class DisparityConfig(_Config):
         fusion: for ``cfpnet``: the confidence-threshold rule that takes SGM where the network is
             unsure (None: on exactly when the weights' validation record shows that it helps).
         fusion_weights: the learned fusion model of ``method: fusion`` (None: the shipped one).
+        fusion_refine: the refinement of the fused map: ``"wmf"`` (an image-guided weighted median,
+            :mod:`stereopipe.fusion.refine`) or ``"none"``.
         fallback: fall back to SGM when CFP-Net fails (None: yes for ``auto``, no for ``cfpnet``).
         sgm, cfpnet: the matchers' own options. In YAML, options of the matcher that ``method``
             names may also be given flat (``{method: sgm, mode: hh}``).
@@ -364,6 +369,7 @@ class DisparityConfig(_Config):
     dtype: str = "auto"
     fusion: bool | None = None
     fusion_weights: str | None = None
+    fusion_refine: str = "wmf"
     fallback: bool | None = None
     sgm: SGMParams = field(default_factory=SGMParams)
     cfpnet: CFPNetParams = field(default_factory=CFPNetParams)
@@ -384,6 +390,7 @@ class DisparityConfig(_Config):
             _set(self, "fusion_weights", str(self.fusion_weights))
         if self.fusion_weights is not None and not isinstance(self.fusion_weights, str):
             raise _fail(w, "fusion_weights", "a fusion model path (.safetensors), or null", self.fusion_weights)
+        _set(self, "fusion_refine", _choice(w, "fusion_refine", self.fusion_refine, FUSION_REFINE))
         if not isinstance(self.device, str) or not self.device:
             raise _fail(w, "device", "a torch device name (cpu, cuda, cuda:1)", self.device)
         _set(self, "dtype", _choice(w, "dtype", self.dtype, CFPNET_DTYPES))

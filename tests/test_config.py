@@ -31,7 +31,8 @@ from stereopipe.errors import ConfigError
 from stereopipe.pipeline import Pipeline
 
 DISPARITY_FIELDS = (
-    "method, max_disparity, depth_range, weights, device, dtype, fusion, fusion_weights, fallback, sgm, cfpnet")
+    "method, max_disparity, depth_range, weights, device, dtype, fusion, fusion_weights, fusion_refine, fallback, sgm, "
+    "cfpnet")
 
 
 def _yaml(tmp_path: Path, text: str) -> Path:

@@ -226,7 +226,8 @@ def test_fusion_method_runs_and_reports(tmp_path):
     assert c.min() >= 0 and c.max() <= 1
     f = result.info["fusion"]
     assert f["network_fraction"] + f["sgm_fraction"] == pytest.approx(result.info["valid_fraction"])
-    assert set(result.info["timings"]) == {"sgm_s", "cfpnet_s", "features_s", "model_s"}
+    assert set(result.info["timings"]) == {"sgm_s", "cfpnet_s", "features_s", "model_s", "refine_s"}
+    assert f["refine"] == "wmf"
     inner = result.disparity[10:-10, 40:-10]
     assert np.median(np.abs(inner - 7.0)) < 0.5
     assert not any("trained on SGM with other settings" in w for w in result.info["warnings"])
@@ -281,7 +282,8 @@ def test_auto_picks_fusion_from_its_record():
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
 def test_fusion_beats_sgm_on_held_out_real_scenes():
     """Middlebury 2001 and 2003 (5 scenes never trained on): the fused maps have clearly fewer bad pixels
-    than SGM's (the shipped model: 0.87x their mean bad-2; teddy alone 0.93x)."""
+    than SGM's (the shipped model with its refinement: 0.73x their mean bad-2, 0.87x before it; teddy
+    alone 0.83x)."""
     from cfpnet.data.detect import open_datasets
     from stereopipe.evaluate import evaluate
 
@@ -398,9 +400,17 @@ def test_a_vertical_rig_fuses_as_its_transposed_pair():
     g_h = _geometry(1000.0, 0.1, (128, 64))
     g_v = copy.copy(g_h)
     g_v.vertical = True
-    matcher, _ = select_matcher(DisparityConfig(method="fusion", fallback=False))
-    horizontal = matcher.match(left, right, g_h, max_disparity=16)
     top, bottom = (np.ascontiguousarray(x.transpose(1, 0, 2)) for x in (left, right))
-    vertical = matcher.match(top, bottom, g_v, max_disparity=16)
+    plain, _ = select_matcher(DisparityConfig(method="fusion", fallback=False, fusion_refine="none"))
+    horizontal = plain.match(left, right, g_h, max_disparity=16)
+    vertical = plain.match(top, bottom, g_v, max_disparity=16)
     np.testing.assert_allclose(vertical.disparity, horizontal.disparity.T, atol=1e-4, equal_nan=True)
     np.testing.assert_allclose(vertical.confidence, horizontal.confidence.T, atol=1e-4)
+    # the refinement (isotropic, but OpenCV's weighted median breaks ties and picks its 256 value levels
+    # in scan order) gives the same map up to those levels
+    refined, _ = select_matcher(DisparityConfig(method="fusion", fallback=False))
+    horizontal = refined.match(left, right, g_h, max_disparity=16)
+    vertical = refined.match(top, bottom, g_v, max_disparity=16)
+    assert np.array_equal(np.isnan(vertical.disparity), np.isnan(horizontal.disparity.T))
+    diff = np.abs(vertical.disparity - horizontal.disparity.T)[np.isfinite(vertical.disparity)]
+    assert np.mean(diff <= 0.25) > 0.97 and np.median(diff) < 0.1, (np.mean(diff <= 0.25), np.median(diff))

@@ -26,6 +26,8 @@ from stereopipe.cli.params import OutputFolder
 @click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint.")
 @click.option("--fusion-weights", type=click.Path(path_type=Path), default=None,
               help="Fusion model of --method fusion [default: the shipped one].")
+@click.option("--fusion-refine", type=click.Choice(["wmf", "none"]), default="wmf", show_default=True,
+              help="Refinement of the fused disparity (wmf: image-guided weighted median; none).")
 @click.option(
     "-o",
     "--out",
@@ -63,6 +65,7 @@ def eval_cmd(
     method: str,
     weights: Path | None,
     fusion_weights: Path | None,
+    fusion_refine: str,
     out_dir: Path | None,
     max_disparity: int | None,
     invalid_as_bad: bool,
@@ -97,7 +100,7 @@ def eval_cmd(
             n = sum(len(d) for d in datasets)
             matcher, reason = select_matcher(DisparityConfig(
                 method=method, weights=str(weights) if weights else None, device=device, dtype=dtype,
-                fusion_weights=str(fusion_weights) if fusion_weights else None,
+                fusion_weights=str(fusion_weights) if fusion_weights else None, fusion_refine=fusion_refine,
                 fusion=fusion))
             console.detail(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}")
             bar = console.ProgressCallback("eval", "scene")

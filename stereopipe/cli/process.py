@@ -36,6 +36,9 @@ from stereopipe.errors import InputError
 @click.option("--fusion-weights", type=click.Path(path_type=Path), default=None,
               help="Fusion model of --method fusion (.safetensors, python -m stereopipe.fusion.train) "
                    "[default: the shipped one].")
+@click.option("--fusion-refine", type=click.Choice(["wmf", "none"]), default=None,
+              help="Refinement of the fused disparity [default: wmf: a weighted median guided by the left "
+                   "image (FUSION_CARD.md); none: the fusion model's output as is].")
 @click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default=None,
               help="Precision of the network [default: auto: bfloat16 on CPUs with native bf16 (measured as "
                    "accurate, benchmarks/README.md), else float32].")
@@ -129,6 +132,7 @@ FLAG_FIELDS: dict[str, tuple[str, ...]] = {
     "device": ("disparity.device", "rectify.device"),
     "weights": ("disparity.weights",),
     "fusion_weights": ("disparity.fusion_weights",),
+    "fusion_refine": ("disparity.fusion_refine",),
     "dtype": ("disparity.dtype",),
     "max_disparity": ("disparity.max_disparity",),
     "depth_range": ("disparity.depth_range", "depth.z_range"),

@@ -3,12 +3,13 @@
 :class:`LearnedFusionMatcher` runs CFP-Net and SGM (with its raw and left-right layers) on the pair,
 computes the evidence of :mod:`stereopipe.fusion.features`, and lets :class:`FusionModel` choose a
 candidate per pixel, correct it by a sub-pixel residual and give the probability that the result is
-within ``confidence_px`` of the truth (``MatchResult.confidence``). Beyond the network's own search
-range only SGM can be right, and the model has learned to take it there, so the output covers the whole
-range the calibration or ``--depth-range`` asks for.
+within ``confidence_px`` of the truth (``MatchResult.confidence``); an image-guided weighted median
+(:mod:`stereopipe.fusion.refine`, ``refine="wmf"``, the default) then cleans the fused map. Beyond the
+network's own search range only SGM can be right, and the model has learned to take it there, so the
+output covers the whole range the calibration or ``--depth-range`` asks for.
 
 ``info["fusion"]`` has the shares of pixels taken from each matcher, the model's file and its
-validation; ``info["timings"]`` the network, SGM, feature and model times.
+validation; ``info["timings"]`` the network, SGM, feature, model and refinement times.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.features import fusion_features
 from stereopipe.fusion.model import FusedEnsemble
+from stereopipe.fusion.refine import REFINE_BEFORE_FIELD, REFINE_METHODS, weighted_median
 from stereopipe.fusion.weights import SHIPPED, load_fusion_model
 from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers.base import Matcher
@@ -96,12 +98,17 @@ class LearnedFusionMatcher:
         weights: the fusion model file (default: the shipped one).
         dtype: the model's precision: ``"float32"``, ``"bfloat16"`` or ``"auto"`` (bfloat16 on CPUs with
             native bf16 arithmetic, as the network's ``auto``; 3x faster, benchmarks/README.md).
+        refine: ``"wmf"`` (default): the image-guided weighted median of :mod:`stereopipe.fusion.refine`
+            on the fused map (the confidence stays the model's); ``"none"``: the model's output as is.
     """
 
     name = "fusion"
 
     def __init__(self, net: Matcher, sgm: SGMMatcher, weights: str | Path | None = None,
-                 dtype: str = "auto") -> None:
+                 dtype: str = "auto", refine: str = "wmf") -> None:
+        if refine not in REFINE_METHODS:
+            raise MatcherError(f"fusion: refine must be one of {', '.join(REFINE_METHODS)}, got {refine!r}")
+        self.refine = refine
         self.net, self.sgm = net, sgm
         self.sgm.keep_layers = True
         self.weights = Path(weights) if weights is not None else SHIPPED
@@ -111,7 +118,8 @@ class LearnedFusionMatcher:
         self.cloud_min_confidence = float(self.metadata.get("cloud_min_confidence", CLOUD_MIN_CONFIDENCE))
 
     def __repr__(self) -> str:
-        return f"LearnedFusionMatcher({self.net!r}, {self.sgm!r}, weights={self.weights.name!r})"
+        return (f"LearnedFusionMatcher({self.net!r}, {self.sgm!r}, weights={self.weights.name!r}, "
+                f"refine={self.refine!r})")
 
     def match(
         self,
@@ -157,6 +165,9 @@ class LearnedFusionMatcher:
         if vertical:
             disp, conf, take = (np.ascontiguousarray(x.T) for x in (disp, conf, take))
             a, b = _transposed(a), _transposed(b)
+        if self.refine == "wmf":
+            disp = weighted_median(disp, left)
+        t5 = time.perf_counter()
         net_reach = a.info.get("network_max_disparity", 0) * a.info.get("scale_factor", 1.0)
         warnings = [w for w in a.info.get("warnings", []) if "exceeds the network's range" not in w]
         notes = []
@@ -170,6 +181,10 @@ class LearnedFusionMatcher:
                 warnings.append("the fusion model was trained on SGM with other settings ("
                                 + ", ".join(f"{k}={now[k]!r}, trained with {trained_sgm[k]!r}" for k in changed)
                                 + "); its validation record does not apply to this run")
+        recorded = self.metadata.get("refine", REFINE_BEFORE_FIELD)
+        if isinstance(self.metadata.get("validation"), dict) and recorded != self.refine:
+            warnings.append(f"the fusion model's validation record was measured with refine={recorded!r}; "
+                            f"this run uses refine={self.refine!r}, so the record does not apply to it")
         if lo + ndisp > net_reach:
             notes.append(f"the network searches up to {net_reach:g} px; beyond it the fusion takes SGM, "
                          f"whose search covers {lo}-{lo + ndisp} px")
@@ -185,6 +200,7 @@ class LearnedFusionMatcher:
             "cloud_min_confidence": self.cloud_min_confidence,
             "fusion": {
                 "weights": str(self.weights),
+                "refine": self.refine,
                 "network_fraction": float((take & valid).mean()),
                 "sgm_fraction": float((~take & valid).mean()),
                 "notes": notes,
@@ -192,8 +208,8 @@ class LearnedFusionMatcher:
             },
             "network_info": {k: v for k, v in a.info.items() if k != "warnings"},
             "sgm_info": {k: v for k, v in b.info.items() if k != "warnings"},
-            "time_s": t4 - t2,
-            "timings": {"features_s": t3 - t2, "model_s": t4 - t3},
+            "time_s": t5 - t2,
+            "timings": {"features_s": t3 - t2, "model_s": t4 - t3, "refine_s": t5 - t4},
             "warnings": [*warnings, *b.info.get("warnings", [])],
         }
         layers = {"network": a.disparity, "sgm": b.disparity, "takes_network": take}

@@ -421,7 +421,7 @@ def _learned_fusion(config: DisparityConfig, net: Matcher | None = None) -> Matc
     from stereopipe.fusion.matcher import LearnedFusionMatcher
 
     return LearnedFusionMatcher(net if net is not None else _cfpnet(config), _sgm(config, keep_layers=True),
-                                config.fusion_weights, dtype=_fusion_dtype(config))
+                                config.fusion_weights, dtype=_fusion_dtype(config), refine=config.fusion_refine)
 
 
 def _fusion_dtype(config: DisparityConfig) -> str:

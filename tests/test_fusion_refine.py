@@ -1,0 +1,83 @@
+"""The fused map's refinement: an image-guided weighted median (stereopipe.fusion.refine)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stereopipe.config import DisparityConfig
+from stereopipe.errors import ConfigError, MatcherError
+from stereopipe.fusion.refine import guide_image, weighted_median
+from stereopipe.fusion.weights import SHIPPED
+from stereopipe.matchers.select import select_matcher
+from tests.test_fusion import texture_pair
+
+
+def two_surfaces(h: int = 60, w: int = 80) -> tuple[np.ndarray, np.ndarray]:
+    """A noisy image of two flat regions split at column 40 (dark left, bright right) and its true
+    disparity (30 px on the left region, 10 px on the right)."""
+    rng = np.random.default_rng(0)
+    image = np.where(np.arange(w)[None, :, None] < 40, 60, 190) + rng.normal(0, 4, (h, w, 3))
+    disparity = np.where(np.arange(w)[None, :] < 40, 30.0, 10.0) * np.ones((h, 1))
+    return np.clip(image, 0, 255).astype(np.uint8), disparity.astype(np.float32)
+
+
+def test_wrong_blobs_take_their_surfaces_disparity_and_the_edge_stays_on_the_image_edge():
+    image, truth = two_surfaces()
+    noisy = truth.copy()
+    noisy[20:24, 42:46] = 30.0  # the left surface's value fattened into the right one
+    noisy[40:43, 10:13] = 55.0  # a wrong match inside the left surface
+    out = weighted_median(noisy, image)
+    np.testing.assert_array_equal(out, truth)
+
+
+def test_invalid_pixels_stay_invalid_and_do_not_vote():
+    image, truth = two_surfaces()
+    d = truth.copy()
+    d[:, 30:39] = np.nan  # a wide hole next to the edge: its pixels neither change nor vote
+    d[5, 5] = 100.0
+    out = weighted_median(d, image)
+    assert np.array_equal(np.isnan(out), np.isnan(d))
+    assert out[5, 5] == 30.0
+    assert np.nanmax(out) <= np.nanmax(d) and np.nanmin(out) >= np.nanmin(d)
+    everything_invalid = np.full_like(d, np.nan)
+    assert np.isnan(weighted_median(everything_invalid, image)).all()
+
+
+def test_guides_of_other_dtypes_and_shapes():
+    image, truth = two_surfaces()
+    grey16 = image[..., :1].astype(np.uint16)
+    g = guide_image(grey16)
+    assert g.dtype == np.uint8 and g.shape == truth.shape
+    np.testing.assert_array_equal(weighted_median(truth, grey16), truth)
+    with pytest.raises(ValueError, match="differ in size"):
+        weighted_median(truth[:, :-1], image)
+
+
+def test_the_fusion_matcher_refines_unless_told_not_to():
+    left, right = texture_pair(96, 160)
+    refined, _ = select_matcher(DisparityConfig(method="fusion"))
+    plain, _ = select_matcher(DisparityConfig(method="fusion", fusion_refine="none"))
+    a = refined.match(left, right, max_disparity=32)
+    b = plain.match(left, right, max_disparity=32)
+    assert a.info["fusion"]["refine"] == "wmf" and b.info["fusion"]["refine"] == "none"
+    assert b.info["timings"]["refine_s"] < a.info["timings"]["refine_s"]
+    np.testing.assert_array_equal(a.confidence, b.confidence)  # the confidence stays the model's
+    np.testing.assert_array_equal(np.isnan(a.disparity), np.isnan(b.disparity))
+    # the refinement only moves values to a neighbour's: on this fronto-parallel scene it changes few
+    changed = np.abs(a.disparity - b.disparity) > 0.5
+    assert changed.mean() < 0.1
+    # the shipped record was measured with the refinement: a run without it is told the record does not apply
+    if SHIPPED.is_file():
+        assert not any("refine=" in w for w in a.info["warnings"]), a.info["warnings"]
+        assert any("refine='none'" in w and "does not apply" in w for w in b.info["warnings"]), b.info["warnings"]
+
+
+def test_unknown_refinements_are_refused():
+    with pytest.raises(ConfigError, match="fusion_refine"):
+        DisparityConfig(method="fusion", fusion_refine="bilateral")
+    from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_matchers
+
+    net, sgm = default_candidate_matchers()
+    with pytest.raises(MatcherError, match="refine must be one of"):
+        LearnedFusionMatcher(net, sgm, refine="bilateral")
