@@ -54,9 +54,11 @@ SHIPPED = {
 @pytest.mark.parametrize("name", list(SHIPPED))
 def test_estimate_close_to_measured_peak(name: str) -> None:
     # 192x624 keeps each child to seconds; the allocator's own slack weighs more at this size than at
-    # 384x1248 (where benchmarks/bench_memory_estimate.py shows every configuration within 15 %), hence 20 %
+    # 384x1248 (where benchmarks/bench_memory_estimate.py shows every configuration within 15 %), hence 20 %.
+    # The slim networks need only ~160 MB there, where that slack alone varied their measured peak by
+    # 176-208 MB between runs (ratio 0.79-0.89): they are measured at 384x1248 (~500 MB, a few seconds).
     cfg = SHIPPED[name]
-    h, wd = 192, 624
+    h, wd = (384, 1248) if name.startswith("slim") else (192, 624)
     code = _CHILD.format(cfg=cfg.to_dict(), h=h, wd=wd)
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
