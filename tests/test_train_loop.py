@@ -377,3 +377,28 @@ def test_summary_json_stays_json_when_validation_is_nan() -> None:
     doc = {"step": 3, "last_validation": {"epe": float("nan"), "bad": [1.0, float("inf")]}}
     assert json.loads(json.dumps(_strict_json(doc), allow_nan=False)) == {
         "step": 3, "last_validation": {"epe": None, "bad": [1.0, None]}}
+
+
+def test_init_weights_start_a_fresh_run_from_a_checkpoints_tensors(tmp_path: Path) -> None:
+    """``init_weights``: the network starts as the given checkpoint's (a fine-tuning run), at step 0 with
+    a fresh optimizer; a resume restores its own tensors instead; unusable weights are config errors."""
+    src = [PlaneSource()]
+    first = run_training(config_from_dict(small_config(tmp_path / "a", max_steps=2, checkpoint_every=2)), sources=src)
+    ckpt = first.checkpoints[-1]
+    cfg = small_config(tmp_path / "b", max_steps=2, checkpoint_every=2)
+    tuned = Trainer(config_from_dict({**cfg, "init_weights": str(ckpt)}), sources=src)
+    fresh = Trainer(config_from_dict(cfg), sources=src)
+    from cfpnet.checkpoint import load_checkpoint
+
+    source, _, _ = load_checkpoint(ckpt)
+    want, got, other = _weights(source), _weights(tuned.raw_model), _weights(fresh.raw_model)
+    assert all(torch.equal(want[k], got[k].float()) for k in want)
+    assert not all(torch.equal(want[k], other[k].float()) for k in want)
+    assert tuned.step == 0 and not tuned.optimizer.state_dict()["state"]
+    with pytest.raises(TrainConfigError, match="init_weights"):
+        Trainer(config_from_dict({**cfg, "init_weights": str(tmp_path / "missing.safetensors")}), sources=src)
+    wider = {**cfg, "model": {**TINY_MODEL, "width": 0.25}, "init_weights": str(ckpt)}
+    with pytest.raises(TrainConfigError, match="init_weights"):
+        Trainer(config_from_dict(wider), sources=src)
+    with pytest.raises(TrainConfigError, match="init_weights"):
+        config_from_dict({**cfg, "init_weights": ["a.safetensors"]})

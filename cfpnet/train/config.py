@@ -4,6 +4,8 @@ A config has six sections; every field has a default, so a file only states what
 
     seed: 1
     out_dir: runs/smoke                 # relative paths: relative to the current directory
+    init_weights: null                  # start from these network weights (path or shipped name); the
+                                        # optimizer, schedule and step still start fresh
     model: {width: 0.25, max_disparity: 32}   # any CFPNetConfig field
     data:
       crop: [64, 96]                    # H W of training crops (pixels)
@@ -189,6 +191,9 @@ class TrainConfig:
 
     seed: int = 1
     out_dir: str = "runs/train"
+    #: network weights to start from (a .safetensors path or a shipped name; None: random initialisation).
+    #: Only the tensors: the optimizer, schedule and step start fresh (a fine-tuning run, not a resume).
+    init_weights: str | None = None
     model: dict[str, Any] = field(default_factory=dict)
     data: DataConfig = field(default_factory=DataConfig)
     validation: ValidationConfig = field(default_factory=ValidationConfig)
@@ -375,6 +380,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     d, v, o, sc, t = cfg.data, cfg.validation, cfg.optimizer, cfg.schedule, cfg.train
     if not (isinstance(cfg.seed, int) and 0 <= cfg.seed <= MAX_SEED):
         raise _fail(s, "seed", f"expected an integer in 0..2**63-1, got {cfg.seed}")
+    if cfg.init_weights is not None and not (isinstance(cfg.init_weights, str) and cfg.init_weights):
+        raise _fail(s, "init_weights", f"expected a weights path or shipped name, or null, got {cfg.init_weights!r}")
     for i, hw in enumerate(d.crop):
         _positive(hw, s, f"data.crop[{i}]", most=MAX_CROP_SIDE)
     if d.augment is not None and not isinstance(d.augment, dict):

@@ -117,6 +117,21 @@ def default_model_factory(model_cfg: dict[str, Any]) -> torch.nn.Module:
     return build(dict(model_cfg))
 
 
+def init_from_weights(model: torch.nn.Module, weights: str, source: str) -> None:
+    """Copy the tensors of ``weights`` (a checkpoint path or shipped name) into ``model``; a checkpoint of
+    another shape, or none at all, is a :class:`TrainConfigError` naming the config field."""
+    from cfpnet.checkpoint import _read_state
+    from cfpnet.hub import resolve_weights
+
+    try:
+        st_path, _ = checkpoint_paths(resolve_weights(weights))
+        cfg_dict, _ = read_checkpoint_header(st_path)
+        load_state_into(model, _read_state(st_path, "cpu"), source=f"init_weights {st_path}",
+                        checkpoint_config=cfg_dict)
+    except CFPNetError as exc:
+        raise TrainConfigError(f"{source}: field 'init_weights': {exc}") from None
+
+
 def default_loss(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """:func:`cfpnet.loss.disparity_loss` (2.5 x SmoothL1, mean over ``mask``) in float32."""
     from cfpnet.loss import disparity_loss
@@ -310,6 +325,8 @@ class Trainer:
             raise TrainConfigError(f"{cfg.source}: field 'model': {exc}") from exc
         self.model_config = getattr(model, "config", None)
         self.max_disparity = model_max_disparity(model, cfg.model)
+        if cfg.init_weights is not None and self.resume_from is None:  # a resume restores its own tensors
+            init_from_weights(model, cfg.init_weights, cfg.source)
         self.raw_model = model.to(self.device)
         if hasattr(self.raw_model, "fast_training"):
             self.raw_model.fast_training = bool(t.fast)
