@@ -1,7 +1,7 @@
 """Edge-aware refinement of the fused disparity: a weighted median guided by the left image.
 
 Each pixel takes the weighted median of the disparities in its ``(2 * radius + 1)^2`` window, a
-neighbour's vote weighted by ``exp(-|I_p - I_q| / sigma)`` of the colour difference (OpenCV's
+neighbour's vote weighted by ``exp(-|I_p - I_q|^2 / (2 sigma^2))`` of the colour difference (OpenCV's
 ``ximgproc.weightedMedianFilter``, the constant-time algorithm of Zhang et al. 2014). Pixels of one
 surface look alike, so a wrong value inside a surface (a fattened foreground edge, a pixel where the
 fusion chose the wrong candidate) takes its surface's disparity, and depth edges stay where the image
