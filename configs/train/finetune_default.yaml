@@ -1,15 +1,16 @@
-# Fine-tuning the shipped default weights (issue 10): the same slim 96-disparity network, started from
-# cfpnet/weights/default.safetensors (init_weights; a fresh optimizer and schedule), trained further on the
+# Fine-tuning the first run's weights (issue 10; the result is the shipped default since 2026-12-24): the
+# same slim 96-disparity network, started from training/default/weights.safetensors (the first run's
+# step 4400, shipped until then; init_weights: a fresh optimizer and schedule), trained further on the
 # realistic synthetic scenes (training/ABLATION.md) plus 30 % Middlebury 2005/2006 crops, at a lower peak
 # learning rate, with a second cosine decay:
 #   nohup .venv/bin/python -m cfpnet.train configs/train/finetune_default.yaml > runs/finetune.log 2>&1 &
-# Why: the shipped run's validation curve was still falling when its budget ended (training/default), and
+# Why: the first run's validation curve was still falling when its budget ended (training/default), and
 # its decay gave most of its gain; this tests whether more steps and realistic data help the same network.
 # The final checkpoint only is compared (held-out table, `stereopipe eval --weights ...`), never a
 # checkpoint picked by the held-out validation below (it only monitors).
 seed: 2
 out_dir: runs/finetune
-init_weights: default
+init_weights: training/default/weights.safetensors   # the first run (shipped until 2026-12-24)
 model:
   width: 0.5
   blocks: [2, 4, 2]
