@@ -8,9 +8,11 @@ first three columns scene by scene.
     D=../shared/data
     python scripts/ship_fusion.py stereopipe/fusion/weights/fusion.safetensors \\
         $D/middlebury2001 $D/middlebury2003 $D/middlebury2014_q $D/eth3d $D/kitti2015 \\
-        --extra $D/kitti2012 --table runs/fusion_table.md
+        --table runs/fusion_table.md
 
-``--extra`` scenes are scored and printed but not part of the record (e.g. scenes that trained the model).
+``--extra`` scenes are scored and printed but not part of the record (e.g. scenes that trained the model;
+the columns are all-pixel metrics, so a dataset with only non-occluded ground truth, like KITTI 2012 here,
+prints nan: ``scripts/fusion_kitti_cv.py`` scores those frames).
 """
 
 from __future__ import annotations
