@@ -37,8 +37,7 @@ DISPARITY_METHODS = ("sgm", "cfpnet", "fusion", "auto", "compare")
 SGM_MODES = ("sgbm", "hh", "sgbm_3way", "hh4")
 #: What SGM matches (``SGMParams.photometric``).
 SGM_PHOTOMETRIC = ("auto", "raw", "normalized")
-#: refinements of the fused disparity (stereopipe.fusion.refine.REFINE_METHODS; not imported here: the
-#: configuration stays free of the fusion package)
+#: refinements of the fused disparity (stereopipe.fusion.refine.REFINE_METHODS and the CLI's choices are this)
 FUSION_REFINE = ("wmf", "none")
 CFPNET_DTYPES = ("auto", "float32", "fp32", "float16", "fp16", "bfloat16", "bf16")
 MESH_METHODS = ("grid", "poisson", "ball_pivoting")

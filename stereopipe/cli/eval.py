@@ -10,6 +10,7 @@ import click
 from stereopipe.cli import console
 from stereopipe.cli.console import verbosity_options
 from stereopipe.cli.params import OutputFolder
+from stereopipe.config import FUSION_REFINE
 
 
 @click.command("eval")
@@ -26,7 +27,7 @@ from stereopipe.cli.params import OutputFolder
 @click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint.")
 @click.option("--fusion-weights", type=click.Path(path_type=Path), default=None,
               help="Fusion model of --method fusion [default: the shipped one].")
-@click.option("--fusion-refine", type=click.Choice(["wmf", "none"]), default="wmf", show_default=True,
+@click.option("--fusion-refine", type=click.Choice(FUSION_REFINE), default="wmf", show_default=True,
               help="Refinement of the fused disparity (wmf: image-guided weighted median; none).")
 @click.option(
     "-o",

@@ -11,7 +11,7 @@ import click
 from stereopipe.cli import console
 from stereopipe.cli.console import verbosity_options
 from stereopipe.cli.params import OutputFolder
-from stereopipe.config import MeshConfig, ProcessConfig, load_config
+from stereopipe.config import FUSION_REFINE, MeshConfig, ProcessConfig, load_config
 from stereopipe.errors import InputError
 
 
@@ -36,7 +36,7 @@ from stereopipe.errors import InputError
 @click.option("--fusion-weights", type=click.Path(path_type=Path), default=None,
               help="Fusion model of --method fusion (.safetensors, python -m stereopipe.fusion.train) "
                    "[default: the shipped one].")
-@click.option("--fusion-refine", type=click.Choice(["wmf", "none"]), default=None,
+@click.option("--fusion-refine", type=click.Choice(FUSION_REFINE), default=None,
               help="Refinement of the fused disparity [default: wmf: a weighted median guided by the left "
                    "image (FUSION_CARD.md); none: the fusion model's output as is].")
 @click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default=None,

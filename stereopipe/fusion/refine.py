@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import numpy as np
 
-#: the refinements :class:`~stereopipe.fusion.matcher.LearnedFusionMatcher` offers
-REFINE_METHODS: tuple[str, ...] = ("wmf", "none")
+from stereopipe.config import FUSION_REFINE
+
+#: the refinements :class:`~stereopipe.fusion.matcher.LearnedFusionMatcher` offers (the configuration's)
+REFINE_METHODS: tuple[str, ...] = FUSION_REFINE
 #: the window radius (px) and the colour scale (grey levels) of the weighted median
 WMF_RADIUS = 5
 WMF_SIGMA = 25.0
