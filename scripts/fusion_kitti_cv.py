@@ -22,7 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cfpnet.metrics import bad_pixel_rate, d1_error  # noqa: E402
-from stereopipe.fusion.data import read_cached_scene  # noqa: E402
 from stereopipe.fusion.matcher import apply_fusion  # noqa: E402
 from stereopipe.fusion.refine import REFINE_METHODS, weighted_median  # noqa: E402
 from stereopipe.fusion.weights import load_fusion_model  # noqa: E402
@@ -52,12 +51,11 @@ def main(argv: list[str] | None = None) -> int:
     print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     rows = []
     for path in files:
-        scene = read_cached_scene(path)
-        name, net, sgm, gt = scene.name, scene.net, scene.sgm, scene.gt
+        with np.load(path) as z:
+            name, net, sgm, gt = str(z["name"]), z["net"], z["sgm"], z["gt"]
+            features = z["features"].astype(np.float32)
         fold = "foldA" if int(name[:6]) < 5 else "foldB"
-        features, cands = scene.model_inputs(models[fold].config.candidates)
-        fused, _, _ = apply_fusion(models[fold], features.astype(np.float32), cands,
-                                   (0.0, float(np.nanmax(gt)) + 64))
+        fused, _, _ = apply_fusion(models[fold], features, net, sgm, (0.0, float(np.nanmax(gt)) + 64))
         if args.refine == "wmf":
             fused = weighted_median(fused, read_image(args.data / "training" / "image_0" / f"{name}.png"))
         row = (*bad2_d1(sgm, gt), *bad2_d1(net, gt), *bad2_d1(fused, gt))

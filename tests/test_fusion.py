@@ -11,18 +11,8 @@ import torch
 from stereopipe.config import DisparityConfig, SGMParams
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.data import FusionScene
-from stereopipe.fusion.features import (
-    FEATURE_NAMES,
-    _signal,
-    census,
-    census_cost,
-    feature_names,
-    fusion_features,
-    grey,
-    matching_cost,
-)
-from stereopipe.fusion.matcher import apply_fusion
-from stereopipe.fusion.model import FusedEnsemble, FusionModel, FusionModelConfig
+from stereopipe.fusion.features import FEATURE_NAMES, _signal, census, census_cost, fusion_features, grey, matching_cost
+from stereopipe.fusion.model import FusionModel, FusionModelConfig
 from stereopipe.fusion.train import FusionTrainConfig, sampling_weights, train_fusion
 from stereopipe.fusion.weights import SHIPPED, load_fusion_model, read_fusion_metadata, save_fusion_weights
 from stereopipe.matchers.select import select_matcher
@@ -62,9 +52,7 @@ def test_census_counts_darker_neighbours():
 def test_features_of_a_real_pair_are_finite_and_named():
     left, right = texture_pair()
     sgm = SGMMatcher(block_size=5, keep_layers=True).match(left, right, max_disparity=16)
-    assert set(sgm.layers) == {"raw", "lr_delta", "alt_raw"}  # photometric="auto": the other input's pass
-    assert set(SGMMatcher(block_size=5, keep_layers=True, photometric="raw").match(
-        left, right, max_disparity=16).layers) == {"raw", "lr_delta"}
+    assert set(sgm.layers) == {"raw", "lr_delta"}
     plain = SGMMatcher(block_size=5).match(left, right, max_disparity=16)
     np.testing.assert_array_equal(plain.disparity, sgm.disparity)  # the layers do not change the output
     net = MatchResult(np.full(left.shape[:2], 7.0, np.float32), np.full(left.shape[:2], 0.5, np.float32))
@@ -74,18 +62,6 @@ def test_features_of_a_real_pair_are_finite_and_named():
     assert np.isfinite(cand.net).all() and np.isfinite(cand.sgm).all()
     i = FEATURE_NAMES.index("agreement_scene")
     assert feats[i].min() == feats[i].max() > 0.9  # SGM and this "network" agree on a fronto-parallel scene
-    feats3, cand3 = fusion_features(left, right, net, sgm, 16, 3)
-    names3 = feature_names(3)
-    assert names3[:len(FEATURE_NAMES)] == FEATURE_NAMES and feats3.shape == (len(names3), 64, 128)
-    np.testing.assert_array_equal(feats3[:len(FEATURE_NAMES)], feats)  # the 2-candidate channels come first
-    alt = sgm.layers["alt_raw"]
-    np.testing.assert_array_equal(cand3.alt_valid, np.isfinite(alt))
-    np.testing.assert_array_equal(cand3.alt, np.where(np.isfinite(alt), alt, cand3.sgm))
-    np.testing.assert_array_equal(feats3[names3.index("alt_matched")], np.isfinite(alt))
-    j = names3.index("alt_cost_+0")
-    np.testing.assert_allclose(feats3[j], matching_cost(_signal(grey(left)), _signal(grey(right)), cand3.alt))
-    with pytest.raises(ValueError, match="2 or 3"):
-        feature_names(4)
 
 
 def _synthetic_scenes(n: int = 4) -> list[FusionScene]:
@@ -119,41 +95,6 @@ def test_training_learns_the_selection_and_saves(tmp_path):
     assert meta["feature_names"] == list(FEATURE_NAMES) and meta["trained_on"] == ["synthetic"]
     for a, b in zip(model.state_dict().values(), again.state_dict().values(), strict=True):
         torch.testing.assert_close(a, b)
-
-
-def test_three_candidate_training_learns_the_third_and_saves(tmp_path):
-    """Network right on the left third, SGM in the middle, the third candidate on the right: a
-    3-candidate model learns all three from a feature that says where a pixel is."""
-    rng = np.random.default_rng(2)
-    scenes = []
-    n3 = len(feature_names(3))
-    for i in range(4):
-        h, w = 64, 96
-        gt = rng.uniform(5, 40, size=(h, w)).astype(np.float32)
-        region = np.repeat(np.arange(w)[None] * 3 // w, h, axis=0)  # 0, 1, 2 by thirds
-        net = np.where(region == 0, gt, gt + 6).astype(np.float32)
-        sgm = np.where(region == 1, gt, gt - 6).astype(np.float32)
-        alt = np.where(region == 2, gt, gt + 9).astype(np.float32)
-        feats = rng.normal(0, 0.1, size=(n3, h, w)).astype(np.float16)
-        feats[0] = region / 2.0
-        scenes.append(FusionScene(feats, net, sgm, gt, f"s{i}", "synthetic", alt))
-    for weighting in ("gap", "bad2"):
-        model = train_fusion(scenes, FusionTrainConfig(steps=80, batch=2, crop=32, lr=1e-2, candidates=3,
-                                                       select_weighting=weighting), log=lambda m: None)
-        assert model.config.candidates == 3 and model.config.in_channels == n3
-        feats, cands = scenes[0].model_inputs(3)
-        disp, conf, choice = apply_fusion(model, feats.astype(np.float32), cands, (0.0, 64.0))
-        for k, cols in enumerate((slice(2, 30), slice(34, 62), slice(66, 94))):
-            assert (choice[:, cols] == k).mean() > 0.9, (weighting, k)
-        assert np.abs(disp - scenes[0].gt).mean() < 1.0
-    path = save_fusion_weights(model, tmp_path / "f3.safetensors", {"trained_on": ["synthetic"]})
-    again, meta = load_fusion_model(path)
-    assert meta["feature_names"] == list(feature_names(3)) and again.config.candidates == 3
-    fused = FusedEnsemble(FusionModel.ensemble([again, again]))
-    x = torch.from_numpy(feats.astype(np.float32))[None]
-    with torch.inference_mode():
-        for a, b in zip(again(x), fused(x), strict=True):
-            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
 
 
 def test_synthetic_training_scenes_have_ground_truth_in_the_left_strip():

@@ -1,7 +1,6 @@
 """Training data of the fusion model: both matchers and the features on dataset scenes, cached.
 
-One ``.npz`` per scene under a cache folder holds the C x H x W features (float16; the channels of a
-3-candidate model, whose first ones are a 2-candidate model's), the three candidates,
+One ``.npz`` per scene under a cache folder holds the C x H x W features (float16), both candidates,
 the ground truth (NaN = unknown), the scene's family and name and the fingerprint of the matchers that
 made it (:func:`matchers_fingerprint`), so that training re-reads them in seconds instead of re-running
 the network, and a scene cached with other SGM parameters or network weights is computed again.
@@ -18,11 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from stereopipe.fusion.features import feature_names, fusion_features
+from stereopipe.fusion.features import FEATURE_NAMES, fusion_features
 from stereopipe.matchers.base import Matcher
-
-#: Candidates whose features and maps the cache holds (a 2-candidate model reads the first channels).
-CACHED_CANDIDATES = 3
 
 
 @dataclass
@@ -30,9 +26,8 @@ class FusionScene:
     """One cached scene.
 
     Attributes:
-        features: C x H x W (float16 as cached: ``feature_names(CACHED_CANDIDATES)``).
-        net, sgm, alt: H x W float32 candidates (px, NaN-free; ``alt``: SGM on the other photometric
-            input, ``sgm`` where it did not match).
+        features: C x H x W float32.
+        net, sgm: H x W float32 candidates (px, NaN-free).
         gt: H x W float32 ground-truth disparity (px), NaN where unknown.
         name, family: the scene's identity.
     """
@@ -43,13 +38,6 @@ class FusionScene:
     gt: np.ndarray
     name: str
     family: str
-    alt: np.ndarray | None = None
-
-    def model_inputs(self, count: int = 2) -> tuple[np.ndarray, np.ndarray]:
-        """``(features, candidates)`` of a ``count``-candidate model: the first ``len(feature_names(count))``
-        channels (C' x H x W, as stored) and the K x H x W float32 candidate stack."""
-        maps = [self.net, self.sgm, self.alt if self.alt is not None else self.sgm][:count]
-        return self.features[:len(feature_names(count))], np.stack(maps)
 
 
 def scene_inputs(sample: dict[str, Any], net: Matcher, sgm: Matcher) -> FusionScene:
@@ -62,12 +50,12 @@ def scene_inputs(sample: dict[str, Any], net: Matcher, sgm: Matcher) -> FusionSc
     ndisp, _ = choose_max_disparity(sample)
     a, b, _ = run_candidates(net, sgm, left, right, None, ndisp)
     top = int(b.info["min_disparity"]) + int(b.info["num_disparities"])
-    feats, cand = fusion_features(left, right, a, b, top, CACHED_CANDIDATES)
+    feats, cand = fusion_features(left, right, a, b, top)
     gt = np.asarray(sample["disparity"], dtype=np.float32).copy()
     valid = np.asarray(sample["valid"]).astype(bool) & np.isfinite(gt)
     gt[~valid] = np.nan
     meta = sample["meta"]
-    return FusionScene(feats, cand.net, cand.sgm, gt, str(meta["name"]), str(meta["family"]), cand.alt)
+    return FusionScene(feats, cand.net, cand.sgm, gt, str(meta["name"]), str(meta["family"]))
 
 
 class SyntheticScenes:
@@ -166,7 +154,7 @@ def matchers_fingerprint(net: Matcher, sgm: Matcher) -> str:
         "sgm": dataclasses.asdict(params) if dataclasses.is_dataclass(params) else repr(sgm),
         "network": (tensors_sha256(weights) or file_sha256(weights)) if weights.is_file() else repr(net),
         "dtype": str(getattr(net, "dtype", "")),
-        "features": list(feature_names(CACHED_CANDIDATES)),
+        "features": list(FEATURE_NAMES),
     }
     return hashlib.sha1(json.dumps(made_of, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -202,20 +190,12 @@ def cached_scenes(
             sample = load()
             scene = scene_inputs(sample, net, sgm)
             np.savez(path, features=scene.features.astype(np.float16), net=scene.net, sgm=scene.sgm,
-                     alt=scene.alt, gt=scene.gt, name=scene.name, family=scene.family,
-                     feature_names=np.array(feature_names(CACHED_CANDIDATES)), source=source)
+                     gt=scene.gt, name=scene.name, family=scene.family,
+                     feature_names=np.array(FEATURE_NAMES), source=source)
             log(f"cached {label}" + (" (its cache was made by other matchers)" if stale else ""))
-        out.append(read_cached_scene(path))
-    return out
-
-
-def read_cached_scene(path: str | Path) -> FusionScene:
-    """One scene of a fusion cache (features kept float16, as stored).
-
-    Raises:
-        ValueError: the file was cached with other features than this version computes.
-    """
-    with np.load(path) as z:
-        if tuple(z["feature_names"].tolist()) != feature_names(CACHED_CANDIDATES):
+        z = np.load(path)
+        if tuple(z["feature_names"].tolist()) != FEATURE_NAMES:
             raise ValueError(f"{path}: cached with other features; delete the cache folder")
-        return FusionScene(z["features"], z["net"], z["sgm"], z["gt"], str(z["name"]), str(z["family"]), z["alt"])
+        out.append(FusionScene(z["features"].astype(np.float32), z["net"], z["sgm"], z["gt"],
+                               str(z["name"]), str(z["family"])))
+    return out

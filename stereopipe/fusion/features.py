@@ -4,10 +4,6 @@ Everything is computed at full resolution from the rectified pair, the network's
 :class:`~stereopipe.results.MatchResult` and SGM's (run with ``keep_layers=True``), in O(H·W)
 array operations (OpenCV box filters and remaps). :data:`FEATURE_NAMES` lists the channels in order;
 each is scaled to roughly [-1, 1] so that one model serves images of any size and range.
-
-A model with a third candidate (``FusionModelConfig.candidates == 3``: SGM on the other photometric
-input, ``layers["alt_raw"]`` of :class:`~stereopipe.matchers.sgm.SGMMatcher`) reads
-:data:`ALT_FEATURE_NAMES` after them (:func:`feature_names`).
 """
 
 from __future__ import annotations
@@ -51,22 +47,6 @@ FEATURE_NAMES: tuple[str, ...] = (
     "intensity",           # grey level / 255
 )
 
-#: The third candidate's channels (after :data:`FEATURE_NAMES` in a 3-candidate model's input).
-ALT_FEATURE_NAMES: tuple[str, ...] = (
-    "alt_minus_sgm",       # clip(d_alt - d_sgm, ±8) / 8
-    "alt_matched",         # 1 where SGBM matched the other photometric input (d_alt = d_sgm elsewhere)
-    *(f"alt_cost_{o:+g}" for o in COST_OFFSETS),    # matching cost at d_alt + o
-    *(f"alt_census_{o:+g}" for o in COST_OFFSETS),  # census cost at round(d_alt) + o
-)
-
-
-def feature_names(candidates: int = 2) -> tuple[str, ...]:
-    """The input channels of a model choosing among ``candidates`` (2: network and SGM; 3: also SGM on
-    the other photometric input)."""
-    if candidates not in (2, 3):
-        raise ValueError(f"the fusion chooses among 2 or 3 candidates, got {candidates}")
-    return FEATURE_NAMES if candidates == 2 else FEATURE_NAMES + ALT_FEATURE_NAMES
-
 
 @dataclass
 class Candidates:
@@ -77,33 +57,22 @@ class Candidates:
         sgm: H x W float32 SGM disparity (px, holes filled).
         net_valid: H x W bool, the network's own value is used.
         sgm_valid: H x W bool, SGM's own value is used.
-        alt: H x W float32 SGM disparity on the other photometric input where it matched, ``sgm``
-            elsewhere (px); ``alt_valid``: H x W bool, where it matched (all False without that layer).
     """
 
     net: np.ndarray
     sgm: np.ndarray
     net_valid: np.ndarray
     sgm_valid: np.ndarray
-    alt: np.ndarray
-    alt_valid: np.ndarray
-
-    def stack(self, count: int = 2) -> np.ndarray:
-        """The first ``count`` candidates (network, SGM, alternative) as count x H x W float32."""
-        return np.stack([self.net, self.sgm, self.alt][:count])
 
 
 def candidates(net: MatchResult, sgm: MatchResult) -> Candidates:
-    """The disparity maps with each one's holes filled from the others (0 where all are missing)."""
+    """Both disparity maps with each one's holes filled from the other (0 where both are missing)."""
     dn = np.asarray(net.disparity, dtype=np.float32)
     ds = np.asarray(sgm.disparity, dtype=np.float32)
     nv, sv = np.isfinite(dn), np.isfinite(ds)
     dn2 = np.where(nv, dn, np.where(sv, ds, 0.0)).astype(np.float32)
     ds2 = np.where(sv, ds, dn2).astype(np.float32)
-    da = sgm.layers.get("alt_raw")
-    av = np.isfinite(da) if da is not None else np.zeros_like(sv)
-    da2 = np.where(av, da, ds2).astype(np.float32) if da is not None else ds2.copy()
-    return Candidates(dn2, ds2, nv, sv, da2, av)
+    return Candidates(dn2, ds2, nv, sv)
 
 
 def grey(image: np.ndarray) -> np.ndarray:
@@ -184,7 +153,6 @@ def fusion_features(
     net: MatchResult,
     sgm: MatchResult,
     num_disparities: int,
-    count: int = 2,
 ) -> tuple[np.ndarray, Candidates]:
     """The fusion model's input and the candidates it chooses between.
 
@@ -193,13 +161,11 @@ def fusion_features(
         net: the network's result (disparity px, confidence = peak mass).
         sgm: SGM's result with ``layers["raw"]`` and ``layers["lr_delta"]`` (``keep_layers=True``).
         num_disparities: the search range (px) both matchers were given.
-        count: the number of candidates the model chooses among (:func:`feature_names`).
 
     Returns:
-        ``(features, candidates)``: C x H x W float32 in ``feature_names(count)`` order, and
+        ``(features, candidates)``: C x H x W float32 in :data:`FEATURE_NAMES` order, and
         :class:`Candidates`.
     """
-    names = feature_names(count)
     cand = candidates(net, sgm)
     h, w = cand.net.shape
     scale = float(max(num_disparities, 1))
@@ -212,8 +178,8 @@ def fusion_features(
     sl, sr = _signal(gl), _signal(gr)
     xs = np.arange(w, dtype=np.float32)[None, :]
     dmax = np.maximum(np.maximum(cand.net, cand.sgm), 1.0)
-    feats = np.empty((len(names), h, w), dtype=np.float32)  # filled in the order of names
-    k = iter(range(len(names)))
+    feats = np.empty((len(FEATURE_NAMES), h, w), dtype=np.float32)  # filled in FEATURE_NAMES order
+    k = iter(range(len(FEATURE_NAMES)))
 
     def put(value: np.ndarray | float) -> None:
         feats[next(k)] = value
@@ -246,12 +212,5 @@ def fusion_features(
     put(np.minimum(local_std(cand.sgm), DIFF_CLIP) / DIFF_CLIP)
     put(cv2.blur(np.abs(sl[..., 1]), (WINDOW, WINDOW)) * (TRUNCATION[1] / 64.0))
     put(gl / 255.0)
-    if count == 3:
-        put(np.clip(cand.alt - cand.sgm, -DIFF_CLIP, DIFF_CLIP) / DIFF_CLIP)
-        put(cand.alt_valid)
-        for o in COST_OFFSETS:
-            put(matching_cost(sl, sr, cand.alt + o))
-        for o in COST_OFFSETS:
-            put(census_cost(cl, cr, cand.alt + o))
     assert next(k, None) is None, "every feature channel is filled"
     return feats, cand

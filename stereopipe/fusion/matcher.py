@@ -70,14 +70,12 @@ def run_candidates(net: Matcher, sgm: Matcher, left: np.ndarray, right: np.ndarr
     return a, b, {"sgm_s": t1 - t0, "cfpnet_s": time.perf_counter() - t1}
 
 
-def apply_fusion(model: Any, features: np.ndarray, candidates: np.ndarray,
+def apply_fusion(model: Any, features: np.ndarray, net: np.ndarray, sgm: np.ndarray,
                  bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run the model on C x H x W ``features``: ``(disparity, confidence, choice)`` (H x W each).
+    """Run the model on C x H x W ``features``: ``(disparity, confidence, takes_network)`` (H x W).
 
-    ``candidates`` is K x H x W (network, SGM[, SGM on the other photometric input], px); ``choice`` the
-    index of the one taken per pixel (uint8); ``disparity`` that candidate plus the residual, clipped to
-    ``bounds`` (px). The model runs in its parameters' dtype (the matcher casts it to bfloat16 on CPUs
-    with native bf16).
+    ``disparity`` is the chosen candidate plus the residual, clipped to ``bounds`` (px). The model runs
+    in its parameters' dtype (the matcher casts it to bfloat16 on CPUs with native bf16).
     """
     import torch
 
@@ -85,13 +83,10 @@ def apply_fusion(model: Any, features: np.ndarray, candidates: np.ndarray,
     x = torch.from_numpy(np.ascontiguousarray(features))[None].to(dtype).contiguous(memory_format=torch.channels_last)
     with torch.inference_mode():  # channels-last: oneDNN's fast layout for these convolutions (~1.8x)
         select, residual, conf = (t.float() for t in model(x))
-    if select.shape[1] == 1:  # two candidates: the logit that the network's is the better one
-        choice = (select[0, 0].contiguous().numpy() <= 0).astype(np.uint8)
-    else:
-        choice = select[0].argmax(dim=0).contiguous().numpy().astype(np.uint8)
-    chosen = np.take_along_axis(candidates, choice[None].astype(np.int64), axis=0)[0]
-    disp = np.clip(chosen + residual[0, 0].contiguous().numpy(), bounds[0], bounds[1]).astype(np.float32)
-    return disp, torch.sigmoid(conf[0, 0]).contiguous().numpy().astype(np.float32), choice
+    take = select[0, 0].contiguous().numpy() > 0
+    disp = np.where(take, net, sgm) + residual[0, 0].contiguous().numpy()
+    disp = np.clip(disp, bounds[0], bounds[1]).astype(np.float32)
+    return disp, torch.sigmoid(conf[0, 0]).contiguous().numpy().astype(np.float32), take
 
 
 class LearnedFusionMatcher:
@@ -160,16 +155,15 @@ class LearnedFusionMatcher:
         if vertical:  # the features run along rows: transpose everything, then back
             l_img, r_img = np.swapaxes(l_img, 0, 1), np.swapaxes(r_img, 0, 1)
             a, b = _transposed(a), _transposed(b)
-        count = self.model.config.candidates
-        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp, count)
+        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp)
         t3 = time.perf_counter()
-        disp, conf, choice = apply_fusion(self.model, feats, cand.stack(count), (float(lo), float(lo + ndisp)))
+        disp, conf, take = apply_fusion(self.model, feats, cand.net, cand.sgm, (float(lo), float(lo + ndisp)))
         none = ~(cand.net_valid | cand.sgm_valid)
         disp[none] = np.nan
         conf[none] = 0.0
         t4 = time.perf_counter()
         if vertical:
-            disp, conf, choice = (np.ascontiguousarray(x.T) for x in (disp, conf, choice))
+            disp, conf, take = (np.ascontiguousarray(x.T) for x in (disp, conf, take))
             a, b = _transposed(a), _transposed(b)
         if self.refine == "wmf":
             disp = weighted_median(disp, left)
@@ -207,9 +201,8 @@ class LearnedFusionMatcher:
             "fusion": {
                 "weights": str(self.weights),
                 "refine": self.refine,
-                "network_fraction": float(((choice == 0) & valid).mean()),
-                "sgm_fraction": float(((choice == 1) & valid).mean()),
-                **({"sgm_other_input_fraction": float(((choice == 2) & valid).mean())} if count == 3 else {}),
+                "network_fraction": float((take & valid).mean()),
+                "sgm_fraction": float((~take & valid).mean()),
                 "notes": notes,
                 "validation": _validation_summary(self.metadata),
             },
@@ -219,7 +212,7 @@ class LearnedFusionMatcher:
             "timings": {"features_s": t3 - t2, "model_s": t4 - t3, "refine_s": t5 - t4},
             "warnings": [*warnings, *b.info.get("warnings", [])],
         }
-        layers = {"network": a.disparity, "sgm": b.disparity, "takes_network": choice == 0, "choice": choice}
+        layers = {"network": a.disparity, "sgm": b.disparity, "takes_network": take}
         return MatchResult(disparity=disp, confidence=conf, info=info, layers=layers)
 
 

@@ -1,10 +1,8 @@
 """The fusion model: a small dilated CNN over the per-pixel evidence of :mod:`stereopipe.fusion.features`.
 
-Per pixel it outputs three maps (all full resolution):
+Per pixel it outputs three maps (all full resolution, 1 x H x W each):
 
-- ``select``: with two candidates (the default), 1 x H x W, the logit that the network's candidate is
-  the better one (SGM's otherwise); with three (``candidates=3``: network, SGM, SGM on the other
-  photometric input), 3 x H x W logits of a softmax over them;
+- ``select``: logit that the network's candidate is the better one (SGM's otherwise);
 - ``residual``: a sub-pixel correction added to the chosen candidate, ``±max_residual`` px (tanh);
 - ``confidence``: logit of the probability that the final disparity is within ``confidence_px`` of
   the truth (trained as such, so its sigmoid is a calibrated probability on the training families).
@@ -33,7 +31,6 @@ class FusionModelConfig:
         max_residual: bound of the sub-pixel correction (px).
         confidence_px: the error bound (px) the confidence is a probability of staying within.
         members: number of independently trained members whose outputs are averaged.
-        candidates: number of disparity candidates chosen among (2 or 3).
     """
 
     in_channels: int
@@ -42,17 +39,6 @@ class FusionModelConfig:
     max_residual: float = 1.5
     confidence_px: float = 1.0
     members: int = 1
-    candidates: int = 2
-
-    @property
-    def select_channels(self) -> int:
-        """Channels of ``select``: one logit for two candidates, one per candidate otherwise."""
-        return 1 if self.candidates == 2 else self.candidates
-
-    @property
-    def outputs(self) -> int:
-        """Raw output channels: ``select``, then residual and confidence."""
-        return self.select_channels + 2
 
     def to_dict(self) -> dict:
         return {**asdict(self), "dilations": list(self.dilations)}
@@ -63,7 +49,7 @@ class FusionModelConfig:
 
 
 class FusionMember(nn.Module):
-    """One member: the dilated convolutions and the 1x1 head (B x C x H x W -> B x outputs x H x W raw)."""
+    """One member: the dilated convolutions and the 1x1 head (B x C x H x W -> B x 3 x H x W raw)."""
 
     def __init__(self, config: FusionModelConfig) -> None:
         super().__init__()
@@ -73,15 +59,14 @@ class FusionMember(nn.Module):
             layers += [nn.Conv2d(c, config.width, 3, padding=dil, dilation=dil), nn.ReLU(inplace=True)]
             c = config.width
         self.body = nn.Sequential(*layers)
-        self.head = nn.Conv2d(c + config.in_channels, config.outputs, 1)
+        self.head = nn.Conv2d(c + config.in_channels, 3, 1)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         return self.head(torch.cat([self.body(features), features], dim=1))
 
 
 class FusionModel(nn.Module):
-    """``features`` (B x C x H x W) -> ``(select, residual, confidence)``: B x ``select_channels`` x H x W,
-    B x 1 x H x W, B x 1 x H x W."""
+    """``features`` (B x C x H x W) -> ``(select, residual, confidence)``, each B x 1 x H x W."""
 
     def __init__(self, config: FusionModelConfig) -> None:
         super().__init__()
@@ -104,7 +89,8 @@ class FusionModel(nn.Module):
             out = out + member(features)
         if len(self.members) > 1:
             out = out / len(self.members)
-        return split_outputs(out, self.config)
+        select, residual, confidence = out[:, 0:1], out[:, 1:2], out[:, 2:3]
+        return select, self.config.max_residual * torch.tanh(residual), confidence
 
 
 class FusedEnsemble(nn.Module):
@@ -131,8 +117,8 @@ class FusedEnsemble(nn.Module):
         self.body = nn.Sequential(*layers)
         heads = [m.head for m in model.members]
         w = cfg.width
-        self.head_hidden = nn.Conv2d(w * k, cfg.outputs, 1, bias=False)
-        self.head_features = nn.Conv2d(cfg.in_channels, cfg.outputs, 1)
+        self.head_hidden = nn.Conv2d(w * k, 3, 1, bias=False)
+        self.head_features = nn.Conv2d(cfg.in_channels, 3, 1)
         with torch.no_grad():
             self.head_hidden.weight.copy_(torch.cat([h.weight[:, :w] for h in heads], dim=1) / k)
             self.head_features.weight.copy_(sum(h.weight[:, w:] for h in heads) / k)
@@ -145,11 +131,5 @@ class FusedEnsemble(nn.Module):
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         out = self.head_hidden(self.body(features)) + self.head_features(features)
-        return split_outputs(out, self.config)
-
-
-def split_outputs(out: torch.Tensor, config: FusionModelConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Raw B x outputs x H x W -> ``(select, residual, confidence)``, the residual bounded by tanh."""
-    n = config.select_channels
-    select, residual, confidence = out[:, :n], out[:, n:n + 1], out[:, n + 1:n + 2]
-    return select, config.max_residual * torch.tanh(residual), confidence
+        select, residual, confidence = out[:, 0:1], out[:, 1:2], out[:, 2:3]
+        return select, self.config.max_residual * torch.tanh(residual), confidence

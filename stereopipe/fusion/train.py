@@ -8,11 +8,6 @@ Losses per pixel with ground truth ``g`` (candidates ``n`` network, ``s`` SGM, e
   3 px of the truth;
 - confidence: binary cross-entropy of ``confidence`` against ``|final - g| <= confidence_px``.
 
-With three candidates (``--candidates 3``: SGM on the other photometric input too) the selection loss is
-``-log`` of the softmax mass on the good candidates (those within 0.5 px of the best one's error), weighted
-by the gap between the best and the best of the others (``gap``), or 1 where some but not all candidates
-are within 2 px (``bad2``, plus 0.1 x the gap weight); the refinement and confidence losses are the same.
-
 Random crops of ``crop`` px, Adam with a cosine decay. Deterministic for a seed.
 
     python -m stereopipe.fusion.train --data ../shared/data/middlebury2005_2006 \\
@@ -35,7 +30,7 @@ import torch.nn.functional as F
 
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.data import FusionScene
-from stereopipe.fusion.features import feature_names
+from stereopipe.fusion.features import FEATURE_NAMES
 from stereopipe.fusion.model import FusionModel, FusionModelConfig
 
 
@@ -56,17 +51,10 @@ class FusionTrainConfig:
     select_weighting: str = "gap"
     #: family -> relative sampling weight (1.0 for a family not named): how often its crops are drawn
     family_weights: dict[str, float] = field(default_factory=dict)
-    #: candidates the model chooses among (2: network and SGM; 3: also SGM on the other photometric input)
-    candidates: int = 2
 
 
-#: A candidate counts as good in the 3-candidate selection loss within this many px of the best one's error.
-GOOD_MARGIN = 0.5
-
-
-def _crop(scene: FusionScene, size: int, count: int, rng: np.random.Generator) -> tuple[np.ndarray, ...] | None:
-    features, cands = scene.model_inputs(count)
-    c, h, w = features.shape
+def _crop(scene: FusionScene, size: int, rng: np.random.Generator) -> tuple[np.ndarray, ...] | None:
+    c, h, w = scene.features.shape
     ch, cw = min(size, h), min(size, w)
     for _ in range(10):
         y = int(rng.integers(0, h - ch + 1))
@@ -74,61 +62,36 @@ def _crop(scene: FusionScene, size: int, count: int, rng: np.random.Generator) -
         gt = scene.gt[y:y + ch, x:x + cw]
         if np.isfinite(gt).mean() > 0.05:
             sl = (slice(y, y + ch), slice(x, x + cw))
-            return features[:, sl[0], sl[1]].astype(np.float32), cands[:, sl[0], sl[1]], gt
+            return scene.features[:, sl[0], sl[1]], scene.net[sl], scene.sgm[sl], gt
     return None
 
 
 def _batch(scenes: Sequence[FusionScene], weights: np.ndarray, cfg: FusionTrainConfig,
            rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
-    """``(features B x C x H x W, candidates B x K x H x W, gt B x H x W)`` of random crops."""
     items = []
     while len(items) < cfg.batch:
         s = scenes[int(rng.choice(len(scenes), p=weights))]
-        got = _crop(s, cfg.crop, cfg.candidates, rng)
+        got = _crop(s, cfg.crop, rng)
         if got is not None and got[0].shape[1:] == (cfg.crop, cfg.crop):
             items.append(got)
-    return tuple(torch.from_numpy(np.stack([it[k] for it in items])) for k in range(3))
+    return tuple(torch.from_numpy(np.stack([it[k] for it in items])) for k in range(4))
 
 
-def _selection_loss(select: torch.Tensor, errors: torch.Tensor, valid: torch.Tensor,
-                    weighting: str) -> torch.Tensor:
-    """The selection loss of the module docstring: ``select`` B x S x H x W logits (S = 1 for two
-    candidates), ``errors`` B x K x H x W absolute errors (px), ``valid`` B x H x W."""
-    if select.shape[1] == 1:
-        e_n, e_s = errors[:, 0], errors[:, 1]
-        target = (e_n < e_s).float()
-        w_sel = (e_n - e_s).abs().clamp(max=4.0) / 4.0
-        if weighting == "bad2":
-            w_sel = ((e_n <= 2.0) ^ (e_s <= 2.0)).float() + 0.1 * w_sel
-        per_pixel = F.binary_cross_entropy_with_logits(select[:, 0], target, reduction="none")
-    else:
-        best = errors.min(dim=1, keepdim=True).values
-        good = errors <= best + GOOD_MARGIN
-        log_p = torch.log_softmax(select, dim=1)
-        per_pixel = -torch.logsumexp(log_p.masked_fill(~good, -torch.inf), dim=1)
-        others = errors.masked_fill(good, torch.inf).min(dim=1).values
-        w_sel = torch.nan_to_num(others - best[:, 0], posinf=0.0).clamp(max=4.0) / 4.0
-        if weighting == "bad2":
-            right = errors <= 2.0
-            w_sel = (right.any(dim=1) & ~right.all(dim=1)).float() + 0.1 * w_sel
-    w_sel = w_sel * valid
-    return (per_pixel * w_sel).sum() / w_sel.sum().clamp(min=1.0)
-
-
-def fusion_losses(model: FusionModel, feats: torch.Tensor, cands: torch.Tensor,
+def fusion_losses(model: FusionModel, feats: torch.Tensor, net: torch.Tensor, sgm: torch.Tensor,
                   gt: torch.Tensor, cfg: FusionTrainConfig) -> dict[str, torch.Tensor]:
-    """The three losses of the module docstring on one batch (features B x C x H x W, candidates
-    B x K x H x W, ground truth B x H x W, px)."""
-    select, residual, conf = model(feats)
-    residual, conf = residual[:, 0], conf[:, 0]
+    """The three losses of the module docstring on one batch (features B x C x H x W, maps B x H x W)."""
+    select, residual, conf = (t[:, 0] for t in model(feats))
     valid = torch.isfinite(gt)
     g = torch.nan_to_num(gt)
-    l_sel = _selection_loss(select, (cands - g[:, None]).abs(), valid, cfg.select_weighting)
-    if select.shape[1] == 1:
-        choice = (select.detach() <= 0).long()
-    else:
-        choice = select.detach().argmax(dim=1, keepdim=True)
-    chosen = torch.gather(cands, 1, choice)[:, 0]
+    e_n, e_s = (net - g).abs(), (sgm - g).abs()
+    target = (e_n < e_s).float()
+    w_sel = (e_n - e_s).abs().clamp(max=4.0) / 4.0
+    if cfg.select_weighting == "bad2":
+        w_sel = ((e_n <= 2.0) ^ (e_s <= 2.0)).float() + 0.1 * w_sel
+    w_sel = w_sel * valid
+    l_sel = (F.binary_cross_entropy_with_logits(select, target, reduction="none") * w_sel).sum() \
+        / w_sel.sum().clamp(min=1.0)
+    chosen = torch.where(select.detach() > 0, net, sgm)
     final = chosen + residual
     near = valid & ((chosen - g).abs() < 3.0)
     l_res = F.smooth_l1_loss(final[near], g[near]) if near.any() else final.sum() * 0
@@ -184,11 +147,7 @@ def train_fusion(scenes: Sequence[FusionScene], cfg: FusionTrainConfig | None = 
     cfg = cfg or FusionTrainConfig()
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    model = FusionModel(model_config or FusionModelConfig(in_channels=len(feature_names(cfg.candidates)),
-                                                          candidates=cfg.candidates))
-    if model.config.candidates != cfg.candidates:
-        raise ValueError(f"the model chooses among {model.config.candidates} candidates, the training "
-                         f"configuration among {cfg.candidates}")
+    model = FusionModel(model_config or FusionModelConfig(in_channels=len(FEATURE_NAMES)))
     weights = sampling_weights(scenes, cfg.family_weights)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
@@ -196,8 +155,8 @@ def train_fusion(scenes: Sequence[FusionScene], cfg: FusionTrainConfig | None = 
     t0 = time.perf_counter()
     run: dict[str, float] = {}
     for step in range(1, cfg.steps + 1):
-        feats, cands, gt = _batch(scenes, weights, cfg, rng)
-        losses = fusion_losses(model, feats, cands, gt, cfg)
+        feats, net, sgm, gt = _batch(scenes, weights, cfg, rng)
+        losses = fusion_losses(model, feats, net, sgm, gt, cfg)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         opt.step()
@@ -228,9 +187,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--width", type=int, default=FusionModelConfig.width, help="hidden channels of the model")
-    p.add_argument("--candidates", type=int, choices=(2, 3), default=FusionTrainConfig.candidates,
-                   help="candidates to choose among: 2 (network, SGM) or 3 (also SGM on the other photometric "
-                        "input) [2]")
     p.add_argument("--select-weighting", choices=("gap", "bad2"), default=FusionTrainConfig.select_weighting,
                    help="how pixels weigh in the selection loss (FusionTrainConfig.select_weighting)")
     p.add_argument("--synthetic", type=int, default=0, metavar="N",
@@ -288,9 +244,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--family-weight: {exc}")
     model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed,
                                                    select_weighting=args.select_weighting,
-                                                   family_weights=family_weights, candidates=args.candidates),
-                         FusionModelConfig(in_channels=len(feature_names(args.candidates)), width=args.width,
-                                           candidates=args.candidates))
+                                                   family_weights=family_weights),
+                         FusionModelConfig(in_channels=len(FEATURE_NAMES), width=args.width))
     network = resolve_weights(None)
     command = "python -m stereopipe.fusion.train " + " ".join(argv if argv is not None else sys.argv[1:])
     save_fusion_weights(model, args.out, {

@@ -50,10 +50,9 @@ def save_fusion_weights(model: Any, path: str | os.PathLike[str], metadata: dict
     from safetensors.torch import save_file
 
     from stereopipe.export.atomic import atomic_path
-    from stereopipe.fusion.features import feature_names
+    from stereopipe.fusion.features import FEATURE_NAMES
 
-    meta = {**metadata, "config": model.config.to_dict(),
-            "feature_names": list(feature_names(model.config.candidates))}
+    meta = {**metadata, "config": model.config.to_dict(), "feature_names": list(FEATURE_NAMES)}
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -79,20 +78,15 @@ def load_fusion_model(path: str | os.PathLike[str] = SHIPPED) -> tuple[Any, dict
     """
     from safetensors.torch import load_file
 
-    from stereopipe.fusion.features import feature_names
+    from stereopipe.fusion.features import FEATURE_NAMES
     from stereopipe.fusion.model import FusionModel, FusionModelConfig
 
     meta = read_fusion_metadata(path)
-    try:
-        config = FusionModelConfig.from_dict(meta["config"])
-        expected = feature_names(config.candidates)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise MatcherError(f"fusion weights {path}: no usable model config in the metadata ({exc})") from exc
-    if tuple(meta.get("feature_names", ())) != expected:
+    if tuple(meta.get("feature_names", ())) != FEATURE_NAMES:
         raise MatcherError(f"fusion weights {path}: trained on other features than this version computes; "
                            "retrain them (python -m stereopipe.fusion.train)")
     try:
-        model = FusionModel(config)
+        model = FusionModel(FusionModelConfig.from_dict(meta["config"]))
         state = load_file(str(path))
         if not any(k.startswith("members.") for k in state):  # a file from before members existed
             state = {f"members.0.{k}": v for k, v in state.items()}

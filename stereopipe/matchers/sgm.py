@@ -168,9 +168,7 @@ class SGMMatcher:
         keep_layers: also return, in ``MatchResult.layers``, ``raw`` (SGBM's disparity before any
             filtering or filling, NaN = no match) and ``lr_delta`` (the left-right difference
             ``|d_L(x) - d_R(x - d_L(x))|`` px, NaN where undefined; the right view is computed for it
-            even without ``lr_check``), and, where ``photometric="auto"`` ran both inputs, ``alt_raw``:
-            the other input's SGBM disparity (NaN = no match), the fusion's third candidate. The output
-            disparity is unchanged. The fusion stage uses these.
+            even without ``lr_check``). The output disparity is unchanged. The fusion stage uses these.
         **options: fields of :class:`~stereopipe.config.SGMParams` that replace those of ``params``
             (``SGMMatcher(lr_check=True)`` is ``SGMMatcher(SGMParams(lr_check=True))``).
 
@@ -329,9 +327,6 @@ class SGMMatcher:
         timings["sgbm"] = time.perf_counter() - t0
         density_raw = densities[used]
         layers: dict[str, np.ndarray] = {"raw": disp.copy()} if self.keep_layers else {}
-        others = [d for name, d in passes.items() if name != used]
-        if self.keep_layers and others:
-            layers["alt_raw"] = others[0]
 
         lr_term = None
         raw_right = None
