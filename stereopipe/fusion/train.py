@@ -199,6 +199,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--relit", action="store_true",
                    help="also each real training scene with its right view relit (family '<family>+relit': "
                         "another exposure, gamma and a smooth illumination field)")
+    p.add_argument("--mirrored", action="store_true",
+                   help="also each real training scene with right-view ground truth as its mirrored pair "
+                        "(cfpnet.data.mirror: the views flipped and swapped; same family, '<name>~mirrored')")
     p.add_argument("--family-weight", nargs="*", default=[], metavar="FAMILY=W",
                    help="relative sampling weight of a family (default 1 each), e.g. synthetic=0.3")
     p.add_argument("--exclude", nargs="*", default=[],
@@ -221,6 +224,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     datasets, _ = open_datasets(args.data)
+    if args.mirrored:
+        from cfpnet.data.mirror import MirroredScenes
+
+        mirrored = [MirroredScenes(d) for d in datasets if hasattr(d, "scenes") and hasattr(d, "read_gt")]
+        datasets = [*datasets, *(m for m in mirrored if len(m))]
     if args.relit:
         from stereopipe.fusion.data import RelitScenes
 
