@@ -435,6 +435,18 @@ def load_state_into(
     model.load_state_dict(state, strict=True)
 
 
+def load_weights_into(model: torch.nn.Module, path: str | os.PathLike[str], *, source: str = "checkpoint") -> None:
+    """Copy the tensors of the checkpoint at ``path`` (with or without its suffix) into an existing
+    ``model``, checked against the checkpoint's config as :func:`load_state_into` does.
+
+    Raises:
+        CheckpointError: unreadable file, or tensors that do not fit ``model``.
+    """
+    st_path, _ = checkpoint_paths(path)
+    cfg_dict, _ = read_checkpoint_header(st_path)
+    load_state_into(model, _read_state(st_path, "cpu"), source=f"{source} {st_path}", checkpoint_config=cfg_dict)
+
+
 def load_checkpoint(
     path: str | os.PathLike[str],
     map_location: str | torch.device = "cpu",

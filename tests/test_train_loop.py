@@ -111,6 +111,9 @@ def test_config_file_errors_name_file_and_field(tmp_path: Path) -> None:
     p.write_text("data: {sources: [{type: dataset, weight: 1}]}\n")
     with pytest.raises(TrainConfigError, match=r"data\.sources\[0\]\.path"):
         load_config(p)
+    p.write_text("data: {sources: [{type: synthetic, mirrored: true}]}\n")
+    with pytest.raises(TrainConfigError, match=r"data\.sources\[0\]\.mirrored.*'dataset'"):
+        load_config(p)
     with pytest.raises(TrainConfigError, match="not found"):
         load_config(tmp_path / "missing.yaml")
     p.write_text("optimizer: {lr: 1e-3}\nschedule: {name: step, step_size: 10}\n")  # YAML 1.1 '1e-3' string
@@ -402,3 +405,20 @@ def test_init_weights_start_a_fresh_run_from_a_checkpoints_tensors(tmp_path: Pat
         Trainer(config_from_dict(wider), sources=src)
     with pytest.raises(TrainConfigError, match="init_weights"):
         config_from_dict({**cfg, "init_weights": ["a.safetensors"]})
+
+
+MIDDLEBURY_2006 = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "middlebury2005_2006"
+
+
+@pytest.mark.skipif(not MIDDLEBURY_2006.is_dir(), reason="../shared/data/middlebury2005_2006 is not present")
+def test_dataset_source_with_mirrored_pairs_draws_both() -> None:
+    """``mirrored: true`` on a dataset source doubles its scenes with the mirrored pairs."""
+    from cfpnet.train.config import SourceConfig
+    from cfpnet.train.mix import build_source
+
+    plain = build_source(SourceConfig(type="dataset", path=str(MIDDLEBURY_2006)))
+    both = build_source(SourceConfig(type="dataset", path=str(MIDDLEBURY_2006), mirrored=True))
+    assert len(both.dataset) == 2 * len(plain.dataset) and "mirrored" in both.name
+    rng = np.random.default_rng(0)
+    names = {both.draw(rng)["meta"]["name"] for _ in range(40)}
+    assert any(n.endswith("~mirrored") for n in names) and any(not n.endswith("~mirrored") for n in names)

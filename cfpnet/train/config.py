@@ -56,7 +56,8 @@ class SourceConfig:
 
     ``type: synthetic`` draws pairs from :mod:`cfpnet.data.synthetic` (``size`` H W of the rendered
     scene, ``options`` passed to the generator); ``type: dataset`` reads a folder (``path``,
-    ``family`` or null to detect it, ``options`` passed to the dataset class).
+    ``family`` or null to detect it, ``options`` passed to the dataset class; ``mirrored: true`` adds
+    each scene with right-view ground truth again as its mirrored pair, :mod:`cfpnet.data.mirror`).
     """
 
     type: str = "synthetic"
@@ -65,6 +66,7 @@ class SourceConfig:
     family: str | None = None
     size: tuple[int, int] | None = None
     options: dict[str, Any] = field(default_factory=dict)
+    mirrored: bool = False
 
 
 @dataclass
@@ -401,6 +403,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
             _positive(side, s, f"{where}.size[{j}]", most=MAX_CROP_SIDE)
         if src.type == "dataset" and not src.path:
             raise _fail(s, f"{where}.path", "a 'dataset' source needs the folder path of the dataset")
+        if src.mirrored and src.type != "dataset":
+            raise _fail(s, f"{where}.mirrored", "only a 'dataset' source can add mirrored pairs")
     _positive(v.every, s, "validation.every", allow_zero=True)
     if v.synthetic is not None:
         _positive(v.synthetic.count, s, "validation.synthetic.count")

@@ -39,8 +39,8 @@ import torch
 
 from cfpnet.checkpoint import (
     checkpoint_paths,
-    load_state_into,
     load_training_state,
+    load_weights_into,
     read_checkpoint_header,
     save_checkpoint,
     save_training_state,
@@ -120,14 +120,10 @@ def default_model_factory(model_cfg: dict[str, Any]) -> torch.nn.Module:
 def init_from_weights(model: torch.nn.Module, weights: str, source: str) -> None:
     """Copy the tensors of ``weights`` (a checkpoint path or shipped name) into ``model``; a checkpoint of
     another shape, or none at all, is a :class:`TrainConfigError` naming the config field."""
-    from cfpnet.checkpoint import _read_state
     from cfpnet.hub import resolve_weights
 
     try:
-        st_path, _ = checkpoint_paths(resolve_weights(weights))
-        cfg_dict, _ = read_checkpoint_header(st_path)
-        load_state_into(model, _read_state(st_path, "cpu"), source=f"init_weights {st_path}",
-                        checkpoint_config=cfg_dict)
+        load_weights_into(model, resolve_weights(weights), source="init_weights")
     except CFPNetError as exc:
         raise TrainConfigError(f"{source}: field 'init_weights': {exc}") from None
 
@@ -371,16 +367,9 @@ class Trainer:
 
     # -- checkpoints -------------------------------------------------------------------------------
     def _restore(self, st: Path) -> None:
-        from safetensors.torch import load_file
-
-        cfg_dict, meta = read_checkpoint_header(st)
+        _, meta = read_checkpoint_header(st)
         self._check_resumable(st, meta.get("training_config") or {})
-        load_state_into(
-            self.raw_model,
-            load_file(str(st), device="cpu"),
-            source=f"checkpoint {st}",
-            checkpoint_config=cfg_dict,
-        )
+        load_weights_into(self.raw_model, st)
         # restores the torch / numpy / python RNG states too (last step of __init__: nothing draws after)
         payload = load_training_state(
             training_state_path(st), optimizer=self.optimizer, restore_rng=True, map_location=self.device

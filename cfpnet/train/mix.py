@@ -176,7 +176,21 @@ def build_source(
         opts = {**(synthetic_defaults or {}), **cfg.options}
         return SyntheticSource(cfg.size or size, opts)
     ds = open_dataset(str(cfg.path), cfg.family, cfg.options)
-    return DatasetSource(ds, name=f"{cfg.family or 'dataset'}:{cfg.path}")
+    if cfg.mirrored:
+        ds = with_mirrored(ds, f"{cfg.family or 'dataset'}:{cfg.path}")
+    return DatasetSource(ds, name=f"{cfg.family or 'dataset'}:{cfg.path}" + (" (+ mirrored)" if cfg.mirrored else ""))
+
+
+def with_mirrored(ds: Dataset, name: str) -> Dataset:
+    """``ds`` followed by the mirrored pairs of its scenes that have right-view ground truth
+    (:class:`cfpnet.data.mirror.MirroredScenes`); DatasetError when none has."""
+    from cfpnet.data.mirror import MirroredScenes
+
+    parts = list(ds.datasets) if isinstance(ds, torch.utils.data.ConcatDataset) else [ds]
+    mirrored = [m for m in (MirroredScenes(p) for p in parts if hasattr(p, "scenes")) if len(m)]
+    if not mirrored:
+        raise DatasetError(f"{name}: mirrored: no scene has right-view ground truth to mirror")
+    return torch.utils.data.ConcatDataset([ds, *mirrored])
 
 
 # ------------------------------------------------------------------------------------ crop / tensors
