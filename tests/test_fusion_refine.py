@@ -50,6 +50,10 @@ def test_guides_of_other_dtypes_and_shapes():
     g = guide_image(grey16)
     assert g.dtype == np.uint8 and g.shape == truth.shape
     np.testing.assert_array_equal(weighted_median(truth, grey16), truth)
+    grey8 = image[..., 0]  # the same image at 16 and float bit depths gives the same guide
+    np.testing.assert_array_equal(guide_image(grey8.astype(np.uint16) * 257), grey8)
+    np.testing.assert_array_equal(guide_image(grey8.astype(np.float32) / 255.0), grey8)
+    np.testing.assert_array_equal(guide_image(np.full((4, 4), 300.0)), np.full((4, 4), 255, np.uint8))
     with pytest.raises(ValueError, match="differ in size"):
         weighted_median(truth[:, :-1], image)
 

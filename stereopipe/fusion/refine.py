@@ -31,15 +31,21 @@ REFINE_BEFORE_FIELD = "none"
 
 
 def guide_image(image: np.ndarray) -> np.ndarray:
-    """The 8-bit, 1- or 3-channel, contiguous guide OpenCV's filter needs from an H x W (x 3) image
-    (uint8 as is; other dtypes clipped to [0, 255]; one-channel 3-D arrays squeezed)."""
+    """The 8-bit, 1- or 3-channel, contiguous guide OpenCV's filter needs from an H x W (x 3) image:
+    uint8 as is, uint16 divided by 257 (its full range onto 0-255), floats in [0, 1] times 255, other
+    values clipped to [0, 255]; one-channel 3-D arrays squeezed."""
     g = np.asarray(image)
     if g.ndim == 3 and g.shape[2] == 1:
         g = g[..., 0]
     if g.ndim == 3 and g.shape[2] > 3:
         g = g[..., :3]
-    if g.dtype != np.uint8:
-        g = np.clip(np.nan_to_num(g.astype(np.float32)), 0, 255).astype(np.uint8)
+    if g.dtype == np.uint16:
+        g = np.rint(g.astype(np.float32) / 257.0).astype(np.uint8)
+    elif g.dtype != np.uint8:
+        f = np.nan_to_num(g.astype(np.float32))
+        if np.issubdtype(g.dtype, np.floating) and f.size and f.min() >= 0.0 and f.max() <= 1.0:
+            f = f * 255.0
+        g = np.clip(np.rint(f), 0, 255).astype(np.uint8)
     return np.ascontiguousarray(g)
 
 
