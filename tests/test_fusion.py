@@ -52,7 +52,7 @@ def test_census_counts_darker_neighbours():
 def test_features_of_a_real_pair_are_finite_and_named():
     left, right = texture_pair()
     sgm = SGMMatcher(block_size=5, keep_layers=True).match(left, right, max_disparity=16)
-    assert set(sgm.layers) == {"raw", "lr_delta", "right_disparity"}
+    assert set(sgm.layers) == {"raw", "lr_delta"}
     plain = SGMMatcher(block_size=5).match(left, right, max_disparity=16)
     np.testing.assert_array_equal(plain.disparity, sgm.disparity)  # the layers do not change the output
     net = MatchResult(np.full(left.shape[:2], 7.0, np.float32), np.full(left.shape[:2], 0.5, np.float32))
@@ -62,10 +62,6 @@ def test_features_of_a_real_pair_are_finite_and_named():
     assert np.isfinite(cand.net).all() and np.isfinite(cand.sgm).all()
     i = FEATURE_NAMES.index("agreement_scene")
     assert feats[i].min() == feats[i].max() > 0.9  # SGM and this "network" agree on a fronto-parallel scene
-    j = FEATURE_NAMES.index("net_lr_agreement")  # the right disparity 7 agrees with SGM's right view
-    assert np.median(feats[j][:, 20:]) > 0.9
-    wrong = MatchResult(np.full(left.shape[:2], 3.0, np.float32), net.confidence)
-    assert np.median(fusion_features(left, right, wrong, sgm, 16)[0][j][:, 20:]) < 0.1
 
 
 def _synthetic_scenes(n: int = 4) -> list[FusionScene]:

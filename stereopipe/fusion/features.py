@@ -13,7 +13,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stereopipe.matchers.sgm import lr_difference
 from stereopipe.results import MatchResult
 
 #: Offsets (px) around each candidate at which the full-resolution matching cost is sampled.
@@ -31,7 +30,6 @@ FEATURE_NAMES: tuple[str, ...] = (
     "net_minus_sgm",       # clip(d_net - d_sgm, ±8) / 8
     "sgm_matched",         # 1 where SGBM itself found a match (not filled)
     "sgm_lr_agreement",    # exp(-Δ²) of SGM's left-right difference Δ (0 where undefined)
-    "net_lr_agreement",    # exp(-Δ²), Δ = |d_net(x) - SGM's right-view d(x - d_net)| (0 where undefined)
     "sgm_confidence",      # SGM's local-agreement confidence
     "net_confidence",      # the network's peak probability mass
     "net_valid",           # 1 where the network gave a disparity
@@ -161,8 +159,7 @@ def fusion_features(
     Args:
         left, right: the rectified pair, H x W x 3 uint8 RGB (or H x W grey).
         net: the network's result (disparity px, confidence = peak mass).
-        sgm: SGM's result with ``layers["raw"]``, ``layers["lr_delta"]`` and ``layers["right_disparity"]``
-            (``keep_layers=True``).
+        sgm: SGM's result with ``layers["raw"]`` and ``layers["lr_delta"]`` (``keep_layers=True``).
         num_disparities: the search range (px) both matchers were given.
 
     Returns:
@@ -177,9 +174,6 @@ def fusion_features(
     delta = sgm.layers.get("lr_delta")
     lr = (np.exp(-np.square(np.nan_to_num(delta, nan=np.inf))) if delta is not None
           else np.zeros((h, w))).astype(np.float32)
-    sgm_right = sgm.layers.get("right_disparity")
-    net_lr = (np.exp(-np.square(np.nan_to_num(lr_difference(cand.net, sgm_right), nan=np.inf)))
-              if sgm_right is not None else np.zeros((h, w))).astype(np.float32)
     gl, gr = grey(left), grey(right)
     sl, sr = _signal(gl), _signal(gr)
     xs = np.arange(w, dtype=np.float32)[None, :]
@@ -195,7 +189,6 @@ def fusion_features(
     put(np.clip(cand.net - cand.sgm, -DIFF_CLIP, DIFF_CLIP) / DIFF_CLIP)
     put(matched)
     put(lr)
-    put(net_lr)
     put(np.nan_to_num(np.asarray(sgm.confidence, dtype=np.float32)))
     put(np.nan_to_num(np.asarray(net.confidence, dtype=np.float32)))
     put(cand.net_valid)

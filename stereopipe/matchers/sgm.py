@@ -168,9 +168,7 @@ class SGMMatcher:
         keep_layers: also return, in ``MatchResult.layers``, ``raw`` (SGBM's disparity before any
             filtering or filling, NaN = no match) and ``lr_delta`` (the left-right difference
             ``|d_L(x) - d_R(x - d_L(x))|`` px, NaN where undefined; the right view is computed for it
-            even without ``lr_check``) and ``right_disparity`` (SGBM's right-view disparity: a right pixel
-            x matches the left view at x + d, NaN = no match). The output disparity is unchanged. The
-            fusion stage uses these.
+            even without ``lr_check``). The output disparity is unchanged. The fusion stage uses these.
         **options: fields of :class:`~stereopipe.config.SGMParams` that replace those of ``params``
             (``SGMMatcher(lr_check=True)`` is ``SGMMatcher(SGMParams(lr_check=True))``).
 
@@ -344,10 +342,9 @@ class SGMMatcher:
             disp_r[(disp_r < lo) | (disp_r > hi)] = np.nan
             if p.pad_border:
                 _drop_outside(disp_r, 1, p.block_size // 2)
-            delta = lr_difference(disp, disp_r)
+            delta = _lr_difference(disp, disp_r)
             if self.keep_layers:
                 layers["lr_delta"] = delta.astype(np.float32)
-                layers["right_disparity"] = disp_r.astype(np.float32)
             lr_term = np.exp(-np.square(np.nan_to_num(delta, nan=np.inf) / p.lr_tolerance))
             lr_term = lr_term.astype(np.float32)
             if p.lr_check:
@@ -419,7 +416,7 @@ class SGMMatcher:
         return disp.astype(np.float32), conf, info, layers
 
 
-def lr_difference(disp_left: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
+def _lr_difference(disp_left: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
     """``|d_L(x) − d_R(x − d_L(x))|`` per left pixel (H x W float32, NaN where either is undefined)."""
     h, w = disp_left.shape
     xs = np.arange(w, dtype=np.float32)[None, :] - disp_left
