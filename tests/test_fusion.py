@@ -181,18 +181,24 @@ def test_fusion_training_cli_rejects_bad_family_weights(item, tmp_path, capsys):
     with pytest.raises(ValueError, match="--family-weight"):
         parse_family_weights([item])
     with pytest.raises(SystemExit) as exc:
-        main(["--data", str(tmp_path / "none"), "--cache", str(tmp_path / "c"), "--family-weight", item])
-    assert exc.value.code == 2 and "--family-weight" in capsys.readouterr().err
+        main(["--data", str(tmp_path / "none"), "--cache", str(tmp_path / "c"), "--out", str(tmp_path / "f"),
+              "--family-weight", item])
+    assert exc.value.code == 2 and "error: --family-weight: expected FAMILY=W" in capsys.readouterr().err
     assert parse_family_weights(["synthetic=0.3", "kitti2012=0"]) == {"synthetic": 0.3, "kitti2012": 0.0}
 
 
 def test_fusion_training_cli_rejects_a_bad_synthetic_size(tmp_path, capsys):
     from stereopipe.fusion.train import main
 
+    common = ["--data", str(tmp_path / "none"), "--cache", str(tmp_path / "c"), "--out", str(tmp_path / "f")]
     for size in ("big", "8x8", "1x2x3"):
         with pytest.raises(SystemExit) as exc:
-            main(["--data", str(tmp_path / "none"), "--cache", str(tmp_path / "c"), "--synthetic-size", size])
-        assert exc.value.code == 2 and "--synthetic-size" in capsys.readouterr().err
+            main([*common, "--synthetic-size", size])
+        assert exc.value.code == 2 and "error: --synthetic-size: " in capsys.readouterr().err
+    for shape in (["--dilations", "1", "0"], ["--width", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            main([*common, *shape])
+        assert exc.value.code == 2 and "error: --width and --dilations: positive" in capsys.readouterr().err
 
 
 def test_bad_fusion_weights_give_clear_errors(tmp_path):

@@ -187,6 +187,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--width", type=int, default=FusionModelConfig.width, help="hidden channels of the model")
+    p.add_argument("--dilations", type=int, nargs="+", default=list(FusionModelConfig.dilations),
+                   help="dilation of each 3x3 layer (their count is the depth) [1 2 4 8]")
     p.add_argument("--select-weighting", choices=("gap", "bad2"), default=FusionTrainConfig.select_weighting,
                    help="how pixels weigh in the selection loss (FusionTrainConfig.select_weighting)")
     p.add_argument("--synthetic", type=int, default=0, metavar="N",
@@ -216,6 +218,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if not (args.data and args.cache):
         p.error("--data and --cache are needed to train")
+    if args.width < 1 or not args.dilations or min(args.dilations) < 1:
+        p.error("--width and --dilations: positive integers")
     try:  # before any data is read
         family_weights = parse_family_weights(args.family_weight)
         h, w = parse_synthetic_size(args.synthetic_size)
@@ -253,7 +257,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed,
                                                    select_weighting=args.select_weighting,
                                                    family_weights=family_weights),
-                         FusionModelConfig(in_channels=len(FEATURE_NAMES), width=args.width))
+                         FusionModelConfig(in_channels=len(FEATURE_NAMES), width=args.width,
+                                           dilations=tuple(args.dilations)))
     network = resolve_weights(None)
     command = "python -m stereopipe.fusion.train " + " ".join(argv if argv is not None else sys.argv[1:])
     save_fusion_weights(model, args.out, {
