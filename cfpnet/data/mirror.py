@@ -1,7 +1,8 @@
 """A stereo scene seen from the other camera: the mirrored pair, a second exact training sample.
 
-A dataset that gives the right view's ground truth too (Middlebury 2001/2005/2006/2014: ``disp5``,
-``disp1``/``disp2``) holds a second pair per scene. Flipping both views left-right and swapping them turns
+A dataset that gives the right view's ground truth too (``SceneFiles.disparity_right``: Middlebury
+2005/2006's ``disp5``, and Middlebury 2001/2014 where their right-view file is present) holds a second
+pair per scene. Flipping both views left-right and swapping them turns
 the right view into a left one: with width ``W``, the new left pixel ``x' = W - 1 - x_r`` of a right
 pixel ``x_r`` (which matches the left view at ``x_r + d_r``) matches the new right view at ``x' - d_r``,
 so the flipped right-view ground truth is the new pair's disparity, in the usual convention. Its
@@ -18,6 +19,7 @@ import numpy as np
 import torch
 
 from cfpnet.data.datasets.base import StereoDataset, lr_consistent
+from cfpnet.errors import DatasetError
 
 
 def mirrored_pair(left: torch.Tensor, right: torch.Tensor, disp_left: np.ndarray,
@@ -67,8 +69,11 @@ class MirroredScenes:
         i = self.index[k % len(self)]
         scene = self.dataset.scenes[i]
         sample = self.dataset.load(i)
-        disp_r = self.dataset._checked(self.dataset.read_gt(scene.disparity_right, scene), scene.disparity_right,
-                                       tuple(sample["disparity"].shape))
+        disp_r = self.dataset.read_gt(scene.disparity_right, scene)
+        if disp_r.shape != tuple(sample["disparity"].shape):
+            raise DatasetError(f"{scene.disparity_right}: right-view ground truth is {disp_r.shape[1]}x"
+                               f"{disp_r.shape[0]}, the left one {sample['disparity'].shape[1]}x"
+                               f"{sample['disparity'].shape[0]}")
         left, right, disp, noc = mirrored_pair(sample["left"], sample["right"], sample["disparity"].numpy(), disp_r)
         valid = np.isfinite(disp)
         meta = {**sample["meta"], "name": self.scenes[k % len(self)].name, "mirrored": True,
