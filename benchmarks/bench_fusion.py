@@ -65,7 +65,7 @@ def main() -> None:
     print(f"| of which features | {med(t_feat):.3f} |")
     print(f"| of which the model | {med(t_model):.3f} |")
     print(f"| of which the refinement | {med(t_refine):.3f} |")
-    bare = med(t_fus) - med(t_refine)
+    bare = med([f - r for f, r in zip(t_fus, t_refine, strict=True)])  # per repeat, then the median
     print(f"| fusion stage without the refinement | {bare:.3f} ({bare / med(t_net):.2f}x the network) |")
     print(f"| SGM with its layers (once) | {b.info['timings'].get('sgbm', 0) + b.info['timings'].get('lr', 0):.3f} |")
 
