@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from cfpnet.data.mirror import MirroredScenes, mirrored_pair
+from cfpnet.data.mirror import MirroredScenes, mirrored_datasets, mirrored_pair
 
 MIDDLEBURY = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "middlebury2005_2006"
 
@@ -73,3 +73,7 @@ def test_mirrored_middlebury_scene_is_consistent_with_its_ground_truth():
     assert 0.7 < sample["masks"]["noc"].numpy().mean() <= sample["valid"].numpy().mean()
     with pytest.raises(IndexError):
         mirrored[len(mirrored)]
+    # a ConcatDataset counts part by part; what is not a StereoDataset is left out
+    concat = torch.utils.data.ConcatDataset([ds, ds])
+    found = mirrored_datasets([concat, [original], MirroredScenes(ds)])
+    assert [len(m) for m in found] == [len(ds), len(ds)] and all(m.dataset is ds for m in found)

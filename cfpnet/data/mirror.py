@@ -12,6 +12,7 @@ sample that adds what the left view alone does not show.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from types import SimpleNamespace
 from typing import Any
 
@@ -82,3 +83,13 @@ class MirroredScenes:
                 "noc_source": "left-right check against the flipped left ground truth"}
         return {"left": left, "right": right, "disparity": torch.from_numpy(disp), "valid": torch.from_numpy(valid),
                 "masks": {"all": torch.from_numpy(valid.copy()), "noc": torch.from_numpy(noc)}, "meta": meta}
+
+
+def mirrored_datasets(datasets: Iterable[Any]) -> list[MirroredScenes]:
+    """The :class:`MirroredScenes` of each dataset in ``datasets`` (the parts of a ``ConcatDataset``
+    counted one by one) that has scenes with right-view ground truth; the others are left out."""
+    parts: list[Any] = []
+    for d in datasets:
+        parts += list(d.datasets) if isinstance(d, torch.utils.data.ConcatDataset) else [d]
+    mirrored = (MirroredScenes(p) for p in parts if isinstance(p, StereoDataset))
+    return [m for m in mirrored if len(m)]

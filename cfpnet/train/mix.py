@@ -184,10 +184,9 @@ def build_source(
 def with_mirrored(ds: Dataset, name: str) -> Dataset:
     """``ds`` followed by the mirrored pairs of its scenes that have right-view ground truth
     (:class:`cfpnet.data.mirror.MirroredScenes`); DatasetError when none has."""
-    from cfpnet.data.mirror import MirroredScenes
+    from cfpnet.data.mirror import mirrored_datasets
 
-    parts = list(ds.datasets) if isinstance(ds, torch.utils.data.ConcatDataset) else [ds]
-    mirrored = [m for m in (MirroredScenes(p) for p in parts if hasattr(p, "scenes")) if len(m)]
+    mirrored = mirrored_datasets([ds])
     if not mirrored:
         raise DatasetError(f"{name}: mirrored: no scene has right-view ground truth to mirror")
     return torch.utils.data.ConcatDataset([ds, *mirrored])

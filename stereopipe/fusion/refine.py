@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from stereopipe.cloud import colors_to_uint8
 from stereopipe.config import FUSION_REFINE
 
 #: the refinements :class:`~stereopipe.fusion.matcher.LearnedFusionMatcher` offers (the configuration's)
@@ -32,20 +33,20 @@ REFINE_BEFORE_FIELD = "none"
 
 def guide_image(image: np.ndarray) -> np.ndarray:
     """The 8-bit, 1- or 3-channel, contiguous guide OpenCV's filter needs from an H x W (x 3) image:
-    uint8 as is, uint16 divided by 257 (its full range onto 0-255), floats in [0, 1] times 255, other
-    values clipped to [0, 255]; one-channel 3-D arrays squeezed."""
+    uint8 as is, uint16 as ``value // 257`` (the image readers' 16-to-8-bit rule), floats in [0, 1] as
+    :func:`~stereopipe.cloud.colors_to_uint8` scales them, other values clipped to [0, 255]; one-channel
+    3-D arrays squeezed."""
     g = np.asarray(image)
     if g.ndim == 3 and g.shape[2] == 1:
         g = g[..., 0]
     if g.ndim == 3 and g.shape[2] > 3:
         g = g[..., :3]
     if g.dtype == np.uint16:
-        g = np.rint(g.astype(np.float32) / 257.0).astype(np.uint8)
+        g = (g.astype(np.uint32) // 257).astype(np.uint8)
     elif g.dtype != np.uint8:
         f = np.nan_to_num(g.astype(np.float32))
-        if np.issubdtype(g.dtype, np.floating) and f.size and f.min() >= 0.0 and f.max() <= 1.0:
-            f = f * 255.0
-        g = np.clip(np.rint(f), 0, 255).astype(np.uint8)
+        unit = np.issubdtype(g.dtype, np.floating) and f.size and f.min() >= 0.0 and f.max() <= 1.0
+        g = colors_to_uint8(f) if unit else np.clip(np.rint(f), 0, 255).astype(np.uint8)
     return np.ascontiguousarray(g)
 
 

@@ -229,10 +229,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     datasets, _ = open_datasets(args.data)
     if args.mirrored:
-        from cfpnet.data.mirror import MirroredScenes
+        from cfpnet.data.mirror import mirrored_datasets
 
-        mirrored = [MirroredScenes(d) for d in datasets if hasattr(d, "scenes") and hasattr(d, "read_gt")]
-        datasets = [*datasets, *(m for m in mirrored if len(m))]
+        datasets = [*datasets, *mirrored_datasets(datasets)]
     if args.relit:
         from stereopipe.fusion.data import RelitScenes
 
