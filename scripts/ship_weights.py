@@ -81,6 +81,7 @@ def ship(args: argparse.Namespace) -> None:
     meta = dict(meta)
     meta.pop("validation", None)  # a record describes one file; it is attached after evaluating this one
     meta["source_checkpoint"] = str(args.checkpoint)
+    meta["search_bins"] = args.search_bins  # what CFPNetMatcher(adaptive_bins=None) follows
     target = args.out_dir / f"{args.name}.safetensors"
     save_checkpoint(target, model, config, meta, dtype=torch.float16)
     print(f"wrote {target} (float16, {sum(p.numel() for p in model.parameters()):,} parameters) from "
@@ -118,6 +119,10 @@ def main(argv: list[str] | None = None) -> None:
     sub = ap.add_subparsers(dest="step", required=True)
     s = sub.add_parser("ship", help="write NAME.safetensors in float16 from a training checkpoint")
     s.add_argument("checkpoint", type=Path)
+    s.add_argument("--search-bins", choices=("full", "adaptive"), default="full",
+                   help="how the matcher runs these weights by default: always all trained disparities, or "
+                        "only the requested range (CFPNetMatcher adaptive_bins); the record must be "
+                        "measured the same way [full]")
     r = sub.add_parser("record", help="attach the validation record from two `stereopipe eval` folders")
     r.add_argument("--cfpnet", type=Path, required=True, help="eval folder of the shipped weights (--no-fusion)")
     r.add_argument("--sgm", type=Path, required=True, help="eval folder of SGM on the same scenes")

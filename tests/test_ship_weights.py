@@ -89,3 +89,15 @@ def test_record_refuses_mismatched_or_missing_evaluations(tmp_path: Path) -> Non
             {"invalid_as_bad": True, "scenes": [{"family": "f", "scene": scene, "bad-2_all": 0.1}]}))
     with pytest.raises(SystemExit, match="different scenes"):
         ship.main(["--out-dir", str(tmp_path / "w"), "record", "--cfpnet", str(a), "--sgm", str(b)])
+
+
+def test_ship_stores_how_the_weights_search(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "run" / "final", cfpnet.build(TINY), metadata={"iterations": 1})
+    ship = _script()
+    for mode in ("adaptive", "full"):
+        out = tmp_path / mode
+        ship.main(["--out-dir", str(out), "ship", "--search-bins", mode, str(ckpt)])
+        assert read_checkpoint_metadata(out / "default.safetensors")["search_bins"] == mode
+    ship.main(["--out-dir", str(tmp_path / "plain"), "ship", str(ckpt)])
+    assert read_checkpoint_metadata(tmp_path / "plain" / "default.safetensors")["search_bins"] == "full"

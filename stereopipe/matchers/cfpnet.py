@@ -53,6 +53,7 @@ import torch.nn.functional as F
 from cfpnet.errors import CFPNetError
 from cfpnet.hub import load, resolve_weights
 from cfpnet.memory import estimate_memory
+from cfpnet.model.search import narrowed_search, search_bins
 from cfpnet.normalise import IMAGENET_MEAN, IMAGENET_STD, normalise
 from cfpnet.precision import cpu_has_native_bf16
 from stereopipe.errors import InputError, MatcherError
@@ -61,6 +62,8 @@ from stereopipe.matchers.base import MatchResult
 
 _DTYPES = {"float32": torch.float32, "fp32": torch.float32, "bfloat16": torch.bfloat16,
            "bf16": torch.bfloat16, "float16": torch.float16, "fp16": torch.float16}
+#: the weights' metadata key that says how they search (``"adaptive"`` or ``"full"``, the default)
+SEARCH_BINS_KEY = "search_bins"
 CONFIDENCE_DEFINITION = "softmax peak mass within +-{r} px of the most likely disparity"
 
 
@@ -136,6 +139,13 @@ class CFPNetMatcher:
         range_downscale: when the requested ``max_disparity`` exceeds the network's range, match at
             the reduced scale that makes it fit (at most ``max_downscale``, with a warning); False
             (default): full size, and disparities beyond the network's range are not found.
+        adaptive_bins: when a ``max_disparity`` below the network's range is requested, search only
+            that range (rounded up to 32 disparities at the network's scale,
+            :func:`cfpnet.model.search.search_bins`): the same weights with a shallower cost volume,
+            faster in proportion. False: always the weights' full range. None (default): as the
+            weights' metadata says (``metadata["search_bins"] == "adaptive"``, set by
+            ``scripts/ship_weights.py ship --search-bins adaptive`` for weights whose validation record
+            was measured so), else False.
 
     Raises:
         MatcherError: no trained weights (says how to get them), unusable checkpoint, bad device.
@@ -157,6 +167,7 @@ class CFPNetMatcher:
         confidence_radius: int = 2,
         outside_right: str = "keep",
         range_downscale: bool = False,
+        adaptive_bins: bool | None = None,
     ) -> None:
         if dtype not in (*_DTYPES, "auto"):
             raise MatcherError(f"cfpnet: dtype must be one of {sorted(_DTYPES)} or 'auto', got {dtype!r}")
@@ -182,6 +193,9 @@ class CFPNetMatcher:
         self.metadata: dict[str, Any] = dict(getattr(model, "metadata", None) or {})
         if self.config is None or not hasattr(self.config, "max_disparity"):
             raise MatcherError("cfpnet: the model has no config with a max_disparity")
+        #: search only the requested range (see ``adaptive_bins``); the weights' metadata decides by default
+        self.adaptive_bins = (self.metadata.get(SEARCH_BINS_KEY) == "adaptive" if adaptive_bins is None
+                              else bool(adaptive_bins))
         norm = self.metadata.get("normalisation") or {}
         self.mean = tuple(norm.get("mean", IMAGENET_MEAN))
         self.std = tuple(norm.get("std", IMAGENET_STD))
@@ -307,10 +321,14 @@ class CFPNetMatcher:
         if max_d > reach:
             warnings.append(f"cfpnet: requested max disparity {max_d} px exceeds the network's range "
                             f"{reach:g} px; larger disparities cannot be found")
+        bins = net_max
+        if self.adaptive_bins and max_disparity is not None:
+            bins = search_bins(max_d / factor, net_max)
         lt, rt = self._to_tensor(left, factor), self._to_tensor(right, factor)
         t1 = time.perf_counter()
         try:
-            disp_t, conf_t = self._forward(lt, rt)
+            with narrowed_search(self.model, bins):
+                disp_t, conf_t = self._forward(lt, rt)
             if self.device.type == "cuda":
                 torch.cuda.synchronize(self.device)
         except (torch.cuda.OutOfMemoryError, MemoryError) as exc:
@@ -348,6 +366,7 @@ class CFPNetMatcher:
             "dtype": str(self.dtype).replace("torch.", ""),
             "max_disparity": max_d,
             "network_max_disparity": net_max,
+            "network_bins": bins,
             "scale_factor": factor,
             "memory_estimate_bytes": est,
             "memory_limit_bytes": limit,
