@@ -304,6 +304,8 @@ class CFPNetParams(_Config):
         confidence_radius: half-width (disparity bins) of the probability mass that is the confidence.
         outside_right: "keep" or "drop" disparities that point outside the right image.
         range_downscale: down-scale when the search range exceeds the network's.
+        adaptive_bins: search only the requested range with a shallower cost volume (true), always the
+            weights' full range (false), or as the weights' metadata says (null, the default).
     """
 
     stage: ClassVar[str] = "disparity"
@@ -315,6 +317,7 @@ class CFPNetParams(_Config):
     confidence_radius: int = 2
     outside_right: str = "keep"
     range_downscale: bool = False
+    adaptive_bins: bool | None = None
 
     def __post_init__(self) -> None:
         w = "cfpnet"
@@ -330,6 +333,8 @@ class CFPNetParams(_Config):
                 high="disparity bins; more than any network's range")
         _set(self, "outside_right", _choice(w, "outside_right", self.outside_right, ("keep", "drop")))
         _bool(w, "range_downscale", self.range_downscale)
+        if self.adaptive_bins is not None and not isinstance(self.adaptive_bins, bool):
+            raise _fail(w, "adaptive_bins", "true, false or null", self.adaptive_bins)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, where: str | None = None) -> CFPNetParams:

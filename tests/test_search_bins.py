@@ -90,3 +90,14 @@ def test_the_weights_metadata_sets_the_default(tmp_path, model):
     assert CFPNetMatcher(plain).adaptive_bins is False
     assert CFPNetMatcher(tagged).adaptive_bins is True
     assert CFPNetMatcher(tagged, adaptive_bins=False).adaptive_bins is False
+
+
+def test_the_disparity_config_passes_it_and_checks_it():
+    from stereopipe.config import CFPNetParams
+    from stereopipe.errors import ConfigError
+    from stereopipe.matchers import make_matcher
+
+    assert make_matcher("cfpnet", adaptive_bins=True).adaptive_bins is True
+    assert make_matcher("cfpnet").adaptive_bins is False  # the shipped weights' metadata: full range
+    with pytest.raises(ConfigError, match="adaptive_bins"):
+        CFPNetParams.from_dict({"adaptive_bins": "yes"})
