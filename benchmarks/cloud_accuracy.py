@@ -20,6 +20,7 @@ import warnings
 import numpy as np
 from bench_cloud_mesh import MIDDLEBURY, cloud_errors, middlebury
 
+from stereopipe.errors import EmptyResultError
 from stereopipe.pointcloud import PointCloudStage
 
 
@@ -39,7 +40,13 @@ def main() -> None:
             normals = np.full((*gt_z.shape, 3), np.nan)  # normal angles are not this script's question
             for t in thresholds:
                 stage = PointCloudStage(min_confidence=t)
-                out = stage(dataclasses.replace(frame, timings={}, warnings=[], info=dict(frame.info)))
+                try:
+                    out = stage(dataclasses.replace(frame, timings={}, warnings=[], info=dict(frame.info)))
+                except EmptyResultError:  # every pixel below the threshold: a cloud that covers nothing
+                    results.setdefault((method, t), []).append({"points": 0, "off5": 0.0, "coverage": 0.0,
+                                                                "median": float("nan")})
+                    print(f"| {folder.name} | {method} | {t} | 0 | — | 0.0 % | — |", flush=True)
+                    continue
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
                     r = cloud_errors(out, gt_z, normals)
@@ -53,7 +60,7 @@ def main() -> None:
     for (method, t), rows in results.items():
         off, cov = [r["off5"] for r in rows], [r["coverage"] for r in rows]
         print(f"| {method} | {t} | {100 * max(off):.1f} % | {100 * np.mean(off):.1f} % | {100 * min(cov):.1f} % "
-              f"| {100 * np.mean(cov):.1f} % | {100 * max(r['median'] for r in rows):.2f} % |")
+              f"| {100 * np.mean(cov):.1f} % | {100 * np.nanmax([r['median'] for r in rows]):.2f} % |")
 
 
 if __name__ == "__main__":

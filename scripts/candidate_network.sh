@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# Everything that decides whether a trained network ships, in one unattended run (DEVELOPERS.md,
+# "Shipping new network weights"): the network's held-out record, and a fusion model retrained on it by
+# the shipped recipe with its held-out record, KITTI 2012 cross-validation and cloud benchmark.
+#
+#   scripts/candidate_network.sh CHECKPOINT OUT [--search-bins full|adaptive]
+#
+# OUT/weights/default.safetensors   the network in shipped form (float16) with its validation record
+# OUT/net_table.md                  its per-scene table against SGM (MODEL_CARD.md's)
+# OUT/fusion.safetensors            the fusion model trained on it, with its validation record
+# OUT/fusion_table.md               its per-scene table (FUSION_CARD.md's), OUT/kitti_cv.md, OUT/cloud.md
+# OUT/*.log                         each step's output
+#
+# The fusion is trained in a throw-away git worktree of HEAD (REPO-candidate, beside it) whose
+# cfpnet/weights/default.safetensors is the candidate, so nothing in this checkout changes. Shipping is
+# then copying the two files into the package (the fusion's metadata fields `command`,
+# `training_families`, `cloud_min_confidence` are taken over from the shipped fusion file here) and the
+# docs. Smoke run: HELDOUT=../shared/data/middlebury2001 FUSION_DATA=../shared/data/kitti2012
+# FUSION_FAMILY_WEIGHTS=kitti2012+relit=0.5 FUSION_STEPS=20.
+# About 40 minutes on 2 cores (two fusion members and the two KITTI folds run in parallel).
+set -euo pipefail
+ckpt=$(realpath "$1"); out=$(realpath -m "$2"); shift 2
+search=full
+[ "${1:-}" = "--search-bins" ] && search=$2
+repo=$(realpath "$(dirname "$0")/..")
+py=$repo/.venv/bin/python
+D=$(realpath "$repo/../shared/data")
+# smoke runs may narrow these: HELDOUT (the record's scenes), FUSION_DATA (training families),
+# FUSION_FAMILY_WEIGHTS, FUSION_STEPS
+H=${HELDOUT:-"$D/middlebury2001 $D/middlebury2003 $D/middlebury2014_q $D/eth3d $D/kitti2015"}
+# shellcheck disable=SC2206
+fdata=(${FUSION_DATA:-"$D/middlebury2005_2006 $D/kitti2012"})
+mkdir -p "$out/weights"
+cd "$repo"
+"$py" scripts/ship_weights.py --out-dir "$out/weights" ship --search-bins "$search" "$ckpt" | tee "$out/ship.log"
+net="$out/weights/default.safetensors"
+ev=("$py" -m stereopipe -q eval)
+# shellcheck disable=SC2086
+"${ev[@]}" --method cfpnet --no-fusion --weights "$net" -o "$out/eval_cfpnet" $H > "$out/eval_cfpnet.log" 2>&1
+# shellcheck disable=SC2086
+"${ev[@]}" --method sgm -o "$out/eval_sgm" $H > "$out/eval_sgm.log" 2>&1
+# shellcheck disable=SC2086
+"${ev[@]}" --method cfpnet --fusion --weights "$net" -o "$out/eval_fusion" $H > "$out/eval_fusion.log" 2>&1
+"$py" scripts/ship_weights.py --out-dir "$out/weights" record --cfpnet "$out/eval_cfpnet" --sgm "$out/eval_sgm" \
+  --fusion "$out/eval_fusion" > "$out/net_table.md"
+head -1 "$out/net_table.md"
+
+wt="$repo-candidate"  # beside the checkout, so that its ../shared/data is the same
+git worktree remove --force "$wt" 2>/dev/null || true
+git worktree add --detach "$wt" HEAD > /dev/null
+trap 'git -C "$repo" worktree remove --force "$wt" 2> /dev/null || true' EXIT
+cp "$net" "${net%.safetensors}.json" "$wt/cfpnet/weights/"
+cd "$wt"
+export PYTHONPATH="$wt"  # the worktree's packages before the editable install's (scripts and benchmarks too)
+cache="$out/fusion_cache"
+# shellcheck disable=SC2206
+fweights=(${FUSION_FAMILY_WEIGHTS:-middlebury2005_2006+relit=0.5 kitti2012+relit=0.5})
+common=(--data "${fdata[@]}" --cache "$cache" --relit --family-weight "${fweights[@]}"
+        --steps "${FUSION_STEPS:-4000}" --seed 0 --threads 1)
+"$py" -m stereopipe.fusion.train "${common[@]}" --steps 1 --threads 2 --out "$out/cache_only.safetensors" > "$out/cache.log" 2>&1
+"$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting gap --out "$out/S0.safetensors" > "$out/S0.log" 2>&1 &
+"$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting bad2 --out "$out/B0.safetensors" > "$out/B0.log" 2>&1 &
+wait
+"$py" -m stereopipe.fusion.train --merge "$out/S0.safetensors" "$out/B0.safetensors" --out "$out/fusion.safetensors" > "$out/merge.log" 2>&1
+"$py" - "$out/fusion.safetensors" "$repo/stereopipe/fusion/weights/fusion.safetensors" <<'EOF'
+import sys
+from stereopipe.fusion.weights import read_fusion_metadata, update_fusion_metadata
+shipped = read_fusion_metadata(sys.argv[2])
+update_fusion_metadata(sys.argv[1], **{k: shipped[k] for k in ("command", "training_families", "cloud_min_confidence")
+                                       if k in shipped})
+EOF
+# shellcheck disable=SC2086
+"$py" scripts/ship_fusion.py "$out/fusion.safetensors" $H --table "$out/fusion_table.md" > "$out/fusion.log" 2>&1
+tail -3 "$out/fusion.log"
+a=(); b=()
+for i in 0 1 2 3 4; do a+=("kitti2012/00000${i}_10"); done
+for i in 5 6 7 8 9; do b+=("kitti2012/00000${i}_10"); done
+"$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting gap --exclude "${a[@]}" --out "$out/foldA.safetensors" > "$out/foldA.log" 2>&1 &
+"$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting gap --exclude "${b[@]}" --out "$out/foldB.safetensors" > "$out/foldB.log" 2>&1 &
+wait
+"$py" scripts/fusion_kitti_cv.py "$cache" "$out/foldA.safetensors" "$out/foldB.safetensors" --data "$D/kitti2012" > "$out/kitti_cv.md" 2>&1
+tail -2 "$out/kitti_cv.md"
+cp "$out/fusion.safetensors" stereopipe/fusion/weights/fusion.safetensors
+"$py" benchmarks/cloud_accuracy.py --method fusion sgm --thresholds auto 0.7 > "$out/cloud.md" 2>&1
+tail -4 "$out/cloud.md"
+echo "candidate_network: done; the files are in $out"
