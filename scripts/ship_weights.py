@@ -31,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from cfpnet.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from cfpnet.hub import WEIGHTS_DIR  # noqa: E402
+from stereopipe.matchers.cfpnet import SEARCH_BINS_KEY  # noqa: E402
 from stereopipe.matchers.validation_record import ValidationRecord, ValidationRecordError  # noqa: E402
 
 #: the deciding metric of ``--method auto``: bad-2 over all GT pixels, a missing prediction counted as bad
@@ -81,7 +82,7 @@ def ship(args: argparse.Namespace) -> None:
     meta = dict(meta)
     meta.pop("validation", None)  # a record describes one file; it is attached after evaluating this one
     meta["source_checkpoint"] = str(args.checkpoint)
-    meta["search_bins"] = args.search_bins  # what CFPNetMatcher(adaptive_bins=None) follows
+    meta[SEARCH_BINS_KEY] = args.search_bins  # what CFPNetMatcher(adaptive_bins=None) follows
     target = args.out_dir / f"{args.name}.safetensors"
     save_checkpoint(target, model, config, meta, dtype=torch.float16)
     print(f"wrote {target} (float16, {sum(p.numel() for p in model.parameters()):,} parameters) from "

@@ -101,3 +101,17 @@ def test_the_disparity_config_passes_it_and_checks_it():
     assert make_matcher("cfpnet").adaptive_bins is False  # the shipped weights' metadata: full range
     with pytest.raises(ConfigError, match="adaptive_bins"):
         CFPNetParams.from_dict({"adaptive_bins": "yes"})
+
+
+def test_memory_is_planned_for_the_bins_searched(model):
+    from cfpnet.memory import estimate_memory
+
+    left, right = pair(64, 128)
+    narrow = estimate_memory(CFPNetConfig(max_disparity=32, width=0.25, blocks=(1, 2, 1)), 64, 128)
+    full = estimate_memory(TRAINED, 64, 128)
+    assert narrow < full
+    limit = (narrow + full) // 2  # fits the shallow volume at full size, not the full one
+    a = CFPNetMatcher(model=model, adaptive_bins=True, memory_limit_bytes=limit).match(left, right, None, 24)
+    f = CFPNetMatcher(model=model, adaptive_bins=False, memory_limit_bytes=limit).match(left, right, None, 24)
+    assert a.info["scale_factor"] == 1.0 and a.info["network_bins"] == 32
+    assert f.info["scale_factor"] > 1.0 and f.info["network_bins"] == 96

@@ -34,7 +34,8 @@ def search_bins(requested: int | float, trained: int) -> int:
 def narrowed_search(model: torch.nn.Module, bins: int) -> Iterator[object]:
     """Within the block, ``model.config.max_disparity`` is ``bins`` (when below the trained value), so
     the model's forward builds and regresses a volume of that depth; the config is restored after.
-    Yields the config in effect."""
+    Yields the config in effect. It changes ``model`` for the block: one model must not run under two
+    such blocks at once (in two threads)."""
     config = model.config
     if bins >= config.max_disparity:
         yield config

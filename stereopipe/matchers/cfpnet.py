@@ -41,6 +41,7 @@ matched, and the result transposed back (disparity along y, the first image as r
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -231,14 +232,18 @@ class CFPNetMatcher:
             return int(self.memory_limit_bytes)
         return int(available_memory(self.device) * self.memory_fraction)
 
-    def plan_scale(self, h: int, w: int) -> tuple[float, int, int, list[str]]:
-        """``(factor, estimate_bytes, limit_bytes, warnings)`` for an h x w input (factor 1 = full size).
+    def plan_scale(self, h: int, w: int, bins: int | None = None) -> tuple[float, int, int, list[str]]:
+        """``(factor, estimate_bytes, limit_bytes, warnings)`` for an h x w input (factor 1 = full size),
+        searching ``bins`` disparities (default: the network's range).
 
         Raises:
             MatcherError: too large and ``on_memory="refuse"``, or no factor <= ``max_downscale`` fits.
         """
         limit = self.memory_limit()
-        est = estimate_memory(self.config, h, w, dtype=self.dtype)
+        config = self.config
+        if bins is not None and bins < config.max_disparity:
+            config = dataclasses.replace(config, max_disparity=int(bins))
+        est = estimate_memory(config, h, w, dtype=self.dtype)
         if est <= limit:
             return 1.0, est, limit, []
         msg = (f"cfpnet: the memory estimate for {w}x{h} is {format_bytes(est)}, over the limit of "
@@ -253,7 +258,7 @@ class CFPNetMatcher:
             factor *= 1.1
         for factor in [*candidates, self.max_downscale]:
             hs, ws = max(1, round(h / factor)), max(1, round(w / factor))
-            small = estimate_memory(self.config, hs, ws, dtype=self.dtype)
+            small = estimate_memory(config, hs, ws, dtype=self.dtype)
             if small <= limit:
                 return factor, small, limit, [
                     f"{msg}: input down-scaled by {factor:.2f} (to {round(w / factor)}x{round(h / factor)}, "
@@ -306,7 +311,8 @@ class CFPNetMatcher:
             left, right = left.transpose(1, 0, 2), right.transpose(1, 0, 2)
         h, w = left.shape[:2]
         net_max = int(self.config.max_disparity)
-        factor, est, limit, warnings = self.plan_scale(h, w)
+        wanted = self.adaptive_bins and max_disparity is not None
+        factor, est, limit, warnings = self.plan_scale(h, w, search_bins(max_disparity, net_max) if wanted else None)
         if self.device.type == "cpu" and self.dtype == torch.bfloat16 and not cpu_has_native_bf16():
             warnings.append("cfpnet: bfloat16 is emulated on this CPU (no AVX512-BF16 or AMX) and slower than "
                             "float32; --dtype auto chooses float32 here")
@@ -321,9 +327,7 @@ class CFPNetMatcher:
         if max_d > reach:
             warnings.append(f"cfpnet: requested max disparity {max_d} px exceeds the network's range "
                             f"{reach:g} px; larger disparities cannot be found")
-        bins = net_max
-        if self.adaptive_bins and max_disparity is not None:
-            bins = search_bins(max_d / factor, net_max)
+        bins = search_bins(max_d / factor, net_max) if wanted else net_max
         lt, rt = self._to_tensor(left, factor), self._to_tensor(right, factor)
         t1 = time.perf_counter()
         try:
