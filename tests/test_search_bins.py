@@ -15,6 +15,7 @@ from cfpnet.checkpoint import save_checkpoint
 from cfpnet.config import CFPNetConfig
 from cfpnet.model.search import BIN_STEP, narrowed_search, search_bins
 from stereopipe.matchers.cfpnet import CFPNetMatcher
+from stereopipe.matchers.range import disparity_range
 
 TRAINED = CFPNetConfig(max_disparity=96, width=0.25, blocks=(1, 2, 1))
 
@@ -115,3 +116,21 @@ def test_memory_is_planned_for_the_bins_searched(model):
     f = CFPNetMatcher(model=model, adaptive_bins=False, memory_limit_bytes=limit).match(left, right, None, 24)
     assert a.info["scale_factor"] == 1.0 and a.info["network_bins"] == 32
     assert f.info["scale_factor"] > 1.0 and f.info["network_bins"] == 96
+
+
+def test_without_a_requested_range_the_calibrations_ndisp_bounds_the_search(model):
+    import dataclasses
+
+    from tests.test_cfpnet_matcher import geometry
+
+    left, right = pair()
+    geom = geometry(96, 40)
+    stated = dataclasses.replace(geom, ndisp=20)
+    m = CFPNetMatcher(model=model, adaptive_bins=True)
+    assert m.match(left, right, stated).info["network_bins"] == 32
+    assert m.match(left, right, geom).info["network_bins"] == 96  # no bound stated: the full range
+    nonsense = dataclasses.replace(geom, ndisp=5000)  # sanitised as SGM sanitises it
+    sane = disparity_range(96, nonsense, ndisp=5000)
+    assert sane.num_disparities < 96
+    assert m.match(left, right, nonsense).info["network_bins"] == search_bins(sane.num_disparities, 96)
+    assert CFPNetMatcher(model=model, adaptive_bins=False).match(left, right, stated).info["network_bins"] == 96

@@ -140,8 +140,9 @@ class CFPNetMatcher:
         range_downscale: when the requested ``max_disparity`` exceeds the network's range, match at
             the reduced scale that makes it fit (at most ``max_downscale``, with a warning); False
             (default): full size, and disparities beyond the network's range are not found.
-        adaptive_bins: when a ``max_disparity`` below the network's range is requested, search only
-            that range (rounded up to 32 disparities at the network's scale,
+        adaptive_bins: when a ``max_disparity`` below the network's range is requested (or, without
+            one, the calibration states a bound, ``geometry.ndisp``), search only that range (rounded up
+            to 32 disparities at the network's scale,
             :func:`cfpnet.model.search.search_bins`): the same weights with a shallower cost volume,
             faster in proportion. False: always the weights' full range. None (default): as the
             weights' metadata says (``metadata["search_bins"] == "adaptive"``, set by
@@ -268,6 +269,18 @@ class CFPNetMatcher:
 
     # -------------------------------------------------------------------------------------- match
 
+    @staticmethod
+    def _stated_range(width: int, geometry: RectifiedGeometry | None) -> int | None:
+        """Disparities (0 .. N - 1) the calibration says a scene needs (its ``ndisp``, sanitised as SGM
+        sanitises it), or None when it says nothing."""
+        ndisp = getattr(geometry, "ndisp", None)
+        if ndisp is None:
+            return None
+        from stereopipe.matchers.range import disparity_range
+
+        rng = disparity_range(width, geometry, ndisp=int(ndisp))
+        return int(rng.min_disparity + rng.num_disparities)
+
     def _to_tensor(self, img: np.ndarray, factor: float) -> torch.Tensor:
         t = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
         if factor > 1.0:
@@ -311,8 +324,9 @@ class CFPNetMatcher:
             left, right = left.transpose(1, 0, 2), right.transpose(1, 0, 2)
         h, w = left.shape[:2]
         net_max = int(self.config.max_disparity)
-        wanted = self.adaptive_bins and max_disparity is not None
-        factor, est, limit, warnings = self.plan_scale(h, w, search_bins(max_disparity, net_max) if wanted else None)
+        needed = max_disparity if max_disparity is not None else self._stated_range(w, geometry)
+        wanted = self.adaptive_bins and needed is not None
+        factor, est, limit, warnings = self.plan_scale(h, w, search_bins(needed, net_max) if wanted else None)
         if self.device.type == "cpu" and self.dtype == torch.bfloat16 and not cpu_has_native_bf16():
             warnings.append("cfpnet: bfloat16 is emulated on this CPU (no AVX512-BF16 or AMX) and slower than "
                             "float32; --dtype auto chooses float32 here")
@@ -327,7 +341,7 @@ class CFPNetMatcher:
         if max_d > reach:
             warnings.append(f"cfpnet: requested max disparity {max_d} px exceeds the network's range "
                             f"{reach:g} px; larger disparities cannot be found")
-        bins = search_bins(max_d / factor, net_max) if wanted else net_max
+        bins = search_bins(min(max_d, needed) / factor, net_max) if wanted else net_max
         lt, rt = self._to_tensor(left, factor), self._to_tensor(right, factor)
         t1 = time.perf_counter()
         try:
