@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Everything that decides whether a trained network ships, in one unattended run (DEVELOPERS.md,
-# "Shipping new network weights"): the network's held-out record, and a fusion model retrained on it by
+# "Shipping new default weights"): the network's held-out record, and a fusion model retrained on it by
 # the shipped recipe with its held-out record, KITTI 2012 cross-validation and cloud benchmark.
 #
 #   scripts/candidate_network.sh CHECKPOINT OUT [--search-bins full|adaptive]
@@ -59,8 +59,10 @@ common=(--data "${fdata[@]}" --cache "$cache" --relit --family-weight "${fweight
         --steps "${FUSION_STEPS:-4000}" --seed 0 --threads 1)
 "$py" -m stereopipe.fusion.train "${common[@]}" --steps 1 --threads 2 --out "$out/cache_only.safetensors" > "$out/cache.log" 2>&1
 "$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting gap --out "$out/S0.safetensors" > "$out/S0.log" 2>&1 &
+p1=$!
 "$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting bad2 --out "$out/B0.safetensors" > "$out/B0.log" 2>&1 &
-wait
+p2=$!
+wait "$p1"; wait "$p2"  # each by its pid, so that a failed member stops the run (set -e)
 "$py" -m stereopipe.fusion.train --merge "$out/S0.safetensors" "$out/B0.safetensors" --out "$out/fusion.safetensors" > "$out/merge.log" 2>&1
 "$py" - "$out/fusion.safetensors" "$repo/stereopipe/fusion/weights/fusion.safetensors" <<'EOF'
 import sys
@@ -76,8 +78,10 @@ a=(); b=()
 for i in 0 1 2 3 4; do a+=("kitti2012/00000${i}_10"); done
 for i in 5 6 7 8 9; do b+=("kitti2012/00000${i}_10"); done
 "$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting gap --exclude "${a[@]}" --out "$out/foldA.safetensors" > "$out/foldA.log" 2>&1 &
+p1=$!
 "$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting gap --exclude "${b[@]}" --out "$out/foldB.safetensors" > "$out/foldB.log" 2>&1 &
-wait
+p2=$!
+wait "$p1"; wait "$p2"
 "$py" scripts/fusion_kitti_cv.py "$cache" "$out/foldA.safetensors" "$out/foldB.safetensors" --data "$D/kitti2012" > "$out/kitti_cv.md" 2>&1
 tail -2 "$out/kitti_cv.md"
 cp "$out/fusion.safetensors" stereopipe/fusion/weights/fusion.safetensors
