@@ -30,6 +30,13 @@ def search_bins(requested: int | float, trained: int) -> int:
     return int(min(trained, max(BIN_STEP, math.ceil(requested / BIN_STEP) * BIN_STEP)))
 
 
+def narrowed_config(config: object, bins: int) -> object:
+    """``config`` with ``max_disparity = bins`` when that is below its own, else ``config`` itself."""
+    if bins >= config.max_disparity:
+        return config
+    return dataclasses.replace(config, max_disparity=int(bins))
+
+
 @contextlib.contextmanager
 def narrowed_search(model: torch.nn.Module, bins: int) -> Iterator[object]:
     """Within the block, ``model.config.max_disparity`` is ``bins`` (when below the trained value), so
@@ -40,7 +47,7 @@ def narrowed_search(model: torch.nn.Module, bins: int) -> Iterator[object]:
     if bins >= config.max_disparity:
         yield config
         return
-    model.config = dataclasses.replace(config, max_disparity=int(bins))
+    model.config = narrowed_config(config, bins)
     try:
         yield model.config
     finally:

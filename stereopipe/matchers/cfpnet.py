@@ -41,7 +41,6 @@ matched, and the result transposed back (disparity along y, the first image as r
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import time
@@ -54,12 +53,13 @@ import torch.nn.functional as F
 from cfpnet.errors import CFPNetError
 from cfpnet.hub import load, resolve_weights
 from cfpnet.memory import estimate_memory
-from cfpnet.model.search import narrowed_search, search_bins
+from cfpnet.model.search import narrowed_config, narrowed_search, search_bins
 from cfpnet.normalise import IMAGENET_MEAN, IMAGENET_STD, normalise
 from cfpnet.precision import cpu_has_native_bf16
 from stereopipe.errors import InputError, MatcherError
 from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers.base import MatchResult
+from stereopipe.matchers.range import disparity_range
 
 _DTYPES = {"float32": torch.float32, "fp32": torch.float32, "bfloat16": torch.bfloat16,
            "bf16": torch.bfloat16, "float16": torch.float16, "fp16": torch.float16}
@@ -241,9 +241,7 @@ class CFPNetMatcher:
             MatcherError: too large and ``on_memory="refuse"``, or no factor <= ``max_downscale`` fits.
         """
         limit = self.memory_limit()
-        config = self.config
-        if bins is not None and bins < config.max_disparity:
-            config = dataclasses.replace(config, max_disparity=int(bins))
+        config = self.config if bins is None else narrowed_config(self.config, bins)
         est = estimate_memory(config, h, w, dtype=self.dtype)
         if est <= limit:
             return 1.0, est, limit, []
@@ -276,8 +274,6 @@ class CFPNetMatcher:
         ndisp = getattr(geometry, "ndisp", None)
         if ndisp is None:
             return None
-        from stereopipe.matchers.range import disparity_range
-
         rng = disparity_range(width, geometry, ndisp=int(ndisp))
         return int(rng.min_disparity + rng.num_disparities)
 
