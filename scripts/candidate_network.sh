@@ -29,7 +29,7 @@ D=$(realpath "$repo/../shared/data")
 # FUSION_FAMILY_WEIGHTS, FUSION_STEPS
 H=${HELDOUT:-"$D/middlebury2001 $D/middlebury2003 $D/middlebury2014_q $D/eth3d $D/kitti2015"}
 # shellcheck disable=SC2206
-fdata=(${FUSION_DATA:-"$D/middlebury2005_2006 $D/kitti2012"})
+fdata=(${FUSION_DATA:-$D/middlebury2005_2006 $D/kitti2012})
 mkdir -p "$out/weights"
 cd "$repo"
 "$py" scripts/ship_weights.py --out-dir "$out/weights" ship --search-bins "$search" "$ckpt" | tee "$out/ship.log"
