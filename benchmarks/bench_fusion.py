@@ -1,13 +1,15 @@
 """The fusion stage's cost against the network's, at 384x1248 on a real KITTI frame (issue 9).
 
-    .venv/bin/python benchmarks/bench_fusion.py [--repeats 3] [--threads 2]
+    .venv/bin/python benchmarks/bench_fusion.py [--repeats 3] [--threads 2] [--weights NET --fusion-weights F]
 
 The KITTI 2015 frame 000046 (1242x375) is padded by edge replication to 1248x384. SGM (with the layers
 the fusion reads) and the network run once; then, interleaved ``--repeats`` times, the network's match
 (``CFPNetMatcher.match``, the shipped weights in the default dtype) and the fusion stage alone
 (``LearnedFusionMatcher.combine``: features + model + the weighted-median refinement). Prints the medians
 and their ratio (target <= 0.20), the split of the fusion stage into features, model and refinement, and
-the ratio without the refinement (``refine="none"``).
+the ratio without the refinement (``refine="none"``). ``--weights`` and ``--fusion-weights`` time a candidate
+network and the fusion model trained on it (``scripts/candidate_network.sh``'s OUT/weights/default.safetensors
+and OUT/fusion.safetensors) instead of the shipped pair.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import torch
 
 from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_matchers
 from stereopipe.images import read_image
+from stereopipe.matchers.cfpnet import CFPNetMatcher
 
 FRAME = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "kitti2015" / "training"
 
@@ -37,11 +40,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--weights", type=Path, help="CFP-Net weights (default: the shipped ones)")
+    ap.add_argument("--fusion-weights", type=Path, help="fusion model (default: the shipped one)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     left, right = pair()
     net, sgm = default_candidate_matchers()
-    fusion = LearnedFusionMatcher(net, sgm)
+    if args.weights is not None:
+        net = CFPNetMatcher(weights=str(args.weights), dtype="auto")
+    fusion = LearnedFusionMatcher(net, sgm, weights=args.fusion_weights)
     b = sgm.match(left, right, None, 192)
     top = int(b.info["min_disparity"]) + int(b.info["num_disparities"])
     a = net.match(left, right, None, top)  # warm-up
@@ -58,7 +65,8 @@ def main() -> None:
         t_model.append(r.info["timings"]["model_s"])
         t_refine.append(r.info["timings"]["refine_s"])
     med = statistics.median
-    print(f"384x1248, {args.threads} threads, median of {args.repeats}, network dtype {a.info['dtype']}")
+    print(f"384x1248, {args.threads} threads, median of {args.repeats}, network dtype {a.info['dtype']}, "
+          f"{a.info.get('network_bins', '?')} disparity bins searched")
     print("| | s |\n| --- | ---: |")
     print(f"| network (`CFPNetMatcher.match`) | {med(t_net):.3f} |")
     print(f"| fusion stage (`combine`) | {med(t_fus):.3f} ({med(t_fus) / med(t_net):.2f}x the network) |")
