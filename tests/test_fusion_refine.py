@@ -28,7 +28,24 @@ def test_wrong_blobs_take_their_surfaces_disparity_and_the_edge_stays_on_the_ima
     noisy[20:24, 42:46] = 30.0  # the left surface's value fattened into the right one
     noisy[40:43, 10:13] = 55.0  # a wrong match inside the left surface
     out = weighted_median(noisy, image)
-    np.testing.assert_array_equal(out, truth)
+    level = (55.0 - 10.0) / 255.0  # the filter works on 256 levels over the map's range
+    np.testing.assert_allclose(out, truth, rtol=0, atol=level / 2 + 1e-5)
+    plain = weighted_median(noisy, image, guide_step=1)  # all 256 guide levels per channel: the same here
+    np.testing.assert_allclose(plain, truth, rtol=0, atol=level / 2 + 1e-5)
+
+
+def test_the_output_is_one_of_256_levels_over_the_range_and_stays_inside_it():
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    d = rng.uniform(3.0, 150.0, (40, 50)).astype(np.float32)
+    out = weighted_median(d, image)
+    lo, hi = float(d.min()), float(d.max())
+    assert out.min() >= lo - 1e-4 and out.max() <= hi + 1e-4
+    levels = (out - lo) / ((hi - lo) / 255.0)
+    np.testing.assert_allclose(levels, np.rint(levels), atol=2e-3)
+    np.testing.assert_array_equal(weighted_median(d, image), out)  # reproducible (OpenCV's clustering is seeded)
+    flat = np.full((20, 30), 7.25, np.float32)  # a constant map stays exactly itself
+    np.testing.assert_array_equal(weighted_median(flat, image[:20, :30]), flat)
 
 
 def test_invalid_pixels_stay_invalid_and_do_not_vote():
@@ -38,7 +55,7 @@ def test_invalid_pixels_stay_invalid_and_do_not_vote():
     d[5, 5] = 100.0
     out = weighted_median(d, image)
     assert np.array_equal(np.isnan(out), np.isnan(d))
-    assert out[5, 5] == 30.0
+    assert abs(out[5, 5] - 30.0) <= (100.0 - 10.0) / 255.0 / 2 + 1e-5
     assert np.nanmax(out) <= np.nanmax(d) and np.nanmin(out) >= np.nanmin(d)
     everything_invalid = np.full_like(d, np.nan)
     assert np.isnan(weighted_median(everything_invalid, image)).all()
@@ -49,7 +66,7 @@ def test_guides_of_other_dtypes_and_shapes():
     grey16 = image[..., :1].astype(np.uint16)
     g = guide_image(grey16)
     assert g.dtype == np.uint8 and g.shape == truth.shape
-    np.testing.assert_array_equal(weighted_median(truth, grey16), truth)
+    np.testing.assert_allclose(weighted_median(truth, grey16), truth, rtol=0, atol=20.0 / 255.0 / 2 + 1e-5)
     grey8 = image[..., 0]  # the same image at 16 and float bit depths gives the same guide
     np.testing.assert_array_equal(guide_image(grey8.astype(np.uint16) * 257), grey8)
     np.testing.assert_array_equal(guide_image(grey8.astype(np.float32) / 255.0), grey8)

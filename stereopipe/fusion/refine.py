@@ -5,11 +5,16 @@ neighbour's vote weighted by ``exp(-|I_p - I_q|^2 / (2 sigma^2))`` of the colour
 ``ximgproc.weightedMedianFilter``, the constant-time algorithm of Zhang et al. 2014). Pixels of one
 surface look alike, so a wrong value inside a surface (a fattened foreground edge, a pixel where the
 fusion chose the wrong candidate) takes its surface's disparity, and depth edges stay where the image
-edges are. OpenCV works on 256 value levels spread over the map's range, and a pixel takes a
-disparity of its median's level (within range / 256 of the median: 0.1 px for a 0-25 px map, 0.6 px for
-0-150 px; keeping each pixel's own value where it is within one level of the median measured the same
-held-out bad-2 and EPE), so the output stays inside the search range. Invalid (NaN) pixels do not vote
-and stay NaN.
+edges are. The filter runs on 256 value levels spread over the map's range (the map is passed as 8-bit
+levels, ``lo + level * (hi - lo) / 255``), so a pixel's output is within half a level of its median
+(0.05 px for a 0-25 px map, 0.3 px for 0-150 px) and stays inside the search range. The guide's colours
+are divided by :data:`GUIDE_STEP` (64 levels per channel, ``sigma`` scaled with them, so a weight changes
+by at most a few per cent): OpenCV's cost grows with the number of distinct guide colours, and this halves
+it (measured in FUSION_CARD.md, "Cost", at equal accuracy). Invalid (NaN) pixels do not vote and stay NaN.
+With a colour guide OpenCV clusters the colours from its global random generator, so the same input gave
+other outputs on 6-8 % of the pixels from call to call; the generator is seeded (:data:`WMF_SEED`) before
+each call, which makes the refinement reproducible (and resets OpenCV's generator, ``cv2.setRNGSeed``, of
+the calling thread).
 
 Chosen on the training families (radius 3/5/7/11, full and half resolution: radius 5 at full
 resolution was best on both); measured on the held-out scenes in FUSION_CARD.md.
@@ -27,6 +32,10 @@ REFINE_METHODS: tuple[str, ...] = FUSION_REFINE
 #: the window radius (px) and the colour scale (grey levels) of the weighted median
 WMF_RADIUS = 5
 WMF_SIGMA = 25.0
+#: the guide's colours are divided by this before filtering (64 levels per channel)
+GUIDE_STEP = 4
+#: the seed of OpenCV's random generator before each filter call (its colour clustering draws from it)
+WMF_SEED = 0
 #: what a fusion record that predates the refinement was measured with
 REFINE_BEFORE_FIELD = "none"
 
@@ -51,14 +60,15 @@ def guide_image(image: np.ndarray) -> np.ndarray:
 
 
 def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_RADIUS,
-                    sigma: float = WMF_SIGMA) -> np.ndarray:
+                    sigma: float = WMF_SIGMA, guide_step: int = GUIDE_STEP) -> np.ndarray:
     """H x W float32 disparity (px, NaN invalid) refined by the image-guided weighted median.
 
     Args:
         disparity: H x W disparity in px, NaN where invalid.
-        image: H x W x 3 (or H x W) left image the disparity belongs to, uint8.
+        image: H x W x 3 (or H x W) left image the disparity belongs to (see :func:`guide_image`).
         radius: window radius in px.
-        sigma: colour scale of the weights, in grey levels.
+        sigma: colour scale of the weights, in grey levels of the full 0-255 scale.
+        guide_step: the guide's colours are divided by this (1: all 256 levels per channel).
     """
     import cv2
 
@@ -69,7 +79,16 @@ def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_
     valid = np.isfinite(d)
     if not valid.any():
         return d.copy()
-    out = cv2.ximgproc.weightedMedianFilter(guide, np.where(valid, d, 0.0).astype(np.float32), int(radius),
-                                            sigma=float(sigma), mask=valid.astype(np.uint8))
-    out[~valid] = np.nan
-    return out
+    step = max(int(guide_step), 1)
+    if step > 1:
+        guide = guide // np.uint8(step)
+    lo, hi = float(d[valid].min()), float(d[valid].max())
+    level = (hi - lo) / 255.0 if hi > lo else 1.0
+    levels = np.zeros(d.shape, np.uint8)
+    levels[valid] = np.clip(np.rint((d[valid] - lo) / level), 0, 255).astype(np.uint8)
+    cv2.setRNGSeed(WMF_SEED)
+    out = cv2.ximgproc.weightedMedianFilter(guide, levels, int(radius), sigma=float(sigma) / step,
+                                            mask=valid.astype(np.uint8))
+    refined = (lo + level * out.astype(np.float64)).astype(np.float32)
+    refined[~valid] = np.nan
+    return refined
