@@ -55,7 +55,7 @@ def test_export_runs_in_onnxruntime_and_matches_torch(tmp_path: Path, capsys, sh
 
     meta = props(path)
     assert tuple(meta) == METADATA_KEYS
-    assert meta["max_disparity"] == str(shipped.config.max_disparity) == "96"
+    assert meta["max_disparity"] == str(shipped.config.max_disparity) == "192"
     assert json.loads(meta["mean"]) == shipped.metadata["normalisation"]["mean"]
     assert json.loads(meta["std"]) == shipped.metadata["normalisation"]["std"]
     assert meta["input_layout"].startswith("NCHW") and meta["dynamic_batch"] == "true"

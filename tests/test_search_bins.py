@@ -98,8 +98,8 @@ def test_the_disparity_config_passes_it_and_checks_it():
     from stereopipe.errors import ConfigError
     from stereopipe.matchers import make_matcher
 
-    assert make_matcher("cfpnet", adaptive_bins=True).adaptive_bins is True
-    assert make_matcher("cfpnet").adaptive_bins is False  # the shipped weights' metadata: full range
+    assert make_matcher("cfpnet", adaptive_bins=False).adaptive_bins is False
+    assert make_matcher("cfpnet").adaptive_bins is True  # the shipped weights' metadata: the requested range
     with pytest.raises(ConfigError, match="adaptive_bins"):
         CFPNetParams.from_dict({"adaptive_bins": "yes"})
 
