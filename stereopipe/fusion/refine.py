@@ -8,9 +8,10 @@ fusion chose the wrong candidate) takes its surface's disparity, and depth edges
 edges are. The filter runs on 256 value levels spread over the map's range (the map is passed as 8-bit
 levels, ``lo + level * (hi - lo) / 255``), so a pixel's output is within half a level of its median
 (0.05 px for a 0-25 px map, 0.3 px for 0-150 px) and stays inside the search range. The guide's colours
-are divided by :data:`GUIDE_STEP` (64 levels per channel, ``sigma`` scaled with them, so a weight changes
-by at most a few per cent): OpenCV's cost grows with the number of distinct guide colours, and this halves
-it (measured in FUSION_CARD.md, "Cost", at equal accuracy). Invalid (NaN) pixels do not vote and stay NaN.
+are divided by :data:`GUIDE_STEP` (64 levels per channel, ``sigma`` scaled with them; a colour difference
+is then known to within 4 grey levels per channel): OpenCV's cost grows with the number of distinct guide
+colours, and this halves it (measured in FUSION_CARD.md, "Cost": 0.01 points of bad-2 on the training
+families). Invalid (NaN) pixels do not vote and stay NaN.
 With a colour guide OpenCV clusters the colours from its global random generator, so the same input gave
 other outputs on 6-8 % of the pixels from call to call; the generator is seeded (:data:`WMF_SEED`) before
 each call, which makes the refinement reproducible (and resets OpenCV's generator, ``cv2.setRNGSeed``, of
