@@ -6,10 +6,10 @@ Every floating-point tensor of OUT (the parameters and the batch-norm running st
 mean of the inputs' tensors, computed in float64 and stored in float32; integer tensors
 (``num_batches_tracked``) are the last input's. The inputs must share one network config (the same
 tensors); OUT takes it, and the last input's metadata with ``averaged_from`` (each input's path and
-step) added, so ``iterations`` is the last input's. A checkpoint of a run late in its learning-rate
-decay and one from before it sit in one basin when they come from the same run; their mean is often
-better than either (measured for the shipped weights in MODEL_CARD.md). Averaging checkpoints of
-different runs (different starting weights) is not refused, but is rarely useful.
+step) added, so ``iterations`` is the last input's. The shipped weights are the mean of two checkpoints
+of one run (before and after its learning-rate decay), which measured better than either on the held-out
+means (MODEL_CARD.md, "192 disparities"). Checkpoints of different runs are not refused, but their mean
+is a different network, not an average of two good ones, unless they share a start and stay close.
 """
 
 from __future__ import annotations
