@@ -44,11 +44,12 @@ def narrowed_search(model: torch.nn.Module, bins: int) -> Iterator[object]:
     Yields the config in effect. It changes ``model`` for the block: one model must not run under two
     such blocks at once (in two threads)."""
     config = model.config
-    if bins >= config.max_disparity:
+    narrowed = narrowed_config(config, bins)
+    if narrowed is config:
         yield config
         return
-    model.config = narrowed_config(config, bins)
+    model.config = narrowed
     try:
-        yield model.config
+        yield narrowed
     finally:
         model.config = config
