@@ -24,7 +24,6 @@ import torch
 
 from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_matchers
 from stereopipe.images import read_image
-from stereopipe.matchers.cfpnet import CFPNetMatcher
 
 FRAME = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "kitti2015" / "training"
 
@@ -45,9 +44,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     left, right = pair()
-    net, sgm = default_candidate_matchers()
-    if args.weights is not None:
-        net = CFPNetMatcher(weights=str(args.weights), dtype="auto")
+    net, sgm = default_candidate_matchers(args.weights)
     fusion = LearnedFusionMatcher(net, sgm, weights=args.fusion_weights)
     b = sgm.match(left, right, None, 192)
     top = int(b.info["min_disparity"]) + int(b.info["num_disparities"])

@@ -50,12 +50,13 @@ def _prepared(model: Any, dtype: str) -> Any:
     return model.to(dtype=chosen, memory_format=torch.channels_last)
 
 
-def default_candidate_matchers() -> tuple[Matcher, SGMMatcher]:
-    """The two matchers the shipped fusion model was trained on: the shipped CFP-Net (``dtype="auto"``)
-    and the default SGM, keeping its layers."""
+def default_candidate_matchers(weights: str | Path | None = None) -> tuple[Matcher, SGMMatcher]:
+    """The two matchers the shipped fusion model was trained on: the shipped CFP-Net (``dtype="auto"``;
+    ``weights`` for another network, e.g. a candidate whose fusion model is being measured) and the
+    default SGM, keeping its layers."""
     from stereopipe.matchers.cfpnet import CFPNetMatcher
 
-    return CFPNetMatcher(dtype="auto"), SGMMatcher(keep_layers=True)
+    return CFPNetMatcher(None if weights is None else str(weights), dtype="auto"), SGMMatcher(keep_layers=True)
 
 
 def run_candidates(net: Matcher, sgm: Matcher, left: np.ndarray, right: np.ndarray,
