@@ -3,7 +3,7 @@
 # "Shipping new default weights"): the network's held-out record, and a fusion model retrained on it by
 # the shipped recipe with its held-out record, KITTI 2012 cross-validation and cloud benchmark.
 #
-#   scripts/candidate_network.sh CHECKPOINT OUT [--search-bins full|adaptive]
+#   scripts/candidate_network.sh CHECKPOINT OUT [--search-bins full|adaptive] [--regression-radius R]
 #
 # OUT/weights/default.safetensors   the network in shipped form (float16) with its validation record
 # OUT/net_table.md                  its per-scene table against SGM (MODEL_CARD.md's)
@@ -21,7 +21,14 @@
 set -euo pipefail
 ckpt=$(realpath "$1"); out=$(realpath -m "$2"); shift 2
 search=full
-[ "${1:-}" = "--search-bins" ] && search=$2
+ship_opts=()
+while [ $# -gt 0 ]; do
+  case $1 in
+    --search-bins) search=$2; shift 2 ;;
+    --regression-radius) ship_opts+=(--regression-radius "$2"); shift 2 ;;
+    *) echo "candidate_network.sh: unknown option $1" >&2; exit 2 ;;
+  esac
+done
 repo=$(realpath "$(dirname "$0")/..")
 py=$repo/.venv/bin/python
 D=$(realpath "$repo/../shared/data")
@@ -32,7 +39,7 @@ H=${HELDOUT:-"$D/middlebury2001 $D/middlebury2003 $D/middlebury2014_q $D/eth3d $
 fdata=(${FUSION_DATA:-$D/middlebury2005_2006 $D/kitti2012})
 mkdir -p "$out/weights"
 cd "$repo"
-"$py" scripts/ship_weights.py --out-dir "$out/weights" ship --search-bins "$search" "$ckpt" | tee "$out/ship.log"
+"$py" scripts/ship_weights.py --out-dir "$out/weights" ship --search-bins "$search" "${ship_opts[@]}" "$ckpt" | tee "$out/ship.log"
 net="$out/weights/default.safetensors"
 ev=("$py" -m stereopipe -q eval)
 # shellcheck disable=SC2086

@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from cfpnet.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from cfpnet.hub import WEIGHTS_DIR  # noqa: E402
-from stereopipe.matchers.cfpnet import SEARCH_BINS_KEY  # noqa: E402
+from stereopipe.matchers.cfpnet import REGRESSION_RADIUS_KEY, SEARCH_BINS_KEY  # noqa: E402
 from stereopipe.matchers.validation_record import ValidationRecord, ValidationRecordError  # noqa: E402
 
 #: the deciding metric of ``--method auto``: bad-2 over all GT pixels, a missing prediction counted as bad
@@ -83,6 +83,9 @@ def ship(args: argparse.Namespace) -> None:
     meta.pop("validation", None)  # a record describes one file; it is attached after evaluating this one
     meta["source_checkpoint"] = str(args.checkpoint)
     meta[SEARCH_BINS_KEY] = args.search_bins  # what CFPNetMatcher(adaptive_bins=None) follows
+    meta.pop(REGRESSION_RADIUS_KEY, None)
+    if args.regression_radius is not None:  # what CFPNetMatcher(regression_radius=None) follows
+        meta[REGRESSION_RADIUS_KEY] = args.regression_radius
     target = args.out_dir / f"{args.name}.safetensors"
     save_checkpoint(target, model, config, meta, dtype=torch.float16)
     print(f"wrote {target} (float16, {sum(p.numel() for p in model.parameters()):,} parameters) from "
@@ -124,6 +127,10 @@ def main(argv: list[str] | None = None) -> None:
                    help="how the matcher runs these weights by default: always all trained disparities, or "
                         "only the requested range (CFPNetMatcher adaptive_bins); the record must be "
                         "measured the same way [full]")
+    s.add_argument("--regression-radius", type=int, default=None, metavar="R",
+                   help="the matcher's soft-argmin window by default: +-R bins around the most likely "
+                        "disparity (CFPNetMatcher regression_radius); the record must be measured the same "
+                        "way [all bins]")
     r = sub.add_parser("record", help="attach the validation record from two `stereopipe eval` folders")
     r.add_argument("--cfpnet", type=Path, required=True, help="eval folder of the shipped weights (--no-fusion)")
     r.add_argument("--sgm", type=Path, required=True, help="eval folder of SGM on the same scenes")

@@ -280,3 +280,27 @@ def test_an_authors_tar_checkpoint_loads_as_weights(tmp_path):
     assert m.config == CFPNetConfig() and m.metadata["epoch"] == 910
     assert all(torch.equal(a, b) for a, b in zip(m.model.state_dict().values(), paper.state_dict().values(),
                                                   strict=True))
+
+
+def test_regression_radius_from_the_weights_metadata_or_the_argument(tmp_path, model):
+    left, right = texture_pair()
+    plain = save_checkpoint(tmp_path / "plain", model, metadata={})
+    tagged = save_checkpoint(tmp_path / "tagged", model, metadata={"regression_radius": 4})
+    assert CFPNetMatcher(plain).regression_radius is None
+    assert CFPNetMatcher(tagged).regression_radius == 4
+    assert CFPNetMatcher(tagged, regression_radius="full").regression_radius is None
+    assert CFPNetMatcher(plain, regression_radius=2).regression_radius == 2
+    full = CFPNetMatcher(model=model).match(left, right)
+    win = CFPNetMatcher(model=model, regression_radius=4).match(left, right)
+    assert full.info["regression_radius"] is None and win.info["regression_radius"] == 4
+    with torch.inference_mode():
+        ref = model(normalised(left), normalised(right), regression_radius=4)[0].numpy()
+    ok = np.isfinite(win.disparity)
+    np.testing.assert_allclose(win.disparity[ok], ref[ok], atol=1e-4)
+    assert np.nanmax(np.abs(win.disparity - full.disparity)) > 0.01
+    both = (win.confidence > 0) & (full.confidence > 0)  # 0 where a match leaves the right image
+    assert both.mean() > 0.5
+    np.testing.assert_allclose(win.confidence[both], full.confidence[both], atol=1e-5)  # the same peak mass
+    for bad in (-1, 2.5, "four", True):
+        with pytest.raises(MatcherError, match="regression_radius"):
+            CFPNetMatcher(model=model, regression_radius=bad)

@@ -379,6 +379,51 @@ def test_soft_argmin_known_distribution() -> None:
     assert torch.allclose(disparity_regression(peaked), torch.tensor(9.0), atol=1e-4)
 
 
+def test_windowed_soft_argmin_ignores_the_other_mode() -> None:
+    # a bimodal distribution: a sharp peak at 30.4 and a broad one around 8; the full expectation lies
+    # between them, the windowed one on the main peak (renormalised inside +-R bins of the argmax)
+    d = torch.arange(64, dtype=torch.float64)
+    p = 0.7 * torch.exp(-0.5 * ((d - 30.4) / 1.0) ** 2) + 0.3 * torch.exp(-0.5 * ((d - 8.0) / 4.0) ** 2)
+    p = p / p.sum()
+    cost = torch.log(p).float().view(1, 64, 1, 1).expand(1, 64, 2, 3).contiguous()
+    full = disparity_regression(cost)
+    win = (d[26:35] * p[26:35]).sum() / p[26:35].sum()  # argmax 30, radius 4
+    for inplace in (False, True):
+        c = cost.clone()
+        disp, conf = disparity_regression(c, return_confidence=True, confidence_radius=2, inplace=inplace,
+                                          regression_radius=4)
+        assert torch.allclose(disp, torch.full_like(disp, float(win)), atol=1e-4)
+        assert torch.allclose(conf, torch.full_like(conf, float(p[28:33].sum())), atol=1e-5)
+        assert inplace or torch.equal(c, cost)  # the caller's tensor is left alone unless in place
+    assert abs(float(win) - 30.4) < 0.05 and float(full.mean()) < 25.0
+    assert torch.allclose(disparity_regression(cost, regression_radius=63), full, atol=1e-4)  # window >= D
+    # radius 0: the argmax itself
+    assert torch.equal(disparity_regression(cost, regression_radius=0), torch.full((1, 2, 3), 30.0))
+    with pytest.raises(ValueError, match="regression_radius"):
+        disparity_regression(cost, regression_radius=-1)
+
+
+@pytest.mark.parametrize("upsampling", ["deconv", "trilinear"])
+def test_fast_path_windowed_regression_equals_plain(upsampling: str, monkeypatch) -> None:
+    monkeypatch.setattr(fast, "_SMALL", 0)  # the phase layout's regression on these small maps too
+    model = spread_trilinear(randomise_bn(tiny(32, upsampling=upsampling), sharpen=30.0)).eval()
+    g = torch.Generator().manual_seed(4)
+    left, right = torch.randn(1, 3, 45, 77, generator=g), torch.randn(1, 3, 45, 77, generator=g)
+    with torch.inference_mode():
+        full = model(left, right)
+        disp, conf = model(left, right, return_confidence=True, confidence_radius=2, regression_radius=4)
+        model.fast = False
+        disp0, conf0 = model(left, right, return_confidence=True, confidence_radius=2, regression_radius=4)
+        _, conf_full = model(left, right, return_confidence=True, confidence_radius=2)
+    err = (disp - disp0).abs()
+    assert (err > 1e-3).float().mean() < 0.005, err.max()  # an argmax near-tie may move a few pixels
+    assert ((conf - conf0).abs() > 1e-4).float().mean() < 0.005
+    assert ((conf0 - conf_full).abs() > 1e-4).float().mean() < 0.005  # the confidence does not change
+    assert (disp - full).abs().max() > 0.1  # the window changes the output
+    with pytest.raises(CFPNetError, match="regression_radius"):
+        model(left, right, regression_radius=-2)
+
+
 def test_loss_masks_and_weight() -> None:
     pred = torch.tensor([[[1.0, 2.0, 50.0, 7.0]]], requires_grad=True)
     gt = torch.tensor([[[1.5, 0.0, 300.0, 4.0]]])

@@ -101,3 +101,13 @@ def test_ship_stores_how_the_weights_search(tmp_path: Path) -> None:
         assert read_checkpoint_metadata(out / "default.safetensors")["search_bins"] == mode
     ship.main(["--out-dir", str(tmp_path / "plain"), "ship", str(ckpt)])
     assert read_checkpoint_metadata(tmp_path / "plain" / "default.safetensors")["search_bins"] == "full"
+
+
+def test_ship_stores_the_regression_window_or_drops_an_inherited_one(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "run" / "final", cfpnet.build(TINY), metadata={"regression_radius": 7})
+    ship = _script()
+    ship.main(["--out-dir", str(tmp_path / "win"), "ship", "--regression-radius", "4", str(ckpt)])
+    assert read_checkpoint_metadata(tmp_path / "win" / "default.safetensors")["regression_radius"] == 4
+    ship.main(["--out-dir", str(tmp_path / "plain"), "ship", str(ckpt)])
+    assert "regression_radius" not in read_checkpoint_metadata(tmp_path / "plain" / "default.safetensors")

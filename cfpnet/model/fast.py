@@ -272,13 +272,15 @@ def _upsample_phases(upsample: nn.Module, fused: torch.Tensor, slices: int) -> t
     return F.conv3d(x, weight.to(x.dtype), bias.to(x.dtype))
 
 
-def _phase_regression(logits: torch.Tensor, return_confidence: bool, confidence_radius: int = 0):
+def _phase_regression(logits: torch.Tensor, return_confidence: bool, confidence_radius: int = 0,
+                      regression_radius: int | None = None):
     """B x 64 x S x H4 x W4 phase logits -> B x 4H4 x 4W4 soft-argmin over d = 4*s + r_d in 0..4S-1.
 
     Works on the channels-last layout (physically B x S x H4 x W4 x r_d x (r_h, r_w)): the maxima are
     taken over S then r_d, and the two sums over S (``sum_s e`` and ``sum_s s*e``) are one small GEMM.
     The confidence is :func:`~cfpnet.model.regression.peak_confidence` (mass within
-    +-``confidence_radius`` bins of the argmax), gathered from the same layout.
+    +-``confidence_radius`` bins of the argmax), gathered from the same layout. With
+    ``regression_radius`` the expectation is over that window around the argmax only, gathered so too.
     """
     with torch.autocast(device_type=logits.device.type, enabled=False):
         b, _, s, h4, w4 = logits.shape
@@ -291,15 +293,20 @@ def _phase_regression(logits: torch.Tensor, return_confidence: bool, confidence_
         weights = torch.stack([torch.ones(s, device=e.device), torch.arange(s, device=e.device,
                                                                              dtype=torch.float32)])
         sums = torch.matmul(weights, e).view(b, 2, h4, w4, 4, 16)   # [sum_s e, sum_s s*e]
-        mass = None
-        if return_confidence:
+        mass = window = None
+        if return_confidence or regression_radius is not None:
             arg_s = arg_s.view(b, h4, w4, 4, 16).gather(3, arg_r.unsqueeze(3)).squeeze(3)
+        if return_confidence:
             mass = _phase_window_mass(e, 4 * arg_s + arg_r, confidence_radius).view(b, h4, w4, 16)
+        if regression_radius is not None:
+            window = _phase_window_moments(e, 4 * arg_s + arg_r, regression_radius)
         del x, e
         r = torch.arange(4, device=sums.device, dtype=torch.float32).view(1, 1, 1, 4, 1)
         denom = sums[:, 0].sum(dim=3)                                # B x H4 x W4 x 16
-        num = (4.0 * sums[:, 1] + r * sums[:, 0]).sum(dim=3)
-        disp = num / denom
+        if window is not None:
+            disp = (window[1] / window[0]).view(b, h4, w4, 16)
+        else:
+            disp = (4.0 * sums[:, 1] + r * sums[:, 0]).sum(dim=3) / denom
 
         def unshuffle(t: torch.Tensor) -> torch.Tensor:
             return t.view(b, h4, w4, 4, 4).permute(0, 1, 3, 2, 4).reshape(b, 4 * h4, 4 * w4)
@@ -313,6 +320,13 @@ def _phase_window_mass(e: torch.Tensor, peak: torch.Tensor, radius: int) -> torc
     """Sum of ``e`` (B x S x (H4*W4*64), physically B x S x H4 x W4 x r_d x 16) over the disparities
     ``peak - radius .. peak + radius`` inside 0..4S-1; ``peak``: B x H4 x W4 x 16 disparity index.
     Returns B x (H4*W4) x 16."""
+    return _phase_window_moments(e, peak, radius, first=False)[0]
+
+
+def _phase_window_moments(e: torch.Tensor, peak: torch.Tensor, radius: int,
+                          first: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """:func:`_phase_window_mass` and, with ``first``, the sum of ``d * e`` over the same window
+    (B x (H4*W4) x 16 each; None for the second without ``first``)."""
     b, s = e.shape[:2]
     n = e.shape[2] // 64  # H4 * W4
     flat = e.reshape(-1)
@@ -322,12 +336,16 @@ def _phase_window_mass(e: torch.Tensor, peak: torch.Tensor, radius: int) -> torc
     base = (batch * s * n + pos) * 64 + lane                         # B x (H4*W4) x 16
     peak = peak.reshape(b, n, 16)
     mass = torch.zeros(peak.shape, dtype=e.dtype, device=e.device)
+    moment = torch.zeros_like(mass) if first else None
     for offset in range(-radius, radius + 1):
         d = peak + offset
         inside = (d >= 0) & (d < 4 * s)
         d = d.clamp(0, 4 * s - 1)
-        mass += flat.take(base + (d // 4) * (n * 64) + (d % 4) * 16) * inside
-    return mass
+        w = flat.take(base + (d // 4) * (n * 64) + (d % 4) * 16) * inside
+        mass += w
+        if moment is not None:
+            moment += w * d
+    return mass, moment
 
 
 def _fold2d(seq: nn.Sequential) -> tuple[torch.Tensor, torch.Tensor, nn.Conv2d]:
@@ -444,9 +462,10 @@ def fast_fuse(agg: nn.Module, left: torch.Tensor, right: torch.Tensor, dispariti
 
 
 def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False,
-                 confidence_radius: int = 0):
+                 confidence_radius: int = 0, regression_radius: int | None = None):
     """Padded inputs (B x 3 x H x W, H and W multiples of 32) -> B x H x W disparity (pixels) and, with
-    ``return_confidence``, the peak-mass confidence within +-``confidence_radius`` bins (eval mode)."""
+    ``return_confidence``, the peak-mass confidence within +-``confidence_radius`` bins (eval mode);
+    ``regression_radius``: the soft-argmin over that window around the argmax only (None: all bins)."""
     cfg = model.config
     imgs = torch.cat([left, right], dim=0).contiguous(memory_format=torch.channels_last)
     feats = fast_features(model.feature_extraction, imgs)  # channels-last, BN folded
@@ -460,7 +479,8 @@ def fast_forward(model: nn.Module, left: torch.Tensor, right: torch.Tensor, retu
         del fused
         if cost.shape[1] != cfg.max_disparity:
             cost = cost[:, : cfg.max_disparity].contiguous()
-        return disparity_regression(cost, return_confidence, confidence_radius, inplace=True)
+        return disparity_regression(cost, return_confidence, confidence_radius, inplace=True,
+                                    regression_radius=regression_radius)
     logits = _upsample_phases(agg.upsample, fused, cfg.max_disparity // 4)
     del fused
-    return _phase_regression(logits, return_confidence, confidence_radius)
+    return _phase_regression(logits, return_confidence, confidence_radius, regression_radius)

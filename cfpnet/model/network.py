@@ -22,7 +22,7 @@ from cfpnet.errors import CFPNetError
 from cfpnet.model.aggregation import CostAggregation
 from cfpnet.model.cost_volume import concat_volume, concat_volume_loop
 from cfpnet.model.features import FeatureExtraction
-from cfpnet.model.regression import disparity_regression
+from cfpnet.model.regression import check_regression_radius, disparity_regression
 
 SIZE_MULTIPLE = 32
 
@@ -98,21 +98,27 @@ class CFPNet(nn.Module):
         return feats[: left.shape[0]], feats[left.shape[0]:]
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False,
-                confidence_radius: int = 0):
+                confidence_radius: int = 0, regression_radius: int | None = None):
         """B x 3 x H x W pair -> B x H x W disparity (pixels); with ``return_confidence`` also the
         B x H x W peak-mass confidence, the probability within +-``confidence_radius`` px of the most
-        likely disparity (0: the softmax peak)."""
+        likely disparity (0: the softmax peak). ``regression_radius``: the soft-argmin over that many
+        bins either side of the most likely disparity only (:mod:`cfpnet.model.regression`; None: over
+        all, the training objective)."""
         self._check_inputs(left, right)
         if confidence_radius < 0:
             raise CFPNetError(f"CFPNet confidence_radius: expected >= 0 bins, got {confidence_radius}")
+        try:
+            check_regression_radius(regression_radius)
+        except ValueError as exc:
+            raise CFPNetError(f"CFPNet {exc}") from None
         h, w = int(left.shape[-2]), int(left.shape[-1])
         left_p, top = pad_to_multiple(left)
         right_p, _ = pad_to_multiple(right)
         if self._use_fast():
             from cfpnet.model.fast import fast_forward
 
-            out = fast_forward(self, left_p, right_p, return_confidence, confidence_radius)
-        elif self._use_fast_training(return_confidence):
+            out = fast_forward(self, left_p, right_p, return_confidence, confidence_radius, regression_radius)
+        elif regression_radius is None and self._use_fast_training(return_confidence):
             from cfpnet.model.fast_train import fast_train_disparity
 
             out = fast_train_disparity(self, left_p, right_p)
@@ -121,7 +127,8 @@ class CFPNet(nn.Module):
             dv = self.config.volume_disparities
             size = (dv, int(left_p.shape[-2]), int(left_p.shape[-1]))
             cost = self.aggregation(concat_volume(fl, fr, dv // 4), size)[:, : self.config.max_disparity]
-            out = disparity_regression(cost, return_confidence, confidence_radius)
+            out = disparity_regression(cost, return_confidence, confidence_radius,
+                                       regression_radius=regression_radius)
         if return_confidence:
             return out[0][:, top: top + h, :w], out[1][:, top: top + h, :w]
         return out[:, top: top + h, :w]

@@ -31,8 +31,11 @@ disparities cannot be found). ``range_downscale=True`` shrinks the images instea
 config.max_disparity``, so that the whole range can be searched (off by default: the lost detail
 costs more than the range gains on real scenes, see ``benchmarks/README.md``).
 
+The disparity is the soft-argmin over all disparities, or over a window of ``+-regression_radius`` px
+around the most likely one (:mod:`cfpnet.model.regression`; the shipped weights' metadata asks for 4).
+
 The network runs once per pair through its own forward, ``model(left, right, return_confidence=True,
-confidence_radius=r)`` (the fast inference path of :mod:`cfpnet.model.fast` for a CFP-Net in eval
+confidence_radius=r, regression_radius=R)`` (the fast inference path of :mod:`cfpnet.model.fast` for a CFP-Net in eval
 mode), which returns the disparity and the peak-mass confidence together.
 
 Vertical rigs (``geometry.vertical``): the images are transposed so that the baseline runs along x,
@@ -65,6 +68,8 @@ _DTYPES = {"float32": torch.float32, "fp32": torch.float32, "bfloat16": torch.bf
            "bf16": torch.bfloat16, "float16": torch.float16, "fp16": torch.float16}
 #: the weights' metadata key that says how they search (``"adaptive"`` or ``"full"``, the default)
 SEARCH_BINS_KEY = "search_bins"
+#: the weights' metadata key with the window of their soft-argmin (an int, bins; absent: all bins)
+REGRESSION_RADIUS_KEY = "regression_radius"
 CONFIDENCE_DEFINITION = "softmax peak mass within +-{r} px of the most likely disparity"
 
 
@@ -148,6 +153,10 @@ class CFPNetMatcher:
             weights' metadata says (``metadata["search_bins"] == "adaptive"``, set by
             ``scripts/ship_weights.py ship --search-bins adaptive`` for weights whose validation record
             was measured so), else False.
+        regression_radius: the soft-argmin over ``+-regression_radius`` bins around the most likely
+            disparity (an int >= 0), or over all bins (``"full"``). None (default): as the weights'
+            metadata says (``metadata["regression_radius"]``, set by ``scripts/ship_weights.py ship
+            --regression-radius R`` for weights whose validation record was measured so), else full.
 
     Raises:
         MatcherError: no trained weights (says how to get them), unusable checkpoint, bad device.
@@ -170,6 +179,7 @@ class CFPNetMatcher:
         outside_right: str = "keep",
         range_downscale: bool = False,
         adaptive_bins: bool | None = None,
+        regression_radius: int | str | None = None,
     ) -> None:
         if dtype not in (*_DTYPES, "auto"):
             raise MatcherError(f"cfpnet: dtype must be one of {sorted(_DTYPES)} or 'auto', got {dtype!r}")
@@ -198,6 +208,9 @@ class CFPNetMatcher:
         #: search only the requested range (see ``adaptive_bins``); the weights' metadata decides by default
         self.adaptive_bins = (self.metadata.get(SEARCH_BINS_KEY) == "adaptive" if adaptive_bins is None
                               else bool(adaptive_bins))
+        #: the soft-argmin's window in bins, None for all (see ``regression_radius``)
+        self.regression_radius = self._regression_radius(
+            self.metadata.get(REGRESSION_RADIUS_KEY) if regression_radius is None else regression_radius)
         norm = self.metadata.get("normalisation") or {}
         self.mean = tuple(norm.get("mean", IMAGENET_MEAN))
         self.std = tuple(norm.get("std", IMAGENET_STD))
@@ -213,6 +226,15 @@ class CFPNetMatcher:
         if dev.type not in ("cpu", "cuda"):
             raise MatcherError(f"cfpnet: device {device!r} is not supported (use 'cpu' or 'cuda')")
         return dev
+
+    @staticmethod
+    def _regression_radius(value: Any) -> int | None:
+        """An int >= 0 or None (all bins) from an argument or the weights' metadata (``"full"``/None)."""
+        if value is None or value == "full":
+            return None
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise MatcherError(f"cfpnet: regression_radius must be an integer >= 0 or 'full', got {value!r}")
+        return int(value)
 
     @staticmethod
     def _load(weights: str | os.PathLike[str] | None) -> tuple[torch.nn.Module, str]:
@@ -293,7 +315,10 @@ class CFPNetMatcher:
         """
         autocast = self.dtype != torch.float32
         with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.dtype, enabled=autocast):
-            if _takes_keyword(self.model, "confidence_radius"):
+            if self.regression_radius is not None and _takes_keyword(self.model, "regression_radius"):
+                out = self.model(left, right, return_confidence=True, confidence_radius=self.confidence_radius,
+                                 regression_radius=self.regression_radius)
+            elif _takes_keyword(self.model, "confidence_radius"):
                 out = self.model(left, right, return_confidence=True, confidence_radius=self.confidence_radius)
             elif _takes_keyword(self.model, "return_confidence"):
                 out = self.model(left, right, return_confidence=True)
@@ -326,6 +351,9 @@ class CFPNetMatcher:
         if self.device.type == "cpu" and self.dtype == torch.bfloat16 and not cpu_has_native_bf16():
             warnings.append("cfpnet: bfloat16 is emulated on this CPU (no AVX512-BF16 or AMX) and slower than "
                             "float32; --dtype auto chooses float32 here")
+        if self.regression_radius is not None and not _takes_keyword(self.model, "regression_radius"):
+            warnings.append(f"cfpnet: regression_radius={self.regression_radius} asked, but this model's forward "
+                            "takes no regression_radius: its own regression is used")
         if (self.range_downscale and max_disparity is not None and max_disparity > net_max * factor
                 and max_disparity / net_max <= self.max_downscale):
             factor = max_disparity / net_max
@@ -381,6 +409,7 @@ class CFPNetMatcher:
             "max_disparity": max_d,
             "network_max_disparity": net_max,
             "network_bins": bins,
+            "regression_radius": self.regression_radius,
             "scale_factor": factor,
             "memory_estimate_bytes": est,
             "memory_limit_bytes": limit,
