@@ -76,8 +76,34 @@ def test_shipped_weights_export_pads_and_crops_inside_the_graph(tmp_path) -> Non
     left, right = sample_pair(1, 50, 75, shift=7, seed=2)
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     disp, conf = sess.run(list(OUTPUT_NAMES), {"left": left.numpy(), "right": right.numpy()})
+    radius = model.metadata.get("regression_radius")  # the soft-argmin window the matcher runs them with
+    kw = {} if radius is None else {"regression_radius": radius}
     with torch.no_grad():
-        ref_disp, ref_conf = model(left, right, return_confidence=True, confidence_radius=2)
+        ref_disp, ref_conf = model(left, right, return_confidence=True, confidence_radius=2, **kw)
     assert disp.shape == (1, 50, 75)
     np.testing.assert_allclose(disp, ref_disp.numpy(), atol=1e-3)
     np.testing.assert_allclose(conf, ref_conf.numpy(), atol=1e-4)
+
+
+def test_export_follows_the_weights_regression_window(tmp_path) -> None:
+    from stereopipe.cli.export_onnx import OUTPUT_NAMES, build_metadata, export_model, sample_pair, verify
+
+    torch.manual_seed(3)
+    model = build(max_disparity=32, width=0.25, blocks=(1, 1, 1), dilations=((8, 1), (4, 1), (2, 2), (1, 1)),
+                  pool_sizes=(16, 8, 4, 2)).eval()
+    with torch.no_grad():
+        model.aggregation.upsample.to_full[1].weight.fill_(1000.0)
+    model.metadata = {"regression_radius": 3}
+    path = tmp_path / "w.onnx"
+    export_model(model, path, 40, 70)
+    left, right = sample_pair(1, 40, 70, shift=5, seed=3)
+    disp, _ = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(
+        list(OUTPUT_NAMES), {"left": left.numpy(), "right": right.numpy()})
+    with torch.no_grad():
+        windowed = model(left, right, regression_radius=3).numpy()
+        full = model(left, right).numpy()
+    np.testing.assert_allclose(disp, windowed, atol=1e-3)
+    assert np.abs(windowed - full).max() > 0.05  # the window matters on this output
+    assert verify(model, path, 40, 70).max_disparity_diff < 1e-3
+    assert build_metadata(model, "w", None, 40, 70, False, "float32", 17)["regression"] == (
+        "soft-argmin over +-3 px around the most likely disparity")

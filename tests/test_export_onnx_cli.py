@@ -68,8 +68,10 @@ def test_export_runs_in_onnxruntime_and_matches_torch(tmp_path: Path, capsys, sh
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     assert [i.name for i in sess.get_inputs()] == ["left", "right"]
     disp, conf = sess.run(["disparity", "confidence"], {"left": left.numpy(), "right": right.numpy()})
+    radius = shipped.metadata.get("regression_radius")
+    kw = {} if radius is None else {"regression_radius": radius}
     with torch.no_grad():
-        ref_d, ref_c = shipped(left, right, return_confidence=True, confidence_radius=2)
+        ref_d, ref_c = shipped(left, right, return_confidence=True, confidence_radius=2, **kw)
     assert disp.shape == conf.shape == (2, H, W)
     assert float(ref_d.std()) > 0.1  # a non-trivial disparity map
     np.testing.assert_allclose(disp, ref_d.numpy(), atol=1e-3)

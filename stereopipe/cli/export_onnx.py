@@ -9,7 +9,9 @@ the same function as the fast inference path), with two inputs and two outputs:
   pooling kernels and resize targets depend on the input size, so the traced graph holds them as
   constants. ``--dynamic`` makes the batch axis N dynamic. Any H x W works: the graph pads to
   multiples of 32 and crops back.
-- ``disparity``: N x H x W float32, pixels, left image as reference.
+- ``disparity``: N x H x W float32, pixels, left image as reference: the soft-argmin the weights'
+  metadata asks for (over +-``regression_radius`` bins around the most likely disparity for the shipped
+  weights, as ``stereopipe process`` runs them; over all bins for weights that name none).
 - ``confidence``: N x H x W float32 in [0, 1], the softmax peak mass within +-2 px of the most likely
   disparity (what ``stereopipe process`` uses).
 
@@ -45,7 +47,7 @@ DTYPES = ("float32", "float16")
 METADATA_KEYS = (
     "producer", "stereopipe_version", "weights", "weights_sha256", "cfpnet_config", "max_disparity",
     "normalisation", "mean", "std", "input_names", "input_layout", "input_dtype", "input_height",
-    "input_width", "dynamic_batch", "output_names", "output_layout", "confidence", "opset",
+    "input_width", "dynamic_batch", "output_names", "output_layout", "confidence", "regression", "opset",
 )  # fmt: skip
 #: max |ONNX - PyTorch| disparity (px) accepted by the check, per export dtype
 DEFAULT_TOLERANCE_PX = {"float32": 1e-2, "float16": 0.5}
@@ -61,6 +63,20 @@ class VerifyResult:
     max_confidence_diff: float
 
 
+def regression_radius_of(model: torch.nn.Module) -> int | None:
+    """The soft-argmin window the weights' metadata asks for (bins), None for all bins."""
+    from stereopipe.matchers.cfpnet import REGRESSION_RADIUS_KEY, parse_regression_radius
+
+    return parse_regression_radius((getattr(model, "metadata", None) or {}).get(REGRESSION_RADIUS_KEY))
+
+
+def run_network(model: torch.nn.Module, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(disparity, confidence)`` of the network as exported: the matcher's confidence window and the
+    weights' soft-argmin window."""
+    kw = {} if (r := regression_radius_of(model)) is None else {"regression_radius": r}
+    return model(left, right, return_confidence=True, confidence_radius=CONFIDENCE_RADIUS, **kw)
+
+
 def export_wrapper(model: torch.nn.Module) -> torch.nn.Module:
     """``model`` as a module whose forward returns ``(disparity, confidence)`` (what gets traced)."""
     import torch
@@ -71,7 +87,7 @@ def export_wrapper(model: torch.nn.Module) -> torch.nn.Module:
             self.net = net
 
         def forward(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-            return self.net(left, right, return_confidence=True, confidence_radius=CONFIDENCE_RADIUS)
+            return run_network(self.net, left, right)
 
     # eval() on the wrapper too: the exporter restores every submodule to the *wrapper's* mode
     # afterwards, and a wrapper left in training mode would switch the network to training mode.
@@ -136,6 +152,8 @@ def build_metadata(
         "output_layout": f"disparity: {batch} x {height} x {width} float32 pixels (left reference, "
                          f"0 .. max_disparity); confidence: {batch} x {height} x {width} float32 in [0, 1]",
         "confidence": f"softmax peak mass within +-{CONFIDENCE_RADIUS} px of the most likely disparity",
+        "regression": ("soft-argmin over all disparities" if (r := regression_radius_of(model)) is None
+                       else f"soft-argmin over +-{r} px around the most likely disparity"),
         "opset": str(opset),
     }
     return meta
@@ -203,7 +221,7 @@ def verify(model: torch.nn.Module, path: Path, height: int, width: int, *, dynam
     for batch in (1, 2) if dynamic else (1,):
         left, right = (t.to(torch_dtype) for t in sample_pair(batch, height, width, seed=batch))
         with torch.no_grad():
-            ref_d, ref_c = model(left, right, return_confidence=True, confidence_radius=CONFIDENCE_RADIUS)
+            ref_d, ref_c = run_network(model, left, right)
         disp, conf = session.run(list(OUTPUT_NAMES), {"left": left.numpy(), "right": right.numpy()})
         if disp.shape != tuple(ref_d.shape):
             from stereopipe.errors import StereopipeError

@@ -106,6 +106,16 @@ def format_bytes(n: float) -> str:
     return f"{n / 1024:.1f} KiB"
 
 
+def parse_regression_radius(value: Any) -> int | None:
+    """The soft-argmin window (bins) an argument or the weights' metadata gives: an int >= 0, or None
+    for all bins (from None or ``"full"``); MatcherError for anything else."""
+    if value is None or value == "full":
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise MatcherError(f"cfpnet: regression_radius must be an integer >= 0 or 'full', got {value!r}")
+    return int(value)
+
+
 def available_memory(device: torch.device) -> int:
     """Bytes free for the network: free GPU memory on CUDA, available RAM otherwise (Linux
     ``MemAvailable``; elsewhere the free physical pages)."""
@@ -209,7 +219,7 @@ class CFPNetMatcher:
         self.adaptive_bins = (self.metadata.get(SEARCH_BINS_KEY) == "adaptive" if adaptive_bins is None
                               else bool(adaptive_bins))
         #: the soft-argmin's window in bins, None for all (see ``regression_radius``)
-        self.regression_radius = self._regression_radius(
+        self.regression_radius = parse_regression_radius(
             self.metadata.get(REGRESSION_RADIUS_KEY) if regression_radius is None else regression_radius)
         norm = self.metadata.get("normalisation") or {}
         self.mean = tuple(norm.get("mean", IMAGENET_MEAN))
@@ -226,15 +236,6 @@ class CFPNetMatcher:
         if dev.type not in ("cpu", "cuda"):
             raise MatcherError(f"cfpnet: device {device!r} is not supported (use 'cpu' or 'cuda')")
         return dev
-
-    @staticmethod
-    def _regression_radius(value: Any) -> int | None:
-        """An int >= 0 or None (all bins) from an argument or the weights' metadata (``"full"``/None)."""
-        if value is None or value == "full":
-            return None
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise MatcherError(f"cfpnet: regression_radius must be an integer >= 0 or 'full', got {value!r}")
-        return int(value)
 
     @staticmethod
     def _load(weights: str | os.PathLike[str] | None) -> tuple[torch.nn.Module, str]:
