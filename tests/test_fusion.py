@@ -153,6 +153,10 @@ def test_the_cache_is_remade_when_the_matchers_change(tmp_path):
     net, sgm = default_candidate_matchers()
     other = SGMMatcher(keep_layers=True, pad_border=False)
     assert matchers_fingerprint(net, sgm) != matchers_fingerprint(net, other)
+    net.regression_radius = 4  # another network candidate
+    before = matchers_fingerprint(net, sgm)
+    net.regression_radius = None
+    assert before != matchers_fingerprint(net, sgm)
     logs: list[str] = []
     first = cached_scenes([ds], net, sgm, tmp_path, log=logs.append)
     cached_scenes([ds], net, sgm, tmp_path, log=logs.append)  # same matchers: read back
@@ -199,6 +203,10 @@ def test_fusion_training_cli_rejects_a_bad_synthetic_size(tmp_path, capsys):
         with pytest.raises(SystemExit) as exc:
             main([*common, *shape])
         assert exc.value.code == 2 and "error: --width and --dilations: positive" in capsys.readouterr().err
+    for radius in ("-1", "four", "2.5"):
+        with pytest.raises(SystemExit) as exc:
+            main([*common, "--network-regression-radius", radius])
+        assert exc.value.code == 2 and "error: --network-regression-radius: " in capsys.readouterr().err
 
 
 def test_bad_fusion_weights_give_clear_errors(tmp_path):
@@ -266,6 +274,34 @@ def test_a_record_older_than_an_sgm_option_counts_as_its_former_behaviour(tmp_pa
         assert bool(said) == warns, info["warnings"]
         if warns:
             assert "photometric='auto', trained with 'raw'" in said[0]
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
+def test_the_fusion_runs_its_network_with_the_window_it_was_trained_on(tmp_path):
+    """The network's soft-argmin window is the fusion model's (metadata ``network_regression_radius``;
+    all bins for a model without it), whatever the network weights' own default."""
+    import json
+
+    from safetensors.torch import load_file, save_file
+
+    from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_matchers
+
+    meta = read_fusion_metadata(SHIPPED)
+    for radius, expected in ((None, None), ("full", None), (3, 3)):
+        path = tmp_path / f"r{radius}.safetensors"
+        m = {k: v for k, v in meta.items() if k != "network_regression_radius"}
+        if radius is not None:
+            m["network_regression_radius"] = radius
+        save_file(load_file(str(SHIPPED)), str(path), metadata={"stereopipe": json.dumps(m)})
+        net, sgm = default_candidate_matchers()
+        net.regression_radius = 7  # as a weights file could ask
+        LearnedFusionMatcher(net, sgm, weights=path)
+        assert net.regression_radius == expected
+    shipped_net, sgm = default_candidate_matchers()
+    LearnedFusionMatcher(shipped_net, sgm)
+    from stereopipe.matchers.cfpnet import parse_regression_radius
+
+    assert shipped_net.regression_radius == parse_regression_radius(meta.get("network_regression_radius"))
 
 
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
@@ -370,6 +406,13 @@ def test_merged_members_average_and_the_fused_form_computes_the_same(tmp_path):
     with pytest.raises(MatcherError, match="different network weights"):
         merge_fusion_weights([paths[0], other], tmp_path / "bad.safetensors")
     assert not (tmp_path / "bad.safetensors").exists()
+    # the same network run with another soft-argmin window is another candidate: refused too
+    windowed = save_fusion_weights(FusionModel(cfg), tmp_path / "win.safetensors", {
+        "network_sha256": "ab" * 32, "network_regression_radius": 4})
+    with pytest.raises(MatcherError, match="radius 4"):
+        merge_fusion_weights([paths[0], windowed], tmp_path / "bad.safetensors")
+    both = merge_fusion_weights([windowed, windowed], tmp_path / "win2.safetensors")
+    assert load_fusion_model(both)[1]["network_regression_radius"] == 4
     x = torch.randn(1, len(FEATURE_NAMES), 40, 56)
     singles = [load_fusion_model(p)[0] for p in paths]
     with torch.inference_mode():

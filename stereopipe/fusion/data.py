@@ -142,7 +142,7 @@ def source_label(family: str, name: str) -> str:
 
 def matchers_fingerprint(net: Matcher, sgm: Matcher) -> str:
     """A short hash of what a cached scene depends on: the SGM parameters, the network's weights (their
-    tensors' SHA-256, else the file's) and precision, and the feature list."""
+    tensors' SHA-256, else the file's), precision and soft-argmin window, and the feature list."""
     import dataclasses
     import json
 
@@ -156,6 +156,8 @@ def matchers_fingerprint(net: Matcher, sgm: Matcher) -> str:
         "dtype": str(getattr(net, "dtype", "")),
         "features": list(FEATURE_NAMES),
     }
+    if getattr(net, "regression_radius", None) is not None:  # (absent: the keys of caches made before it)
+        made_of["regression_radius"] = net.regression_radius
     return hashlib.sha1(json.dumps(made_of, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

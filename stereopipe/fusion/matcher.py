@@ -36,6 +36,9 @@ CLOUD_MIN_CONFIDENCE = 0.5
 #: SGM options added after fusion records began to store ``sgm_params``, with the behaviour SGM had
 #: before each existed: a record that lacks one was made with that value.
 SGM_BEFORE_FIELDS: dict[str, Any] = {"photometric": "raw"}
+#: the fusion metadata key with the network's soft-argmin window the model was trained on (an int, bins,
+#: or "full"); a model that lacks it was trained on the expectation over all bins
+NETWORK_REGRESSION_KEY = "network_regression_radius"
 
 
 def _prepared(model: Any, dtype: str) -> Any:
@@ -96,6 +99,9 @@ class LearnedFusionMatcher:
     Args:
         net: the network matcher (a :class:`~stereopipe.matchers.cfpnet.CFPNetMatcher`).
         sgm: an :class:`SGMMatcher`; ``keep_layers`` is switched on.
+            The network's soft-argmin window (``regression_radius``) is set to the one the model was
+            trained on (metadata ``network_regression_radius``; all bins for models without it), so that
+            the model reads the candidate it learned from, whatever the weights' own default.
         weights: the fusion model file (default: the shipped one).
         dtype: the model's precision: ``"float32"``, ``"bfloat16"`` or ``"auto"`` (bfloat16 on CPUs with
             native bf16 arithmetic, as the network's ``auto``; 3x faster, benchmarks/README.md).
@@ -114,6 +120,10 @@ class LearnedFusionMatcher:
         self.sgm.keep_layers = True
         self.weights = Path(weights) if weights is not None else SHIPPED
         self.model, self.metadata = load_fusion_model(self.weights)
+        if hasattr(self.net, "regression_radius"):
+            from stereopipe.matchers.cfpnet import parse_regression_radius
+
+            self.net.regression_radius = parse_regression_radius(self.metadata.get(NETWORK_REGRESSION_KEY))
         self.model = _prepared(FusedEnsemble.from_model(self.model), dtype)
         #: the point cloud's advised threshold (``PointCloudStage(min_confidence="auto")``)
         self.cloud_min_confidence = float(self.metadata.get("cloud_min_confidence", CLOUD_MIN_CONFIDENCE))

@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.data import FusionScene
 from stereopipe.fusion.features import FEATURE_NAMES
+from stereopipe.fusion.matcher import NETWORK_REGRESSION_KEY
 from stereopipe.fusion.model import FusionModel, FusionModelConfig
 
 
@@ -208,6 +209,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="relative sampling weight of a family (default 1 each), e.g. synthetic=0.3")
     p.add_argument("--exclude", nargs="*", default=[],
                    help="scenes (family/name) left out, e.g. for cross-validation")
+    p.add_argument("--network-regression-radius", default="full", metavar="R",
+                   help="the network's soft-argmin window the model learns from: an integer (bins around the "
+                        "argmax) or 'full' (all bins; the shipped model's) [full]")
     args = p.parse_args(argv)
     if args.merge:
         try:
@@ -225,6 +229,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         h, w = parse_synthetic_size(args.synthetic_size)
     except ValueError as exc:
         p.error(str(exc))
+    try:
+        from stereopipe.matchers.cfpnet import parse_regression_radius
+
+        r = args.network_regression_radius
+        network_radius = parse_regression_radius(int(r) if r.lstrip("-").isdigit() else r)
+    except MatcherError as exc:
+        p.error(f"--network-regression-radius: {exc}")
     if args.threads:
         torch.set_num_threads(args.threads)
     datasets, _ = open_datasets(args.data)
@@ -242,6 +253,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         datasets = [*datasets, SyntheticScenes(args.synthetic, seed=args.synthetic_seed, size=(h, w),
                                                road_prob=args.synthetic_road)]
     net, sgm = default_candidate_matchers()
+    net.regression_radius = network_radius
     scenes = cached_scenes(datasets, net, sgm, args.cache)
     excluded = set(args.exclude)  # a relit copy goes with its scene
     scenes = [s for s in scenes if source_label(s.family, s.name) not in excluded]
@@ -265,6 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "select_weighting": args.select_weighting, "family_weights": family_weights,
         "network_weights": network.name, "network_sha256": file_sha256(network),
         "network_tensors_sha256": tensors_sha256(network), "sgm_params": dataclasses.asdict(sgm.params),
+        NETWORK_REGRESSION_KEY: "full" if net.regression_radius is None else net.regression_radius,
         "command": command})
     print(f"wrote {args.out}")
     return 0

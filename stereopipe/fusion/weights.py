@@ -100,7 +100,8 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
     """One file whose model averages the members of the models at ``paths`` (``FusionModel.ensemble``);
     its ``trained_on`` is the union of theirs, ``members_from`` names the files, ``members`` keeps each
     one's seed, steps, weighting and command, and the network they were trained on (``network_weights``,
-    ``network_sha256``, ``network_tensors_sha256``, which ``auto`` checks) carries over.
+    ``network_sha256``, ``network_tensors_sha256``, which ``auto`` checks, and the soft-argmin window it
+    ran with, ``network_regression_radius``) carries over.
 
     Raises:
         MatcherError: the models were trained on the outputs of different network weights.
@@ -108,16 +109,19 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
     from stereopipe.fusion.model import FusionModel
 
     loaded = [load_fusion_model(p) for p in paths]
-    networks = {meta.get("network_tensors_sha256") or meta.get("network_sha256") for _, meta in loaded}
+    networks = {(meta.get("network_tensors_sha256") or meta.get("network_sha256"),
+                 str(meta.get("network_regression_radius", "full"))) for _, meta in loaded}
     if len(networks) > 1:
         raise MatcherError("--merge: the models were trained with different network weights "
-                           f"({', '.join(sorted(str(n)[:12] for n in networks))}); retrain them on one")
+                           f"({', '.join(sorted(f'{str(n)[:12]} radius {r}' for n, r in networks))}); "
+                           "retrain them on one")
     model = FusionModel.ensemble([m.float() for m, _ in loaded])
     trained = sorted(set().union(*(set(meta.get("trained_on", [])) for _, meta in loaded)))
     meta: dict[str, Any] = {"trained_on": trained, "members_from": [str(p) for p in paths],
                             "members": [{k: m[k] for k in ("seed", "steps", "select_weighting", "command") if k in m}
                                         for _, m in loaded]}
-    for key in ("network_weights", "network_sha256", "network_tensors_sha256", "sgm_params"):
+    for key in ("network_weights", "network_sha256", "network_tensors_sha256", "sgm_params",
+                "network_regression_radius"):
         if key in loaded[0][1]:
             meta[key] = loaded[0][1][key]
     return save_fusion_weights(model, out, meta)
