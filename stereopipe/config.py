@@ -306,6 +306,8 @@ class CFPNetParams(_Config):
         range_downscale: down-scale when the search range exceeds the network's.
         adaptive_bins: search only the requested range with a shallower cost volume (true), always the
             weights' full range (false), or as the weights' metadata says (null, the default).
+        regression_radius: the soft-argmin over +-R bins around the most likely disparity (an integer
+            R >= 0), over all bins ("full"), or as the weights' metadata says (null, the default).
     """
 
     stage: ClassVar[str] = "disparity"
@@ -318,6 +320,7 @@ class CFPNetParams(_Config):
     outside_right: str = "keep"
     range_downscale: bool = False
     adaptive_bins: bool | None = None
+    regression_radius: int | str | None = None
 
     def __post_init__(self) -> None:
         w = "cfpnet"
@@ -335,6 +338,9 @@ class CFPNetParams(_Config):
         _bool(w, "range_downscale", self.range_downscale)
         if self.adaptive_bins is not None and not isinstance(self.adaptive_bins, bool):
             raise _fail(w, "adaptive_bins", "true, false or null", self.adaptive_bins)
+        r = self.regression_radius
+        if not (r is None or r == "full" or (_is_int(r) and 0 <= r <= MAX_CONFIDENCE_RADIUS)):
+            raise _fail(w, "regression_radius", f"an integer 0-{MAX_CONFIDENCE_RADIUS}, \"full\" or null", r)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, where: str | None = None) -> CFPNetParams:

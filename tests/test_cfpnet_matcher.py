@@ -304,3 +304,17 @@ def test_regression_radius_from_the_weights_metadata_or_the_argument(tmp_path, m
     for bad in (-1, 2.5, "four", True):
         with pytest.raises(MatcherError, match="regression_radius"):
             CFPNetMatcher(model=model, regression_radius=bad)
+
+
+def test_the_disparity_config_passes_the_regression_radius_and_checks_it():
+    from stereopipe.config import CFPNetParams
+    from stereopipe.errors import ConfigError
+    from stereopipe.matchers import make_matcher
+
+    assert make_matcher("cfpnet").regression_radius == cfpnet.load("default").metadata.get("regression_radius")
+    assert make_matcher("cfpnet", regression_radius="full").regression_radius is None
+    assert make_matcher("cfpnet", regression_radius=6).regression_radius == 6
+    assert CFPNetParams.from_dict({"regression_radius": 3}).regression_radius == 3
+    for bad in (-1, "all", 2.0, True):
+        with pytest.raises(ConfigError, match="regression_radius"):
+            CFPNetParams.from_dict({"regression_radius": bad})
