@@ -13,8 +13,9 @@ RSS (``VmHWM``) is reset to the current RSS through ``/proc/self/clear_refs``; t
 ``VmHWM - VmRSS`` after one forward at the given size, with transparent huge pages off for the
 process. Time: the shipped weights (``cfpnet.load("default")``, or with ``--time-model paper`` the
 paper's network with random weights, D = 192), one random-texture pair, the matcher and ``model(l, r)``
-alternated in one process, minimum over ``--repeats``; ``--dtype auto`` runs both as ``process``'s
-default does (bfloat16 autocast on CPUs with native bf16, float32 elsewhere).
+(with the weights' soft-argmin window, as the matcher runs it) alternated in one process, minimum over
+``--repeats``; ``--dtype auto`` runs both as ``process``'s default does (bfloat16 autocast on CPUs with
+native bf16, float32 elsewhere).
 """
 
 from __future__ import annotations
@@ -100,10 +101,13 @@ def time_ratio(height: int, width: int, repeats: int, which: str = "shipped",
         t_match.append(time.perf_counter() - t0)
         t_net.append(res.info["timings"]["network_s"])
 
+    # the forward with the soft-argmin the matcher asks of it (the shipped weights' window)
+    kw = {} if matcher.regression_radius is None else {"regression_radius": matcher.regression_radius}
+
     def run_forward() -> None:
         t0 = time.perf_counter()
         with torch.inference_mode(), torch.autocast("cpu", dtype=matcher.dtype, enabled=autocast):
-            model(lt, rt)
+            model(lt, rt, **kw)
         t_fwd.append(time.perf_counter() - t0)
 
     with torch.inference_mode():  # warm-up (library start-up, first-call allocations)
