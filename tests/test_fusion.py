@@ -307,12 +307,14 @@ def test_the_fusion_runs_its_network_with_the_window_it_was_trained_on(tmp_path)
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped fusion weights")
 def test_auto_picks_fusion_from_its_record():
     from cfpnet.hub import resolve_weights
-    from stereopipe.hashing import file_sha256
+    from stereopipe.hashing import tensors_sha256
 
     meta = read_fusion_metadata(SHIPPED)
     v = meta["validation"]
     beats = v["fusion_mean"] < min(v["sgm_mean"], v["cfpnet_mean"])
-    assert meta["network_sha256"] == file_sha256(resolve_weights(None))
+    # made with the shipped network's tensors (the file's metadata may have changed since: its record, its
+    # soft-argmin window, which the fusion overrides with the one it was trained on)
+    assert meta["network_tensors_sha256"] == tensors_sha256(resolve_weights(None))
     _, reason = select_matcher("auto")
     assert reason.startswith("fusion:") == beats, reason
     if beats:
