@@ -13,9 +13,10 @@ from __future__ import annotations
 import torch
 
 
-def window_moments(weights: torch.Tensor, peak: torch.Tensor, radius: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sums of ``weights`` and of ``d * weights`` over the bins ``d = peak - radius .. peak + radius``
-    (those inside 0..D-1).
+def window_moments(weights: torch.Tensor, peak: torch.Tensor, radius: int,
+                   first: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Sums of ``weights`` and (with ``first``, else None) of ``d * weights`` over the bins
+    ``d = peak - radius .. peak + radius`` (those inside 0..D-1).
 
     Args:
         weights: B x D x H x W (probabilities, or unnormalised ``exp`` values).
@@ -27,20 +28,21 @@ def window_moments(weights: torch.Tensor, peak: torch.Tensor, radius: int) -> tu
     """
     d = weights.shape[1]
     mass = torch.zeros_like(weights[:, 0])
-    first = torch.zeros_like(mass)
+    moment = torch.zeros_like(mass) if first else None
     for offset in range(-radius, radius + 1):
         idx = peak + offset
         inside = (idx >= 0) & (idx < d)
         w = (weights.gather(1, idx.clamp(0, d - 1)) * inside)[:, 0]
         mass += w
-        first += w * idx[:, 0]
-    return mass, first
+        if moment is not None:
+            moment += w * idx[:, 0]
+    return mass, moment
 
 
 def window_mass(weights: torch.Tensor, peak: torch.Tensor, radius: int) -> torch.Tensor:
     """B x H x W sum of ``weights`` (B x D x H x W) over the bins ``peak - radius .. peak + radius``
     (clipped to 0..D-1; ``peak`` B x 1 x H x W int64, the argmax)."""
-    return window_moments(weights, peak, radius)[0]
+    return window_moments(weights, peak, radius, first=False)[0]
 
 
 def check_regression_radius(radius: int | None) -> int | None:
