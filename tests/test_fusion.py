@@ -297,6 +297,17 @@ def test_the_fusion_runs_its_network_with_the_window_it_was_trained_on(tmp_path)
         net.regression_radius = 7  # as a weights file could ask
         LearnedFusionMatcher(net, sgm, weights=path)
         assert net.regression_radius == expected
+    # a window the user asked for is overridden too, and the run says so
+    from stereopipe.matchers.cfpnet import CFPNetMatcher
+
+    asked = CFPNetMatcher(None, dtype="auto", regression_radius=2)
+    fused = LearnedFusionMatcher(asked, SGMMatcher(), weights=tmp_path / "r3.safetensors")
+    left, right = texture_pair(96, 160)
+    warned = fused.match(left, right, max_disparity=32).info["warnings"]
+    assert asked.regression_radius == 3
+    assert any("asked as +-2 bins" in w and "trained on +-3 bins" in w for w in warned), warned
+    quiet = LearnedFusionMatcher(CFPNetMatcher(None, dtype="auto"), SGMMatcher(), weights=tmp_path / "r3.safetensors")
+    assert quiet._window_warning is None  # the weights' own default: nothing was asked
     shipped_net, sgm = default_candidate_matchers()
     LearnedFusionMatcher(shipped_net, sgm)
     from stereopipe.matchers.cfpnet import parse_regression_radius

@@ -120,10 +120,18 @@ class LearnedFusionMatcher:
         self.sgm.keep_layers = True
         self.weights = Path(weights) if weights is not None else SHIPPED
         self.model, self.metadata = load_fusion_model(self.weights)
+        #: what the run says about the network's window when it was asked for another one
+        self._window_warning: str | None = None
         if hasattr(self.net, "regression_radius"):
             from stereopipe.matchers.cfpnet import parse_regression_radius
 
-            self.net.regression_radius = parse_regression_radius(self.metadata.get(NETWORK_REGRESSION_KEY))
+            trained = parse_regression_radius(self.metadata.get(NETWORK_REGRESSION_KEY))
+            asked = self.net.regression_radius
+            if getattr(self.net, "regression_radius_asked", False) and asked != trained:
+                self._window_warning = (
+                    f"fusion: the network's soft-argmin window was asked as {_window(asked)}; the fusion model "
+                    f"was trained on {_window(trained)} and runs its network so")
+            self.net.regression_radius = trained
         self.model = _prepared(FusedEnsemble.from_model(self.model), dtype)
         #: the point cloud's advised threshold (``PointCloudStage(min_confidence="auto")``)
         self.cloud_min_confidence = float(self.metadata.get("cloud_min_confidence", CLOUD_MIN_CONFIDENCE))
@@ -192,6 +200,8 @@ class LearnedFusionMatcher:
                 warnings.append("the fusion model was trained on SGM with other settings ("
                                 + ", ".join(f"{k}={now[k]!r}, trained with {trained_sgm[k]!r}" for k in changed)
                                 + "); its validation record does not apply to this run")
+        if self._window_warning is not None:
+            warnings.append(self._window_warning)
         recorded = self.metadata.get("refine", REFINE_BEFORE_FIELD)
         if isinstance(self.metadata.get("validation"), dict) and recorded != self.refine:
             warnings.append(f"the fusion model's validation record was measured with refine={recorded!r}; "
@@ -225,6 +235,10 @@ class LearnedFusionMatcher:
         }
         layers = {"network": a.disparity, "sgm": b.disparity, "takes_network": take}
         return MatchResult(disparity=disp, confidence=conf, info=info, layers=layers)
+
+
+def _window(radius: int | None) -> str:
+    return "all bins" if radius is None else f"+-{radius} bins"
 
 
 def _validation_summary(meta: dict[str, Any]) -> dict[str, Any] | None:

@@ -221,6 +221,8 @@ class CFPNetMatcher:
         #: the soft-argmin's window in bins, None for all (see ``regression_radius``)
         self.regression_radius = parse_regression_radius(
             self.metadata.get(REGRESSION_RADIUS_KEY) if regression_radius is None else regression_radius)
+        #: whether the window was asked for (``regression_radius`` given) rather than taken from the metadata
+        self.regression_radius_asked = regression_radius is not None
         norm = self.metadata.get("normalisation") or {}
         self.mean = tuple(norm.get("mean", IMAGENET_MEAN))
         self.std = tuple(norm.get("std", IMAGENET_STD))
