@@ -56,6 +56,7 @@ import torch.nn.functional as F
 from cfpnet.errors import CFPNetError
 from cfpnet.hub import load, resolve_weights
 from cfpnet.memory import estimate_memory
+from cfpnet.model.regression import check_regression_radius
 from cfpnet.model.search import narrowed_config, narrowed_search, search_bins
 from cfpnet.normalise import IMAGENET_MEAN, IMAGENET_STD, normalise
 from cfpnet.precision import cpu_has_native_bf16
@@ -111,9 +112,10 @@ def parse_regression_radius(value: Any) -> int | None:
     for all bins (from None or ``"full"``); MatcherError for anything else."""
     if value is None or value == "full":
         return None
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise MatcherError(f"cfpnet: regression_radius must be an integer >= 0 or 'full', got {value!r}")
-    return int(value)
+    try:
+        return check_regression_radius(value)
+    except ValueError:
+        raise MatcherError(f"cfpnet: regression_radius must be an integer >= 0 or 'full', got {value!r}") from None
 
 
 def available_memory(device: torch.device) -> int:
@@ -313,16 +315,17 @@ class CFPNetMatcher:
         """B x 3 x H x W normalised pair -> (B x H x W disparity, B x H x W confidence or None).
 
         The model's own forward: ``model(left, right, return_confidence=True, confidence_radius=r)`` for
-        a :class:`cfpnet.CFPNet` (any module whose forward takes ``confidence_radius``); a module
-        without it is called with ``return_confidence=True`` if it takes that, else plainly.
+        a :class:`cfpnet.CFPNet` (any module whose forward takes ``confidence_radius``), with
+        ``regression_radius=R`` when a window is set and the forward takes it; a module without
+        ``confidence_radius`` is called with ``return_confidence=True`` if it takes that, else plainly.
         """
         autocast = self.dtype != torch.float32
         with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.dtype, enabled=autocast):
-            if self.regression_radius is not None and _takes_keyword(self.model, "regression_radius"):
+            if _takes_keyword(self.model, "confidence_radius"):
+                window = ({"regression_radius": self.regression_radius} if self.regression_radius is not None
+                          and _takes_keyword(self.model, "regression_radius") else {})
                 out = self.model(left, right, return_confidence=True, confidence_radius=self.confidence_radius,
-                                 regression_radius=self.regression_radius)
-            elif _takes_keyword(self.model, "confidence_radius"):
-                out = self.model(left, right, return_confidence=True, confidence_radius=self.confidence_radius)
+                                 **window)
             elif _takes_keyword(self.model, "return_confidence"):
                 out = self.model(left, right, return_confidence=True)
             else:
