@@ -44,7 +44,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.refine == "wmf" and args.data is None:
         p.error("--refine wmf needs --data (the KITTI 2012 folder with training/image_0)")
     models = {"foldA": load_fusion_model(args.fold_a)[0], "foldB": load_fusion_model(args.fold_b)[0]}
-    files = sorted(Path(args.cache).glob("kitti2012__*.npz"))
+    k = {m.config.candidates for m in models.values()}
+    if len(k) > 1:
+        p.error("the two fold models choose between different numbers of candidates")
+    three = k.pop() == 3  # a three-candidate scene's cache file ends in __c3 (stereopipe.fusion.data)
+    files = [f for f in sorted(Path(args.cache).glob("kitti2012__*.npz")) if f.stem.endswith("__c3") == three]
     if not files:
         raise SystemExit(f"fusion_kitti_cv: no kitti2012 scenes cached in {args.cache}")
     print("| frame | fold | SGM bad-2 | SGM D1 | network bad-2 | network D1 | fusion bad-2 | fusion D1 |")
@@ -54,8 +58,9 @@ def main(argv: list[str] | None = None) -> int:
         with np.load(path) as z:
             name, net, sgm, gt = str(z["name"]), z["net"], z["sgm"], z["gt"]
             features = z["features"].astype(np.float32)
+            cands = [net, sgm, z["coarse"]] if three else [net, sgm]
         fold = "foldA" if int(name[:6]) < 5 else "foldB"
-        fused, _, _ = apply_fusion(models[fold], features, net, sgm, (0.0, float(np.nanmax(gt)) + 64))
+        fused, _, _ = apply_fusion(models[fold], features, cands, (0.0, float(np.nanmax(gt)) + 64))
         if args.refine == "wmf":
             fused = weighted_median(fused, read_image(args.data / "training" / "image_0" / f"{name}.png"))
         row = (*bad2_d1(sgm, gt), *bad2_d1(net, gt), *bad2_d1(fused, gt))

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from stereopipe.fusion.features import FEATURE_NAMES, fusion_features
+from stereopipe.fusion.features import feature_names, fusion_features
 from stereopipe.matchers.base import Matcher
 
 
@@ -30,6 +30,8 @@ class FusionScene:
         net, sgm: H x W float32 candidates (px, NaN-free).
         gt: H x W float32 ground-truth disparity (px), NaN where unknown.
         name, family: the scene's identity.
+        coarse: H x W float32 third candidate, SGM at half resolution (px, NaN-free), for a
+            three-candidate model; None otherwise.
     """
 
     features: np.ndarray
@@ -38,10 +40,16 @@ class FusionScene:
     gt: np.ndarray
     name: str
     family: str
+    coarse: np.ndarray | None = None
+
+    def candidates(self) -> list[np.ndarray]:
+        """The candidate maps in the model's order: network, SGM (, coarse SGM)."""
+        return [self.net, self.sgm] + ([] if self.coarse is None else [self.coarse])
 
 
-def scene_inputs(sample: dict[str, Any], net: Matcher, sgm: Matcher) -> FusionScene:
-    """Run both matchers on a dataset sample (search bound as ``stereopipe eval`` chooses it)."""
+def scene_inputs(sample: dict[str, Any], net: Matcher, sgm: Matcher, candidates: int = 2) -> FusionScene:
+    """Run both matchers (and, for ``candidates=3``, SGM at half resolution) on a dataset sample (search
+    bound as ``stereopipe eval`` chooses it)."""
     from stereopipe.evaluate import _as_rgb, choose_max_disparity
 
     left, right = _as_rgb(sample["left"]), _as_rgb(sample["right"])
@@ -50,12 +58,17 @@ def scene_inputs(sample: dict[str, Any], net: Matcher, sgm: Matcher) -> FusionSc
     ndisp, _ = choose_max_disparity(sample)
     a, b, _ = run_candidates(net, sgm, left, right, None, ndisp)
     top = int(b.info["min_disparity"]) + int(b.info["num_disparities"])
-    feats, cand = fusion_features(left, right, a, b, top)
+    coarse = None
+    if candidates == 3:
+        from stereopipe.fusion.coarse import coarse_sgm
+
+        coarse = coarse_sgm(sgm, left, right, top)
+    feats, cand = fusion_features(left, right, a, b, top, coarse)
     gt = np.asarray(sample["disparity"], dtype=np.float32).copy()
     valid = np.asarray(sample["valid"]).astype(bool) & np.isfinite(gt)
     gt[~valid] = np.nan
     meta = sample["meta"]
-    return FusionScene(feats, cand.net, cand.sgm, gt, str(meta["name"]), str(meta["family"]))
+    return FusionScene(feats, cand.net, cand.sgm, gt, str(meta["name"]), str(meta["family"]), cand.coarse)
 
 
 class SyntheticScenes:
@@ -140,9 +153,10 @@ def source_label(family: str, name: str) -> str:
     return f"{family.split('+')[0]}/{name.split('~')[0]}"
 
 
-def matchers_fingerprint(net: Matcher, sgm: Matcher) -> str:
+def matchers_fingerprint(net: Matcher, sgm: Matcher, candidates: int = 2) -> str:
     """A short hash of what a cached scene depends on: the SGM parameters, the network's weights (their
-    tensors' SHA-256, else the file's), precision and soft-argmin window, and the feature list."""
+    tensors' SHA-256, else the file's), precision and soft-argmin window, and the feature list (which
+    says how many candidates)."""
     import dataclasses
     import json
 
@@ -154,16 +168,18 @@ def matchers_fingerprint(net: Matcher, sgm: Matcher) -> str:
         "sgm": dataclasses.asdict(params) if dataclasses.is_dataclass(params) else repr(sgm),
         "network": (tensors_sha256(weights) or file_sha256(weights)) if weights.is_file() else repr(net),
         "dtype": str(getattr(net, "dtype", "")),
-        "features": list(FEATURE_NAMES),
+        "features": list(feature_names(candidates)),
     }
     if getattr(net, "regression_radius", None) is not None:  # (absent: the keys of caches made before it)
         made_of["regression_radius"] = net.regression_radius
     return hashlib.sha1(json.dumps(made_of, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _cache_path(cache: Path, family: str, name: str) -> Path:
+def _cache_path(cache: Path, family: str, name: str, candidates: int = 2) -> Path:
+    """A scene's file; a three-candidate scene's ends in ``__c3`` (both kinds share a cache folder)."""
     tag = hashlib.sha1(f"{family}/{name}".encode()).hexdigest()[:8]
-    return cache / f"{family}__{str(name).replace('/', '_')}__{tag}.npz"
+    kind = "" if candidates == 2 else f"__c{candidates}"
+    return cache / f"{family}__{str(name).replace('/', '_')}__{tag}{kind}.npz"
 
 
 def _cached_source(path: Path) -> str:
@@ -173,7 +189,8 @@ def _cached_source(path: Path) -> str:
 
 
 def cached_scenes(
-    datasets: Iterable[Any], net: Matcher, sgm: Matcher, cache: str | Path, log: Any = print
+    datasets: Iterable[Any], net: Matcher, sgm: Matcher, cache: str | Path, log: Any = print,
+    candidates: int = 2,
 ) -> list[FusionScene]:
     """Every scene of ``datasets`` as :class:`FusionScene`, computed once and kept in ``cache`` (again
     when the cached file was made by matchers of another :func:`matchers_fingerprint`)."""
@@ -181,23 +198,25 @@ def cached_scenes(
 
     cache = Path(cache)
     cache.mkdir(parents=True, exist_ok=True)
-    source = matchers_fingerprint(net, sgm)
+    source = matchers_fingerprint(net, sgm, candidates)
+    names = feature_names(candidates)
     out: list[FusionScene] = []
     for label, load in iter_loaders(list(datasets)):
         sample = None
         family, _, name = label.partition("/") if "/" in label else ("", "", label)
-        path = _cache_path(cache, family, name)
+        path = _cache_path(cache, family, name, candidates)
         if not path.exists() or _cached_source(path) != source:
             stale = path.exists()
             sample = load()
-            scene = scene_inputs(sample, net, sgm)
+            scene = scene_inputs(sample, net, sgm, candidates)
+            extra = {} if scene.coarse is None else {"coarse": scene.coarse}
             np.savez(path, features=scene.features.astype(np.float16), net=scene.net, sgm=scene.sgm,
                      gt=scene.gt, name=scene.name, family=scene.family,
-                     feature_names=np.array(FEATURE_NAMES), source=source)
+                     feature_names=np.array(names), source=source, **extra)
             log(f"cached {label}" + (" (its cache was made by other matchers)" if stale else ""))
         z = np.load(path)
-        if tuple(z["feature_names"].tolist()) != FEATURE_NAMES:
+        if tuple(z["feature_names"].tolist()) != names:
             raise ValueError(f"{path}: cached with other features; delete the cache folder")
         out.append(FusionScene(z["features"].astype(np.float32), z["net"], z["sgm"], z["gt"],
-                               str(z["name"]), str(z["family"])))
+                               str(z["name"]), str(z["family"]), z["coarse"] if "coarse" in z.files else None))
     return out

@@ -1,4 +1,4 @@
-"""Per-pixel evidence the fusion model reads: both candidates, their matching costs, SGM's checks.
+"""Per-pixel evidence the fusion model reads: the candidates, their matching costs, SGM's checks.
 
 Everything is computed at full resolution from the rectified pair, the network's
 :class:`~stereopipe.results.MatchResult` and SGM's (run with ``keep_layers=True``), in O(H·W)
@@ -46,23 +46,51 @@ FEATURE_NAMES: tuple[str, ...] = (
     "texture",             # 5x5 mean of |∂I/∂x| / 64
     "intensity",           # grey level / 255
 )
+#: Channels a three-candidate model reads after :data:`FEATURE_NAMES`: the third candidate, SGM on the
+#: pair at half resolution (:mod:`stereopipe.fusion.coarse`), and its evidence.
+COARSE_FEATURE_NAMES: tuple[str, ...] = (
+    "coarse_over_range",   # half-resolution SGM disparity (holes filled) / number of disparities
+    "coarse_minus_sgm",    # clip(d_coarse - d_sgm, ±8) / 8
+    "coarse_minus_net",    # clip(d_coarse - d_net, ±8) / 8
+    "coarse_matched",      # 1 where SGBM matched the pixel at half resolution
+    *(f"coarse_cost_{o:+g}" for o in COST_OFFSETS),    # matching cost at d_coarse + o
+    *(f"coarse_census_{o:+g}" for o in COST_OFFSETS),  # census cost at round(d_coarse) + o
+    "coarse_roughness",    # clip(5x5 std of d_coarse, 8) / 8
+)
+#: Number of candidates a fusion model may choose between: network and SGM, or also coarse SGM.
+CANDIDATE_COUNTS: tuple[int, ...] = (2, 3)
+
+
+def feature_names(candidates: int = 2) -> tuple[str, ...]:
+    """The channels, in order, of a model choosing between ``candidates`` (2: network and SGM; 3: also
+    SGM at half resolution)."""
+    if candidates not in CANDIDATE_COUNTS:
+        raise ValueError(f"a fusion model chooses between 2 or 3 candidates, not {candidates!r}")
+    return FEATURE_NAMES if candidates == 2 else FEATURE_NAMES + COARSE_FEATURE_NAMES
 
 
 @dataclass
 class Candidates:
-    """The two disparity candidates of a pair, NaN-free (a missing value takes the other's).
+    """The disparity candidates of a pair, NaN-free (a missing value takes another's).
 
     Attributes:
         net: H x W float32 network disparity (px).
         sgm: H x W float32 SGM disparity (px, holes filled).
         net_valid: H x W bool, the network's own value is used.
         sgm_valid: H x W bool, SGM's own value is used.
+        coarse: H x W float32 half-resolution SGM disparity (px, holes filled; SGM's value where it has
+            none), or None for a two-candidate model.
     """
 
     net: np.ndarray
     sgm: np.ndarray
     net_valid: np.ndarray
     sgm_valid: np.ndarray
+    coarse: np.ndarray | None = None
+
+    def stack(self) -> list[np.ndarray]:
+        """The candidates in the order of the model's choice: network, SGM (, coarse SGM)."""
+        return [self.net, self.sgm] + ([] if self.coarse is None else [self.coarse])
 
 
 def candidates(net: MatchResult, sgm: MatchResult) -> Candidates:
@@ -153,6 +181,7 @@ def fusion_features(
     net: MatchResult,
     sgm: MatchResult,
     num_disparities: int,
+    coarse: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, Candidates]:
     """The fusion model's input and the candidates it chooses between.
 
@@ -161,12 +190,15 @@ def fusion_features(
         net: the network's result (disparity px, confidence = peak mass).
         sgm: SGM's result with ``layers["raw"]`` and ``layers["lr_delta"]`` (``keep_layers=True``).
         num_disparities: the search range (px) both matchers were given.
+        coarse: for a three-candidate model, ``(disparity, matched)`` of
+            :func:`stereopipe.fusion.coarse.coarse_sgm` (H x W float32 px, NaN where none; H x W bool).
 
     Returns:
-        ``(features, candidates)``: C x H x W float32 in :data:`FEATURE_NAMES` order, and
+        ``(features, candidates)``: C x H x W float32 in ``feature_names(2 or 3)`` order, and
         :class:`Candidates`.
     """
     cand = candidates(net, sgm)
+    names = feature_names(2 if coarse is None else 3)
     h, w = cand.net.shape
     scale = float(max(num_disparities, 1))
     raw = sgm.layers.get("raw")
@@ -178,8 +210,8 @@ def fusion_features(
     sl, sr = _signal(gl), _signal(gr)
     xs = np.arange(w, dtype=np.float32)[None, :]
     dmax = np.maximum(np.maximum(cand.net, cand.sgm), 1.0)
-    feats = np.empty((len(FEATURE_NAMES), h, w), dtype=np.float32)  # filled in FEATURE_NAMES order
-    k = iter(range(len(FEATURE_NAMES)))
+    feats = np.empty((len(names), h, w), dtype=np.float32)  # filled in the order of names
+    k = iter(range(len(names)))
 
     def put(value: np.ndarray | float) -> None:
         feats[next(k)] = value
@@ -212,5 +244,17 @@ def fusion_features(
     put(np.minimum(local_std(cand.sgm), DIFF_CLIP) / DIFF_CLIP)
     put(cv2.blur(np.abs(sl[..., 1]), (WINDOW, WINDOW)) * (TRUNCATION[1] / 64.0))
     put(gl / 255.0)
+    if coarse is not None:
+        dc, matched_c = coarse
+        cand.coarse = np.where(np.isfinite(dc), dc, cand.sgm).astype(np.float32)
+        put(cand.coarse / scale)
+        put(np.clip(cand.coarse - cand.sgm, -DIFF_CLIP, DIFF_CLIP) / DIFF_CLIP)
+        put(np.clip(cand.coarse - cand.net, -DIFF_CLIP, DIFF_CLIP) / DIFF_CLIP)
+        put(matched_c)
+        for o in COST_OFFSETS:
+            put(matching_cost(sl, sr, cand.coarse + o))
+        for o in COST_OFFSETS:
+            put(census_cost(cl, cr, cand.coarse + o))
+        put(np.minimum(local_std(cand.coarse), DIFF_CLIP) / DIFF_CLIP)
     assert next(k, None) is None, "every feature channel is filled"
     return feats, cand

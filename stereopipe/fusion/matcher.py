@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -74,23 +75,31 @@ def run_candidates(net: Matcher, sgm: Matcher, left: np.ndarray, right: np.ndarr
     return a, b, {"sgm_s": t1 - t0, "cfpnet_s": time.perf_counter() - t1}
 
 
-def apply_fusion(model: Any, features: np.ndarray, net: np.ndarray, sgm: np.ndarray,
+def apply_fusion(model: Any, features: np.ndarray, candidates: Sequence[np.ndarray],
                  bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run the model on C x H x W ``features``: ``(disparity, confidence, takes_network)`` (H x W).
+    """Run the model on C x H x W ``features``: ``(disparity, confidence, choice)`` (H x W).
 
-    ``disparity`` is the chosen candidate plus the residual, clipped to ``bounds`` (px). The model runs
-    in its parameters' dtype (the matcher casts it to bfloat16 on CPUs with native bf16).
+    ``candidates`` are the H x W maps (px) the model chooses between, in its order (network, SGM and,
+    for a three-candidate model, coarse SGM); ``choice`` (uint8) is the index of the one taken per
+    pixel. ``disparity`` is the chosen candidate plus the residual, clipped to ``bounds`` (px). The
+    model runs in its parameters' dtype (the matcher casts it to bfloat16 on CPUs with native bf16).
     """
     import torch
 
+    if len(candidates) != model.config.candidates:
+        raise MatcherError(f"fusion: the model chooses between {model.config.candidates} candidates, "
+                           f"got {len(candidates)}")
     dtype = next(model.parameters()).dtype
     x = torch.from_numpy(np.ascontiguousarray(features))[None].to(dtype).contiguous(memory_format=torch.channels_last)
     with torch.inference_mode():  # channels-last: oneDNN's fast layout for these convolutions (~1.8x)
         select, residual, conf = (t.float() for t in model(x))
-    take = select[0, 0].contiguous().numpy() > 0
-    disp = np.where(take, net, sgm) + residual[0, 0].contiguous().numpy()
-    disp = np.clip(disp, bounds[0], bounds[1]).astype(np.float32)
-    return disp, torch.sigmoid(conf[0, 0]).contiguous().numpy().astype(np.float32), take
+    if select.shape[1] == 1:  # two candidates: one logit, > 0 takes the network
+        choice = (select[0, 0].contiguous().numpy() <= 0).astype(np.uint8)
+    else:
+        choice = select[0].argmax(0).contiguous().numpy().astype(np.uint8)
+    chosen = np.choose(choice, candidates) if len(candidates) > 2 else np.where(choice == 0, *candidates)
+    disp = np.clip(chosen + residual[0, 0].contiguous().numpy(), bounds[0], bounds[1]).astype(np.float32)
+    return disp, torch.sigmoid(conf[0, 0]).contiguous().numpy().astype(np.float32), choice
 
 
 class LearnedFusionMatcher:
@@ -174,15 +183,22 @@ class LearnedFusionMatcher:
         if vertical:  # the features run along rows: transpose everything, then back
             l_img, r_img = np.swapaxes(l_img, 0, 1), np.swapaxes(r_img, 0, 1)
             a, b = _transposed(a), _transposed(b)
-        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp)
+        coarse = None
+        if self.model.config.candidates == 3:  # SGM at half resolution, the third candidate
+            from stereopipe.fusion.coarse import coarse_sgm
+
+            coarse = coarse_sgm(self.sgm, l_img, r_img, lo + ndisp)
+        t_coarse = time.perf_counter()
+        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp, coarse)
         t3 = time.perf_counter()
-        disp, conf, take = apply_fusion(self.model, feats, cand.net, cand.sgm, (float(lo), float(lo + ndisp)))
+        disp, conf, choice = apply_fusion(self.model, feats, cand.stack(), (float(lo), float(lo + ndisp)))
+        take = choice == 0
         none = ~(cand.net_valid | cand.sgm_valid)
         disp[none] = np.nan
         conf[none] = 0.0
         t4 = time.perf_counter()
         if vertical:
-            disp, conf, take = (np.ascontiguousarray(x.T) for x in (disp, conf, take))
+            disp, conf, take, choice = (np.ascontiguousarray(x.T) for x in (disp, conf, take, choice))
             a, b = _transposed(a), _transposed(b)
         if self.refine == "wmf":
             disp = weighted_median(disp, left)
@@ -222,15 +238,18 @@ class LearnedFusionMatcher:
             "fusion": {
                 "weights": str(self.weights),
                 "refine": self.refine,
+                "candidates": int(self.model.config.candidates),
                 "network_fraction": float((take & valid).mean()),
-                "sgm_fraction": float((~take & valid).mean()),
+                "sgm_fraction": float(((choice == 1) & valid).mean()),
+                **({"coarse_sgm_fraction": float(((choice == 2) & valid).mean())} if coarse is not None else {}),
                 "notes": notes,
                 "validation": _validation_summary(self.metadata),
             },
             "network_info": {k: v for k, v in a.info.items() if k != "warnings"},
             "sgm_info": {k: v for k, v in b.info.items() if k != "warnings"},
             "time_s": t5 - t2,
-            "timings": {"features_s": t3 - t2, "model_s": t4 - t3, "refine_s": t5 - t4},
+            "timings": {**({"coarse_sgm_s": t_coarse - t2} if coarse is not None else {}),
+                        "features_s": t3 - t_coarse, "model_s": t4 - t3, "refine_s": t5 - t4},
             "warnings": [*warnings, *b.info.get("warnings", [])],
         }
         layers = {"network": a.disparity, "sgm": b.disparity, "takes_network": take}

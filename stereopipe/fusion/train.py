@@ -3,7 +3,9 @@
 Losses per pixel with ground truth ``g`` (candidates ``n`` network, ``s`` SGM, errors ``e_n, e_s``):
 
 - selection: binary cross-entropy of ``select`` against ``e_n < e_s``, weighted by
-  ``min(|e_n - e_s|, 4) / 4`` (pixels where the two are equally good or bad teach nothing);
+  ``min(|e_n - e_s|, 4) / 4`` (pixels where the two are equally good or bad teach nothing); with a third
+  candidate (SGM at half resolution, ``--candidates 3``), cross-entropy of the three logits against the
+  candidate nearest the truth, weighted by the gap between the best and the second-best error;
 - refinement: smooth L1 of ``chosen + residual - g`` where the (predicted, hard) choice is within
   3 px of the truth;
 - confidence: binary cross-entropy of ``confidence`` against ``|final - g| <= confidence_px``.
@@ -30,7 +32,7 @@ import torch.nn.functional as F
 
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.data import FusionScene
-from stereopipe.fusion.features import FEATURE_NAMES
+from stereopipe.fusion.features import CANDIDATE_COUNTS, feature_names
 from stereopipe.fusion.matcher import NETWORK_REGRESSION_KEY
 from stereopipe.fusion.model import FusionModel, FusionModelConfig
 
@@ -63,36 +65,49 @@ def _crop(scene: FusionScene, size: int, rng: np.random.Generator) -> tuple[np.n
         gt = scene.gt[y:y + ch, x:x + cw]
         if np.isfinite(gt).mean() > 0.05:
             sl = (slice(y, y + ch), slice(x, x + cw))
-            return scene.features[:, sl[0], sl[1]], scene.net[sl], scene.sgm[sl], gt
+            return scene.features[:, sl[0], sl[1]], np.stack([c[sl] for c in scene.candidates()]), gt
     return None
 
 
 def _batch(scenes: Sequence[FusionScene], weights: np.ndarray, cfg: FusionTrainConfig,
            rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+    """``(features B x C x h x w, candidates B x K x h x w, gt B x h x w)`` of random crops."""
     items = []
     while len(items) < cfg.batch:
         s = scenes[int(rng.choice(len(scenes), p=weights))]
         got = _crop(s, cfg.crop, rng)
         if got is not None and got[0].shape[1:] == (cfg.crop, cfg.crop):
             items.append(got)
-    return tuple(torch.from_numpy(np.stack([it[k] for it in items])) for k in range(4))
+    return tuple(torch.from_numpy(np.stack([it[k] for it in items])) for k in range(3))
 
 
-def fusion_losses(model: FusionModel, feats: torch.Tensor, net: torch.Tensor, sgm: torch.Tensor,
-                  gt: torch.Tensor, cfg: FusionTrainConfig) -> dict[str, torch.Tensor]:
-    """The three losses of the module docstring on one batch (features B x C x H x W, maps B x H x W)."""
-    select, residual, conf = (t[:, 0] for t in model(feats))
+def fusion_losses(model: FusionModel, feats: torch.Tensor, cands: torch.Tensor, gt: torch.Tensor,
+                  cfg: FusionTrainConfig) -> dict[str, torch.Tensor]:
+    """The three losses of the module docstring on one batch (features B x C x H x W, candidates
+    B x K x H x W in the model's order, ground truth B x H x W, NaN unknown)."""
+    select, residual, conf = model(feats)
+    residual, conf = residual[:, 0], conf[:, 0]
     valid = torch.isfinite(gt)
     g = torch.nan_to_num(gt)
-    e_n, e_s = (net - g).abs(), (sgm - g).abs()
-    target = (e_n < e_s).float()
-    w_sel = (e_n - e_s).abs().clamp(max=4.0) / 4.0
-    if cfg.select_weighting == "bad2":
-        w_sel = ((e_n <= 2.0) ^ (e_s <= 2.0)).float() + 0.1 * w_sel
+    err = (cands - g[:, None]).abs()
+    within = err <= 2.0
+    if select.shape[1] == 1:  # network against SGM: one logit
+        e_n, e_s = err[:, 0], err[:, 1]
+        w_gap = (e_n - e_s).abs().clamp(max=4.0) / 4.0
+        per_pixel = F.binary_cross_entropy_with_logits(select[:, 0], (e_n < e_s).float(), reduction="none")
+        choice = (select[:, 0].detach() <= 0).long()
+    else:
+        two = err.topk(2, dim=1, largest=False).values
+        w_gap = (two[:, 1] - two[:, 0]).clamp(max=4.0) / 4.0
+        per_pixel = F.cross_entropy(select, err.argmin(dim=1), reduction="none")
+        choice = select.detach().argmax(dim=1)
+    if cfg.select_weighting == "bad2":  # some but not all candidates within 2 px: the choice decides bad-2
+        w_sel = (within.any(dim=1) & ~within.all(dim=1)).float() + 0.1 * w_gap
+    else:
+        w_sel = w_gap
     w_sel = w_sel * valid
-    l_sel = (F.binary_cross_entropy_with_logits(select, target, reduction="none") * w_sel).sum() \
-        / w_sel.sum().clamp(min=1.0)
-    chosen = torch.where(select.detach() > 0, net, sgm)
+    l_sel = (per_pixel * w_sel).sum() / w_sel.sum().clamp(min=1.0)
+    chosen = cands.gather(1, choice[:, None])[:, 0]
     final = chosen + residual
     near = valid & ((chosen - g).abs() < 3.0)
     l_res = F.smooth_l1_loss(final[near], g[near]) if near.any() else final.sum() * 0
@@ -148,7 +163,10 @@ def train_fusion(scenes: Sequence[FusionScene], cfg: FusionTrainConfig | None = 
     cfg = cfg or FusionTrainConfig()
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    model = FusionModel(model_config or FusionModelConfig(in_channels=len(FEATURE_NAMES)))
+    model = FusionModel(model_config or FusionModelConfig(in_channels=len(feature_names(2))))
+    k = model.config.candidates
+    if any(len(sc.candidates()) != k for sc in scenes):
+        raise ValueError(f"the model chooses between {k} candidates; cache the scenes with as many")
     weights = sampling_weights(scenes, cfg.family_weights)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
@@ -156,8 +174,8 @@ def train_fusion(scenes: Sequence[FusionScene], cfg: FusionTrainConfig | None = 
     t0 = time.perf_counter()
     run: dict[str, float] = {}
     for step in range(1, cfg.steps + 1):
-        feats, net, sgm, gt = _batch(scenes, weights, cfg, rng)
-        losses = fusion_losses(model, feats, net, sgm, gt, cfg)
+        feats, cands, gt = _batch(scenes, weights, cfg, rng)
+        losses = fusion_losses(model, feats, cands, gt, cfg)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         opt.step()
@@ -212,6 +230,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--network-regression-radius", default="full", metavar="R",
                    help="the network's soft-argmin window the model learns from: an integer (bins around the "
                         "argmax) or 'full' (all bins; the shipped model's) [full]")
+    p.add_argument("--candidates", type=int, choices=CANDIDATE_COUNTS, default=2,
+                   help="what the model chooses between: 2 (network, SGM) or 3 (also SGM at half resolution, "
+                        "stereopipe.fusion.coarse) [2]")
     args = p.parse_args(argv)
     if args.merge:
         try:
@@ -254,7 +275,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                road_prob=args.synthetic_road)]
     net, sgm = default_candidate_matchers()
     net.regression_radius = network_radius
-    scenes = cached_scenes(datasets, net, sgm, args.cache)
+    scenes = cached_scenes(datasets, net, sgm, args.cache, candidates=args.candidates)
     excluded = set(args.exclude)  # a relit copy goes with its scene
     scenes = [s for s in scenes if source_label(s.family, s.name) not in excluded]
     unknown = sorted(set(family_weights) - {s.family for s in scenes})
@@ -268,8 +289,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed,
                                                    select_weighting=args.select_weighting,
                                                    family_weights=family_weights),
-                         FusionModelConfig(in_channels=len(FEATURE_NAMES), width=args.width,
-                                           dilations=tuple(args.dilations)))
+                         FusionModelConfig(in_channels=len(feature_names(args.candidates)), width=args.width,
+                                           dilations=tuple(args.dilations), candidates=args.candidates))
     network = resolve_weights(None)
     command = "python -m stereopipe.fusion.train " + " ".join(argv if argv is not None else sys.argv[1:])
     save_fusion_weights(model, args.out, {

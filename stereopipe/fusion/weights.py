@@ -50,9 +50,10 @@ def save_fusion_weights(model: Any, path: str | os.PathLike[str], metadata: dict
     from safetensors.torch import save_file
 
     from stereopipe.export.atomic import atomic_path
-    from stereopipe.fusion.features import FEATURE_NAMES
+    from stereopipe.fusion.features import feature_names
 
-    meta = {**metadata, "config": model.config.to_dict(), "feature_names": list(FEATURE_NAMES)}
+    meta = {**metadata, "config": model.config.to_dict(),
+            "feature_names": list(feature_names(model.config.candidates))}
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -78,15 +79,19 @@ def load_fusion_model(path: str | os.PathLike[str] = SHIPPED) -> tuple[Any, dict
     """
     from safetensors.torch import load_file
 
-    from stereopipe.fusion.features import FEATURE_NAMES
+    from stereopipe.fusion.features import feature_names
     from stereopipe.fusion.model import FusionModel, FusionModelConfig
 
     meta = read_fusion_metadata(path)
-    if tuple(meta.get("feature_names", ())) != FEATURE_NAMES:
+    try:
+        config = FusionModelConfig.from_dict(meta["config"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise MatcherError(f"fusion weights {path}: unreadable model config ({exc})") from exc
+    if tuple(meta.get("feature_names", ())) != feature_names(config.candidates):
         raise MatcherError(f"fusion weights {path}: trained on other features than this version computes; "
                            "retrain them (python -m stereopipe.fusion.train)")
     try:
-        model = FusionModel(FusionModelConfig.from_dict(meta["config"]))
+        model = FusionModel(config)
         state = load_file(str(path))
         if not any(k.startswith("members.") for k in state):  # a file from before members existed
             state = {f"members.0.{k}": v for k, v in state.items()}
@@ -109,6 +114,10 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
     from stereopipe.fusion.model import FusionModel
 
     loaded = [load_fusion_model(p) for p in paths]
+    shapes = {json.dumps({**m.config.to_dict(), "members": 1}, sort_keys=True) for m, _ in loaded}
+    if len(shapes) > 1:
+        raise MatcherError("--merge: the models differ in shape (features, width, depth or candidates); "
+                           "merge models of one shape")
     networks = {(meta.get("network_tensors_sha256") or meta.get("network_sha256"),
                  str(meta.get("network_regression_radius", "full"))) for _, meta in loaded}
     if len(networks) > 1:
