@@ -6,7 +6,8 @@ The KITTI 2015 frame 000046 (1242x375) is padded by edge replication to 1248x384
 the fusion reads) and the network run once; then, interleaved ``--repeats`` times, the network's match
 (``CFPNetMatcher.match``, the shipped weights in the default dtype) and the fusion stage alone
 (``LearnedFusionMatcher.combine``: features + model + the weighted-median refinement). Prints the medians
-and their ratio (target <= 0.20), the split of the fusion stage into features, model and refinement, and
+and their ratio (target <= 0.20), the split of the fusion stage into features, model and refinement (and the third
+candidate, SGM at half resolution, for a three-candidate model), and
 the ratio without the refinement (``refine="none"``). ``--weights`` and ``--fusion-weights`` time a candidate
 network and the fusion model trained on it (``scripts/candidate_network.sh``'s OUT/weights/default.safetensors
 and OUT/fusion.safetensors) instead of the shipped pair.
@@ -50,7 +51,7 @@ def main() -> None:
     top = int(b.info["min_disparity"]) + int(b.info["num_disparities"])
     a = net.match(left, right, None, top)  # warm-up
     fusion.combine(left, right, a, b)
-    t_net, t_fus, t_feat, t_model, t_refine = [], [], [], [], []
+    t_net, t_fus, t_feat, t_model, t_refine, t_coarse = [], [], [], [], [], []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         a = net.match(left, right, None, top)
@@ -61,12 +62,15 @@ def main() -> None:
         t_feat.append(r.info["timings"]["features_s"])
         t_model.append(r.info["timings"]["model_s"])
         t_refine.append(r.info["timings"]["refine_s"])
+        t_coarse.append(r.info["timings"].get("coarse_sgm_s", 0.0))  # three-candidate models only
     med = statistics.median
     print(f"384x1248, {args.threads} threads, median of {args.repeats}, network dtype {a.info['dtype']}, "
           f"{a.info.get('network_bins', '?')} disparity bins searched")
     print("| | s |\n| --- | ---: |")
     print(f"| network (`CFPNetMatcher.match`) | {med(t_net):.3f} |")
     print(f"| fusion stage (`combine`) | {med(t_fus):.3f} ({med(t_fus) / med(t_net):.2f}x the network) |")
+    if any(t_coarse):
+        print(f"| of which SGM at half resolution (the third candidate) | {med(t_coarse):.3f} |")
     print(f"| of which features | {med(t_feat):.3f} |")
     print(f"| of which the model | {med(t_model):.3f} |")
     print(f"| of which the refinement | {med(t_refine):.3f} |")

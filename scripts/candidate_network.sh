@@ -4,6 +4,7 @@
 # the shipped recipe with its held-out record, KITTI 2012 cross-validation and cloud benchmark.
 #
 #   scripts/candidate_network.sh CHECKPOINT OUT [--search-bins full|adaptive] [--regression-radius R]
+#                                [--candidates 2|3]
 #
 # OUT/weights/default.safetensors   the network in shipped form (float16) with its validation record
 # OUT/net_table.md                  its per-scene table against SGM (MODEL_CARD.md's)
@@ -22,10 +23,12 @@ set -euo pipefail
 ckpt=$(realpath "$1"); out=$(realpath -m "$2"); shift 2
 search=full
 ship_opts=()
+candidates=2  # what the fusion chooses between (python -m stereopipe.fusion.train --candidates)
 while [ $# -gt 0 ]; do
   case $1 in
     --search-bins) search=$2; shift 2 ;;
     --regression-radius) ship_opts+=(--regression-radius "$2"); shift 2 ;;
+    --candidates) candidates=$2; shift 2 ;;
     *) echo "candidate_network.sh: unknown option $1" >&2; exit 2 ;;
   esac
 done
@@ -63,7 +66,7 @@ cache="$out/fusion_cache"
 # shellcheck disable=SC2206
 fweights=(${FUSION_FAMILY_WEIGHTS:-middlebury2005_2006+relit=0.5 kitti2012+relit=0.5})
 common=(--data "${fdata[@]}" --cache "$cache" --relit --family-weight "${fweights[@]}"
-        --steps "${FUSION_STEPS:-4000}" --seed 0 --threads 1)
+        --steps "${FUSION_STEPS:-4000}" --seed 0 --threads 1 --candidates "$candidates")
 "$py" -m stereopipe.fusion.train "${common[@]}" --steps 1 --threads 2 --out "$out/cache_only.safetensors" > "$out/cache.log" 2>&1
 "$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting gap --out "$out/S0.safetensors" > "$out/S0.log" 2>&1 &
 p1=$!

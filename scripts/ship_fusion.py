@@ -38,20 +38,29 @@ from stereopipe.matchers.validation_record import ValidationRecord  # noqa: E402
 
 METRIC = "bad-2_all"
 COLUMNS = ("sgm", "cfpnet", "fusion", "oracle")
+#: a three-candidate model's table also has its third candidate; its oracle is over all three
+COLUMNS_THREE = ("sgm", "coarse_sgm", "cfpnet", "fusion", "oracle")
 SHOWN = ("bad-1_all", "bad-2_all", "epe_all", "d1_all")
 
 
-def oracle(net: np.ndarray, sgm: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """Per pixel, whichever of the two maps is nearer the ground truth (an upper bound of selection)."""
-    en = np.nan_to_num(np.abs(net - gt), nan=np.inf)
-    es = np.nan_to_num(np.abs(sgm - gt), nan=np.inf)
-    return np.where(en <= es, net, sgm)
+def oracle(maps: list[np.ndarray], gt: np.ndarray) -> np.ndarray:
+    """Per pixel, whichever map is nearest the ground truth (the first on ties; an upper bound of
+    selection)."""
+    err = np.stack([np.nan_to_num(np.abs(m - gt), nan=np.inf) for m in maps])
+    return np.take_along_axis(np.stack(maps), err.argmin(axis=0)[None], axis=0)[0]
 
 
 def candidates(result: MatchResult, sample: dict[str, Any]) -> dict[str, np.ndarray]:
-    """The two candidates the fusion result holds, and their per-pixel oracle."""
-    net, sgm = result.layers["network"], result.layers["sgm"]
-    return {"cfpnet": net, "sgm": sgm, "oracle": oracle(net, sgm, np.asarray(sample["disparity"], np.float32))}
+    """The candidates the fusion result holds (network, SGM and, for a three-candidate model, coarse
+    SGM) and their per-pixel oracle."""
+    maps = {"cfpnet": result.layers["network"], "sgm": result.layers["sgm"]}
+    if "coarse_sgm" in result.layers:
+        maps["coarse_sgm"] = result.layers["coarse_sgm"]
+    return {**maps, "oracle": oracle(list(maps.values()), np.asarray(sample["disparity"], np.float32))}
+
+
+def columns(matcher: LearnedFusionMatcher) -> tuple[str, ...]:
+    return COLUMNS_THREE if matcher.model.config.candidates == 3 else COLUMNS
 
 
 def score_all(matcher: LearnedFusionMatcher, paths: list[str]) -> list[dict[str, Any]]:
@@ -61,24 +70,24 @@ def score_all(matcher: LearnedFusionMatcher, paths: list[str]) -> list[dict[str,
     def show(row: dict[str, Any]) -> None:
         scores = {"fusion": row, **row["extra"]}
         print(f"{row['family']}/{row['scene']}: bad-2 % "
-              + "  ".join(f"{n} {100 * scores[n][METRIC]:.1f}" for n in COLUMNS), flush=True)
+              + "  ".join(f"{n} {100 * scores[n][METRIC]:.1f}" for n in columns(matcher)), flush=True)
 
     report = evaluate(matcher, datasets, error_maps=False, progress=show, extra_maps=candidates)
     return [{"scene": f"{r['family']}/{r['scene']}", "time_s": r["time_s"],
              "fusion": {k: r[k] for k in r["extra"]["sgm"]}, **r["extra"]} for r in report.rows]
 
 
-def table(rows: list[dict[str, Any]]) -> str:
-    head = "| scene | " + " | ".join(f"{c} {m.split('_')[0]}" for c in COLUMNS for m in SHOWN) + " |"
-    lines = [head, "|---" * (1 + len(COLUMNS) * len(SHOWN)) + "|"]
+def table(rows: list[dict[str, Any]], cols: tuple[str, ...] = COLUMNS) -> str:
+    head = "| scene | " + " | ".join(f"{c} {m.split('_')[0]}" for c in cols for m in SHOWN) + " |"
+    lines = [head, "|---" * (1 + len(cols) * len(SHOWN)) + "|"]
 
     def fmt(v: float, m: str) -> str:  # epe in px, the rest in percent
         return "—" if not np.isfinite(v) else (f"{v:.2f}" if m.startswith("epe") else f"{100 * v:.1f}")
 
     for r in rows:
-        lines.append(f"| {r['scene']} | " + " | ".join(fmt(r[c][m], m) for c in COLUMNS for m in SHOWN) + " |")
-    mean = {c: {m: float(np.nanmean([r[c][m] for r in rows])) for m in SHOWN} for c in COLUMNS}
-    lines.append("| **mean** | " + " | ".join(f"**{fmt(mean[c][m], m)}**" for c in COLUMNS for m in SHOWN) + " |")
+        lines.append(f"| {r['scene']} | " + " | ".join(fmt(r[c][m], m) for c in cols for m in SHOWN) + " |")
+    mean = {c: {m: float(np.nanmean([r[c][m] for r in rows])) for m in SHOWN} for c in cols}
+    lines.append("| **mean** | " + " | ".join(f"**{fmt(mean[c][m], m)}**" for c in cols for m in SHOWN) + " |")
     return "\n".join(lines)
 
 
@@ -96,9 +105,10 @@ def main(argv: list[str] | None = None) -> int:
     matcher = LearnedFusionMatcher(net, sgm, args.weights, refine=args.refine)
     rows = score_all(matcher, args.data)
     extra = score_all(matcher, args.extra) if args.extra else []
-    text = "## Held-out scenes\n\n" + table(rows) + "\n"
+    cols = columns(matcher)
+    text = "## Held-out scenes\n\n" + table(rows, cols) + "\n"
     if extra:
-        text += "\n## Other scenes (not in the record)\n\n" + table(extra) + "\n"
+        text += "\n## Other scenes (not in the record)\n\n" + table(extra, cols) + "\n"
     print(text)
     if args.table:
         Path(args.table).write_text(text)

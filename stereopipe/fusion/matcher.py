@@ -253,6 +253,8 @@ class LearnedFusionMatcher:
             "warnings": [*warnings, *b.info.get("warnings", [])],
         }
         layers = {"network": a.disparity, "sgm": b.disparity, "takes_network": take}
+        if coarse is not None:  # the third candidate as SGM at half resolution gave it (NaN: none)
+            layers["coarse_sgm"] = np.ascontiguousarray(coarse[0].T) if vertical else coarse[0]
         return MatchResult(disparity=disp, confidence=conf, info=info, layers=layers)
 
 
