@@ -4,8 +4,9 @@ Losses per pixel with ground truth ``g`` (candidates ``n`` network, ``s`` SGM, e
 
 - selection: binary cross-entropy of ``select`` against ``e_n < e_s``, weighted by
   ``min(|e_n - e_s|, 4) / 4`` (pixels where the two are equally good or bad teach nothing); with a third
-  candidate (SGM at half resolution, ``--candidates 3``), cross-entropy of the three logits against the
-  candidate nearest the truth, weighted by the gap between the best and the second-best error;
+  candidate (SGM at half resolution, ``--candidates 3``), ``-log`` of the probability the three logits'
+  softmax gives the good candidates together (within :data:`GOOD_MARGIN` of the best error, and with the
+  ``bad2`` weighting also all within 2 px), weighted by ``min(e_max - e_min, 4) / 4``;
 - refinement: smooth L1 of ``chosen + residual - g`` where the (predicted, hard) choice is within
   3 px of the truth;
 - confidence: binary cross-entropy of ``confidence`` against ``|final - g| <= confidence_px``.
@@ -35,6 +36,9 @@ from stereopipe.fusion.data import FusionScene
 from stereopipe.fusion.features import CANDIDATE_COUNTS, feature_names
 from stereopipe.fusion.matcher import NETWORK_REGRESSION_KEY
 from stereopipe.fusion.model import FusionModel, FusionModelConfig
+
+#: a three-candidate model's selection counts a candidate within this many px of the best one as good too
+GOOD_MARGIN = 0.5
 
 
 @dataclass
@@ -97,9 +101,14 @@ def fusion_losses(model: FusionModel, feats: torch.Tensor, cands: torch.Tensor, 
         per_pixel = F.binary_cross_entropy_with_logits(select[:, 0], (e_n < e_s).float(), reduction="none")
         choice = (select[:, 0].detach() <= 0).long()
     else:
-        two = err.topk(2, dim=1, largest=False).values
-        w_gap = (two[:, 1] - two[:, 0]).clamp(max=4.0) / 4.0
-        per_pixel = F.cross_entropy(select, err.argmin(dim=1), reduction="none")
+        e_min, e_max = err.min(dim=1).values, err.max(dim=1).values
+        w_gap = (e_max - e_min).clamp(max=4.0) / 4.0
+        good = err <= e_min[:, None] + GOOD_MARGIN  # the candidates as good as the best
+        if cfg.select_weighting == "bad2":
+            good |= within
+        # -log of the probability the model gives the good candidates together: two right candidates
+        # share the mass, a wrong one is pushed down wherever one is wrong
+        per_pixel = torch.logsumexp(select, dim=1) - torch.logsumexp(select.masked_fill(~good, -1e4), dim=1)
         choice = select.detach().argmax(dim=1)
     if cfg.select_weighting == "bad2":  # some but not all candidates within 2 px: the choice decides bad-2
         w_sel = (within.any(dim=1) & ~within.all(dim=1)).float() + 0.1 * w_gap
