@@ -22,9 +22,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cfpnet.metrics import bad_pixel_rate, d1_error  # noqa: E402
-from stereopipe.fusion.matcher import apply_fusion  # noqa: E402
+from stereopipe.fusion.features import Candidates  # noqa: E402
+from stereopipe.fusion.matcher import fuse  # noqa: E402
 from stereopipe.fusion.refine import REFINE_METHODS, weighted_median  # noqa: E402
-from stereopipe.fusion.weights import load_fusion_model  # noqa: E402
+from stereopipe.fusion.weights import load_fusion_gate, load_fusion_model  # noqa: E402
 from stereopipe.images import read_image  # noqa: E402
 
 
@@ -44,10 +45,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.refine == "wmf" and args.data is None:
         p.error("--refine wmf needs --data (the KITTI 2012 folder with training/image_0)")
     models = {"foldA": load_fusion_model(args.fold_a)[0], "foldB": load_fusion_model(args.fold_b)[0]}
-    k = {m.config.candidates for m in models.values()}
-    if len(k) > 1:
-        p.error("the two fold models choose between different numbers of candidates")
-    three = k.pop() == 3  # a three-candidate scene's cache file ends in __c3 (stereopipe.fusion.data)
+    gates = {"foldA": load_fusion_gate(args.fold_a), "foldB": load_fusion_gate(args.fold_b)}
+    if (gates["foldA"] is None) != (gates["foldB"] is None):
+        p.error("one fold model has a gate and the other not")
+    three = gates["foldA"] is not None  # a gate reads scenes cached with the third candidate (__c3 files)
     files = [f for f in sorted(Path(args.cache).glob("kitti2012__*.npz")) if f.stem.endswith("__c3") == three]
     if not files:
         raise SystemExit(f"fusion_kitti_cv: no kitti2012 scenes cached in {args.cache}")
@@ -58,9 +59,10 @@ def main(argv: list[str] | None = None) -> int:
         with np.load(path) as z:
             name, net, sgm, gt = str(z["name"]), z["net"], z["sgm"], z["gt"]
             features = z["features"].astype(np.float32)
-            cands = [net, sgm, z["coarse"]] if three else [net, sgm]
+            cand = Candidates(net, sgm, np.ones(net.shape, bool), np.ones(net.shape, bool),
+                              z["coarse"] if three else None)
         fold = "foldA" if int(name[:6]) < 5 else "foldB"
-        fused, _, _ = apply_fusion(models[fold], features, cands, (0.0, float(np.nanmax(gt)) + 64))
+        fused, _, _ = fuse(models[fold], gates[fold], features, cand, (0.0, float(np.nanmax(gt)) + 64))
         if args.refine == "wmf":
             fused = weighted_median(fused, read_image(args.data / "training" / "image_0" / f"{name}.png"))
         row = (*bad2_d1(sgm, gt), *bad2_d1(net, gt), *bad2_d1(fused, gt))

@@ -38,7 +38,7 @@ from stereopipe.matchers.validation_record import ValidationRecord  # noqa: E402
 
 METRIC = "bad-2_all"
 COLUMNS = ("sgm", "cfpnet", "fusion", "oracle")
-#: a three-candidate model's table also has its third candidate; its oracle is over all three
+#: the table of a model with a gate also has its third candidate; its oracle is over all three
 COLUMNS_THREE = ("sgm", "coarse_sgm", "cfpnet", "fusion", "oracle")
 SHOWN = ("bad-1_all", "bad-2_all", "epe_all", "d1_all")
 
@@ -51,7 +51,7 @@ def oracle(maps: list[np.ndarray], gt: np.ndarray) -> np.ndarray:
 
 
 def candidates(result: MatchResult, sample: dict[str, Any]) -> dict[str, np.ndarray]:
-    """The candidates the fusion result holds (network, SGM and, for a three-candidate model, coarse
+    """The candidates the fusion result holds (network, SGM and, for a model with a gate, coarse
     SGM) and their per-pixel oracle."""
     maps = {"cfpnet": result.layers["network"], "sgm": result.layers["sgm"]}
     if "coarse_sgm" in result.layers:
@@ -60,7 +60,7 @@ def candidates(result: MatchResult, sample: dict[str, Any]) -> dict[str, np.ndar
 
 
 def columns(matcher: LearnedFusionMatcher) -> tuple[str, ...]:
-    return COLUMNS_THREE if matcher.model.config.candidates == 3 else COLUMNS
+    return COLUMNS_THREE if matcher.gate is not None else COLUMNS
 
 
 def score_all(matcher: LearnedFusionMatcher, paths: list[str]) -> list[dict[str, Any]]:

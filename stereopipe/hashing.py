@@ -16,10 +16,11 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-def tensors_sha256(path: str | os.PathLike[str]) -> str | None:
+def tensors_sha256(path: str | os.PathLike[str], skip_prefix: str | None = None) -> str | None:
     """Hex SHA-256 of the tensors of a ``.safetensors`` file, blind to its metadata and to the tensors'
     names (the sorted digests of each tensor's dtype, shape and bytes): a network whose validation record
-    is rewritten, or whose keys are saved in another layout, keeps it. None for other files or a file
+    is rewritten, or whose keys are saved in another layout, keeps it. ``skip_prefix``: leave out the
+    tensors whose names start with it (a fusion file's gate). None for other files or a file
     safetensors cannot read."""
     if Path(path).suffix != ".safetensors":
         return None
@@ -30,6 +31,8 @@ def tensors_sha256(path: str | os.PathLike[str]) -> str | None:
     try:
         with safe_open(str(path), framework="pt") as f:
             for name in f.keys():
+                if skip_prefix and name.startswith(skip_prefix):
+                    continue
                 t = f.get_tensor(name).contiguous().reshape(-1)  # 0-d tensors too
                 one = hashlib.sha256(f"{t.dtype}|{tuple(f.get_slice(name).get_shape())}|".encode())
                 one.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")

@@ -30,8 +30,8 @@ class FusionScene:
         net, sgm: H x W float32 candidates (px, NaN-free).
         gt: H x W float32 ground-truth disparity (px), NaN where unknown.
         name, family: the scene's identity.
-        coarse: H x W float32 third candidate, SGM at half resolution (px, NaN-free), for a
-            three-candidate model; None otherwise.
+        coarse: H x W float32 third candidate, SGM at half resolution (px, NaN-free), for a gate
+            (:mod:`stereopipe.fusion.weights`); None otherwise.
     """
 
     features: np.ndarray
@@ -41,10 +41,6 @@ class FusionScene:
     name: str
     family: str
     coarse: np.ndarray | None = None
-
-    def candidates(self) -> list[np.ndarray]:
-        """The candidate maps in the model's order: network, SGM (, coarse SGM)."""
-        return [self.net, self.sgm] + ([] if self.coarse is None else [self.coarse])
 
 
 def scene_inputs(sample: dict[str, Any], net: Matcher, sgm: Matcher, candidates: int = 2) -> FusionScene:

@@ -46,8 +46,8 @@ FEATURE_NAMES: tuple[str, ...] = (
     "texture",             # 5x5 mean of |∂I/∂x| / 64
     "intensity",           # grey level / 255
 )
-#: Channels a three-candidate model reads after :data:`FEATURE_NAMES`: the third candidate, SGM on the
-#: pair at half resolution (:mod:`stereopipe.fusion.coarse`), and its evidence.
+#: Channels a gate (:mod:`stereopipe.fusion.weights`) reads after :data:`FEATURE_NAMES`: the third
+#: candidate, SGM on the pair at half resolution (:mod:`stereopipe.fusion.coarse`), and its evidence.
 COARSE_FEATURE_NAMES: tuple[str, ...] = (
     "coarse_over_range",   # half-resolution SGM disparity (holes filled) / number of disparities
     "coarse_minus_sgm",    # clip(d_coarse - d_sgm, ±8) / 8
@@ -57,15 +57,11 @@ COARSE_FEATURE_NAMES: tuple[str, ...] = (
     *(f"coarse_census_{o:+g}" for o in COST_OFFSETS),  # census cost at round(d_coarse) + o
     "coarse_roughness",    # clip(5x5 std of d_coarse, 8) / 8
 )
-#: Number of candidates a fusion model may choose between: network and SGM, or also coarse SGM.
-CANDIDATE_COUNTS: tuple[int, ...] = (2, 3)
-
-
 def feature_names(candidates: int = 2) -> tuple[str, ...]:
-    """The channels, in order, of a model choosing between ``candidates`` (2: network and SGM; 3: also
-    SGM at half resolution)."""
-    if candidates not in CANDIDATE_COUNTS:
-        raise ValueError(f"a fusion model chooses between 2 or 3 candidates, not {candidates!r}")
+    """The channels, in order, computed for ``candidates`` (2: network and SGM, the main model's; 3: also
+    SGM at half resolution, a gate's)."""
+    if candidates not in (2, 3):
+        raise ValueError(f"the fusion's features are for 2 or 3 candidates, not {candidates!r}")
     return FEATURE_NAMES if candidates == 2 else FEATURE_NAMES + COARSE_FEATURE_NAMES
 
 
@@ -79,7 +75,7 @@ class Candidates:
         net_valid: H x W bool, the network's own value is used.
         sgm_valid: H x W bool, SGM's own value is used.
         coarse: H x W float32 half-resolution SGM disparity (px, holes filled; SGM's value where it has
-            none), or None for a two-candidate model.
+            none), for a gate (:mod:`stereopipe.fusion.weights`); None otherwise.
     """
 
     net: np.ndarray
@@ -88,9 +84,6 @@ class Candidates:
     sgm_valid: np.ndarray
     coarse: np.ndarray | None = None
 
-    def stack(self) -> list[np.ndarray]:
-        """The candidates in the order of the model's choice: network, SGM (, coarse SGM)."""
-        return [self.net, self.sgm] + ([] if self.coarse is None else [self.coarse])
 
 
 def candidates(net: MatchResult, sgm: MatchResult) -> Candidates:

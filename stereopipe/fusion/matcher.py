@@ -16,17 +16,16 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from stereopipe.errors import MatcherError
-from stereopipe.fusion.features import fusion_features
+from stereopipe.fusion.features import Candidates, fusion_features
 from stereopipe.fusion.model import FusedEnsemble
 from stereopipe.fusion.refine import REFINE_BEFORE_FIELD, REFINE_METHODS, weighted_median
-from stereopipe.fusion.weights import SHIPPED, load_fusion_model
+from stereopipe.fusion.weights import SHIPPED, load_fusion_gate, load_fusion_model
 from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers.base import Matcher
 from stereopipe.matchers.sgm import SGMMatcher
@@ -75,31 +74,44 @@ def run_candidates(net: Matcher, sgm: Matcher, left: np.ndarray, right: np.ndarr
     return a, b, {"sgm_s": t1 - t0, "cfpnet_s": time.perf_counter() - t1}
 
 
-def apply_fusion(model: Any, features: np.ndarray, candidates: Sequence[np.ndarray],
+def apply_fusion(model: Any, features: np.ndarray, net: np.ndarray, sgm: np.ndarray,
                  bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run the model on C x H x W ``features``: ``(disparity, confidence, choice)`` (H x W).
+    """Run the model on C x H x W ``features``: ``(disparity, confidence, takes_network)`` (H x W).
 
-    ``candidates`` are the H x W maps (px) the model chooses between, in its order (network, SGM and,
-    for a three-candidate model, coarse SGM); ``choice`` (uint8) is the index of the one taken per
-    pixel. ``disparity`` is the chosen candidate plus the residual, clipped to ``bounds`` (px). The
-    model runs in its parameters' dtype (the matcher casts it to bfloat16 on CPUs with native bf16).
+    ``disparity`` is the chosen candidate plus the residual, clipped to ``bounds`` (px). The model runs
+    in its parameters' dtype (the matcher casts it to bfloat16 on CPUs with native bf16).
     """
     import torch
 
-    if len(candidates) != model.config.candidates:
-        raise MatcherError(f"fusion: the model chooses between {model.config.candidates} candidates, "
-                           f"got {len(candidates)}")
     dtype = next(model.parameters()).dtype
     x = torch.from_numpy(np.ascontiguousarray(features))[None].to(dtype).contiguous(memory_format=torch.channels_last)
     with torch.inference_mode():  # channels-last: oneDNN's fast layout for these convolutions (~1.8x)
         select, residual, conf = (t.float() for t in model(x))
-    if select.shape[1] == 1:  # two candidates: one logit, > 0 takes the network
-        choice = (select[0, 0].contiguous().numpy() <= 0).astype(np.uint8)
-    else:
-        choice = select[0].argmax(0).contiguous().numpy().astype(np.uint8)
-    chosen = np.choose(choice, candidates) if len(candidates) > 2 else np.where(choice == 0, *candidates)
-    disp = np.clip(chosen + residual[0, 0].contiguous().numpy(), bounds[0], bounds[1]).astype(np.float32)
-    return disp, torch.sigmoid(conf[0, 0]).contiguous().numpy().astype(np.float32), choice
+    take = select[0, 0].contiguous().numpy() > 0
+    disp = np.where(take, net, sgm) + residual[0, 0].contiguous().numpy()
+    disp = np.clip(disp, bounds[0], bounds[1]).astype(np.float32)
+    return disp, torch.sigmoid(conf[0, 0]).contiguous().numpy().astype(np.float32), take
+
+
+def fuse(model: Any, gate: Any | None, features: np.ndarray, cand: Candidates,
+         bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fusion of one pair: ``model`` chooses between the network and SGM (:func:`apply_fusion` on the
+    first ``in_channels`` feature channels); where it takes SGM, a ``gate`` (None: none) chooses between
+    SGM and SGM at half resolution (``cand.coarse``; all channels) and gives the residual and confidence.
+
+    Returns:
+        ``(disparity, confidence, choice)`` H x W; ``choice`` uint8: 0 network, 1 SGM, 2 SGM at half
+        resolution.
+    """
+    disp, conf, take = apply_fusion(model, features[: model.config.in_channels], cand.net, cand.sgm, bounds)
+    choice = np.where(take, 0, 1).astype(np.uint8)
+    if gate is not None:
+        if cand.coarse is None:
+            raise MatcherError("fusion: the gate needs the third candidate (SGM at half resolution)")
+        d_gate, c_gate, take_coarse = apply_fusion(gate, features, cand.coarse, cand.sgm, bounds)
+        disp, conf = np.where(take, disp, d_gate), np.where(take, conf, c_gate)
+        choice[~take & take_coarse] = 2
+    return disp, conf, choice
 
 
 class LearnedFusionMatcher:
@@ -142,6 +154,9 @@ class LearnedFusionMatcher:
                     f"was trained on {_window(trained)} and runs its network so")
             self.net.regression_radius = trained
         self.model = _prepared(FusedEnsemble.from_model(self.model), dtype)
+        #: the file's gate (stereopipe.fusion.weights): SGM or SGM at half resolution where the model takes SGM
+        gate = load_fusion_gate(self.weights)
+        self.gate = None if gate is None else _prepared(FusedEnsemble.from_model(gate), dtype)
         #: the point cloud's advised threshold (``PointCloudStage(min_confidence="auto")``)
         self.cloud_min_confidence = float(self.metadata.get("cloud_min_confidence", CLOUD_MIN_CONFIDENCE))
 
@@ -184,14 +199,14 @@ class LearnedFusionMatcher:
             l_img, r_img = np.swapaxes(l_img, 0, 1), np.swapaxes(r_img, 0, 1)
             a, b = _transposed(a), _transposed(b)
         coarse = None
-        if self.model.config.candidates == 3:  # SGM at half resolution, the third candidate
+        if self.gate is not None:  # SGM at half resolution, the gate's candidate
             from stereopipe.fusion.coarse import coarse_sgm
 
             coarse = coarse_sgm(self.sgm, l_img, r_img, lo + ndisp)
         t_coarse = time.perf_counter()
         feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp, coarse)
         t3 = time.perf_counter()
-        disp, conf, choice = apply_fusion(self.model, feats, cand.stack(), (float(lo), float(lo + ndisp)))
+        disp, conf, choice = fuse(self.model, self.gate, feats, cand, (float(lo), float(lo + ndisp)))
         take = choice == 0
         none = ~(cand.net_valid | cand.sgm_valid)
         disp[none] = np.nan
@@ -238,7 +253,7 @@ class LearnedFusionMatcher:
             "fusion": {
                 "weights": str(self.weights),
                 "refine": self.refine,
-                "candidates": int(self.model.config.candidates),
+                "gate": self.gate is not None,
                 "network_fraction": float((take & valid).mean()),
                 "sgm_fraction": float(((choice == 1) & valid).mean()),
                 **({"coarse_sgm_fraction": float(((choice == 2) & valid).mean())} if coarse is not None else {}),

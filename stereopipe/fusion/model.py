@@ -1,10 +1,8 @@
 """The fusion model: a small dilated CNN over the per-pixel evidence of :mod:`stereopipe.fusion.features`.
 
-Per pixel it outputs three maps (all full resolution):
+Per pixel it outputs three maps (all full resolution, 1 x H x W each):
 
-- ``select``: for a two-candidate model (network, SGM) one logit that the network's candidate is the
-  better one (SGM's otherwise), 1 x H x W; for a three-candidate model (also SGM at half resolution) one
-  logit per candidate, 3 x H x W, the largest chosen;
+- ``select``: logit that the network's candidate is the better one (SGM's otherwise);
 - ``residual``: a sub-pixel correction added to the chosen candidate, ``±max_residual`` px (tanh);
 - ``confidence``: logit of the probability that the final disparity is within ``confidence_px`` of
   the truth (trained as such, so its sigmoid is a calibrated probability on the training families).
@@ -33,7 +31,6 @@ class FusionModelConfig:
         max_residual: bound of the sub-pixel correction (px).
         confidence_px: the error bound (px) the confidence is a probability of staying within.
         members: number of independently trained members whose outputs are averaged.
-        candidates: 2 (network, SGM) or 3 (also SGM at half resolution, :mod:`stereopipe.fusion.coarse`).
     """
 
     in_channels: int
@@ -42,21 +39,6 @@ class FusionModelConfig:
     max_residual: float = 1.5
     confidence_px: float = 1.0
     members: int = 1
-    candidates: int = 2
-
-    def __post_init__(self) -> None:
-        if self.candidates not in (2, 3):
-            raise ValueError(f"a fusion model chooses between 2 or 3 candidates, not {self.candidates!r}")
-
-    @property
-    def select_channels(self) -> int:
-        """Channels of the ``select`` output: one logit for two candidates, one per candidate for three."""
-        return 1 if self.candidates == 2 else self.candidates
-
-    @property
-    def out_channels(self) -> int:
-        """Raw output channels of a member: ``select``, then residual and confidence."""
-        return self.select_channels + 2
 
     def to_dict(self) -> dict:
         return {**asdict(self), "dilations": list(self.dilations)}
@@ -67,8 +49,7 @@ class FusionModelConfig:
 
 
 class FusionMember(nn.Module):
-    """One member: the dilated convolutions and the 1x1 head (B x C x H x W -> B x out_channels x H x W
-    raw)."""
+    """One member: the dilated convolutions and the 1x1 head (B x C x H x W -> B x 3 x H x W raw)."""
 
     def __init__(self, config: FusionModelConfig) -> None:
         super().__init__()
@@ -78,21 +59,14 @@ class FusionMember(nn.Module):
             layers += [nn.Conv2d(c, config.width, 3, padding=dil, dilation=dil), nn.ReLU(inplace=True)]
             c = config.width
         self.body = nn.Sequential(*layers)
-        self.head = nn.Conv2d(c + config.in_channels, config.out_channels, 1)
+        self.head = nn.Conv2d(c + config.in_channels, 3, 1)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         return self.head(torch.cat([self.body(features), features], dim=1))
 
 
-def split_outputs(config: FusionModelConfig, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Raw B x out_channels x H x W -> ``(select B x S x H x W, residual px, confidence logit)``."""
-    s = config.select_channels
-    return out[:, :s], config.max_residual * torch.tanh(out[:, s:s + 1]), out[:, s + 1:s + 2]
-
-
 class FusionModel(nn.Module):
-    """``features`` (B x C x H x W) -> ``(select, residual, confidence)``: B x S x H x W (S =
-    ``config.select_channels``), B x 1 x H x W and B x 1 x H x W."""
+    """``features`` (B x C x H x W) -> ``(select, residual, confidence)``, each B x 1 x H x W."""
 
     def __init__(self, config: FusionModelConfig) -> None:
         super().__init__()
@@ -115,7 +89,8 @@ class FusionModel(nn.Module):
             out = out + member(features)
         if len(self.members) > 1:
             out = out / len(self.members)
-        return split_outputs(self.config, out)
+        select, residual, confidence = out[:, 0:1], out[:, 1:2], out[:, 2:3]
+        return select, self.config.max_residual * torch.tanh(residual), confidence
 
 
 class FusedEnsemble(nn.Module):
@@ -142,8 +117,8 @@ class FusedEnsemble(nn.Module):
         self.body = nn.Sequential(*layers)
         heads = [m.head for m in model.members]
         w = cfg.width
-        self.head_hidden = nn.Conv2d(w * k, cfg.out_channels, 1, bias=False)
-        self.head_features = nn.Conv2d(cfg.in_channels, cfg.out_channels, 1)
+        self.head_hidden = nn.Conv2d(w * k, 3, 1, bias=False)
+        self.head_features = nn.Conv2d(cfg.in_channels, 3, 1)
         with torch.no_grad():
             self.head_hidden.weight.copy_(torch.cat([h.weight[:, :w] for h in heads], dim=1) / k)
             self.head_features.weight.copy_(sum(h.weight[:, w:] for h in heads) / k)
@@ -156,4 +131,5 @@ class FusedEnsemble(nn.Module):
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         out = self.head_hidden(self.body(features)) + self.head_features(features)
-        return split_outputs(self.config, out)
+        select, residual, confidence = out[:, 0:1], out[:, 1:2], out[:, 2:3]
+        return select, self.config.max_residual * torch.tanh(residual), confidence

@@ -3,13 +3,14 @@
 Losses per pixel with ground truth ``g`` (candidates ``n`` network, ``s`` SGM, errors ``e_n, e_s``):
 
 - selection: binary cross-entropy of ``select`` against ``e_n < e_s``, weighted by
-  ``min(|e_n - e_s|, 4) / 4`` (pixels where the two are equally good or bad teach nothing); with a third
-  candidate (SGM at half resolution, ``--candidates 3``), ``-log`` of the probability the three logits'
-  softmax gives the good candidates together (within :data:`GOOD_MARGIN` of the best error, and with the
-  ``bad2`` weighting also all within 2 px), weighted by ``min(e_max - e_min, 4) / 4``;
+  ``min(|e_n - e_s|, 4) / 4`` (pixels where the two are equally good or bad teach nothing);
 - refinement: smooth L1 of ``chosen + residual - g`` where the (predicted, hard) choice is within
   3 px of the truth;
 - confidence: binary cross-entropy of ``confidence`` against ``|final - g| <= confidence_px``.
+
+A **gate** (``--gate-of MODEL``; :mod:`stereopipe.fusion.weights`) is trained the same way on the
+features with the third candidate, its two candidates being SGM at half resolution (in the network's
+place) and SGM, on the pixels where ``MODEL`` takes SGM only.
 
 Random crops of ``crop`` px, Adam with a cosine decay. Deterministic for a seed.
 
@@ -33,12 +34,9 @@ import torch.nn.functional as F
 
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.data import FusionScene
-from stereopipe.fusion.features import CANDIDATE_COUNTS, feature_names
+from stereopipe.fusion.features import FEATURE_NAMES, feature_names
 from stereopipe.fusion.matcher import NETWORK_REGRESSION_KEY
 from stereopipe.fusion.model import FusionModel, FusionModelConfig
-
-#: a three-candidate model's selection counts a candidate within this many px of the best one as good too
-GOOD_MARGIN = 0.5
 
 
 @dataclass
@@ -69,54 +67,36 @@ def _crop(scene: FusionScene, size: int, rng: np.random.Generator) -> tuple[np.n
         gt = scene.gt[y:y + ch, x:x + cw]
         if np.isfinite(gt).mean() > 0.05:
             sl = (slice(y, y + ch), slice(x, x + cw))
-            return scene.features[:, sl[0], sl[1]], np.stack([c[sl] for c in scene.candidates()]), gt
+            return scene.features[:, sl[0], sl[1]], scene.net[sl], scene.sgm[sl], gt
     return None
 
 
 def _batch(scenes: Sequence[FusionScene], weights: np.ndarray, cfg: FusionTrainConfig,
            rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
-    """``(features B x C x h x w, candidates B x K x h x w, gt B x h x w)`` of random crops."""
     items = []
     while len(items) < cfg.batch:
         s = scenes[int(rng.choice(len(scenes), p=weights))]
         got = _crop(s, cfg.crop, rng)
         if got is not None and got[0].shape[1:] == (cfg.crop, cfg.crop):
             items.append(got)
-    return tuple(torch.from_numpy(np.stack([it[k] for it in items])) for k in range(3))
+    return tuple(torch.from_numpy(np.stack([it[k] for it in items])) for k in range(4))
 
 
-def fusion_losses(model: FusionModel, feats: torch.Tensor, cands: torch.Tensor, gt: torch.Tensor,
-                  cfg: FusionTrainConfig) -> dict[str, torch.Tensor]:
-    """The three losses of the module docstring on one batch (features B x C x H x W, candidates
-    B x K x H x W in the model's order, ground truth B x H x W, NaN unknown)."""
-    select, residual, conf = model(feats)
-    residual, conf = residual[:, 0], conf[:, 0]
+def fusion_losses(model: FusionModel, feats: torch.Tensor, net: torch.Tensor, sgm: torch.Tensor,
+                  gt: torch.Tensor, cfg: FusionTrainConfig) -> dict[str, torch.Tensor]:
+    """The three losses of the module docstring on one batch (features B x C x H x W, maps B x H x W)."""
+    select, residual, conf = (t[:, 0] for t in model(feats))
     valid = torch.isfinite(gt)
     g = torch.nan_to_num(gt)
-    err = (cands - g[:, None]).abs()
-    within = err <= 2.0
-    if select.shape[1] == 1:  # network against SGM: one logit
-        e_n, e_s = err[:, 0], err[:, 1]
-        w_gap = (e_n - e_s).abs().clamp(max=4.0) / 4.0
-        per_pixel = F.binary_cross_entropy_with_logits(select[:, 0], (e_n < e_s).float(), reduction="none")
-        choice = (select[:, 0].detach() <= 0).long()
-    else:
-        e_min, e_max = err.min(dim=1).values, err.max(dim=1).values
-        w_gap = (e_max - e_min).clamp(max=4.0) / 4.0
-        good = err <= e_min[:, None] + GOOD_MARGIN  # the candidates as good as the best
-        if cfg.select_weighting == "bad2":
-            good |= within
-        # -log of the probability the model gives the good candidates together: two right candidates
-        # share the mass, a wrong one is pushed down wherever one is wrong
-        per_pixel = torch.logsumexp(select, dim=1) - torch.logsumexp(select.masked_fill(~good, -1e4), dim=1)
-        choice = select.detach().argmax(dim=1)
-    if cfg.select_weighting == "bad2":  # some but not all candidates within 2 px: the choice decides bad-2
-        w_sel = (within.any(dim=1) & ~within.all(dim=1)).float() + 0.1 * w_gap
-    else:
-        w_sel = w_gap
+    e_n, e_s = (net - g).abs(), (sgm - g).abs()
+    target = (e_n < e_s).float()
+    w_sel = (e_n - e_s).abs().clamp(max=4.0) / 4.0
+    if cfg.select_weighting == "bad2":
+        w_sel = ((e_n <= 2.0) ^ (e_s <= 2.0)).float() + 0.1 * w_sel
     w_sel = w_sel * valid
-    l_sel = (per_pixel * w_sel).sum() / w_sel.sum().clamp(min=1.0)
-    chosen = cands.gather(1, choice[:, None])[:, 0]
+    l_sel = (F.binary_cross_entropy_with_logits(select, target, reduction="none") * w_sel).sum() \
+        / w_sel.sum().clamp(min=1.0)
+    chosen = torch.where(select.detach() > 0, net, sgm)
     final = chosen + residual
     near = valid & ((chosen - g).abs() < 3.0)
     l_res = F.smooth_l1_loss(final[near], g[near]) if near.any() else final.sum() * 0
@@ -124,6 +104,20 @@ def fusion_losses(model: FusionModel, feats: torch.Tensor, cands: torch.Tensor, 
     l_conf = F.binary_cross_entropy_with_logits(conf[valid], ok[valid]) if valid.any() else conf.sum() * 0
     total = l_sel + cfg.residual_weight * l_res + cfg.confidence_weight * l_conf
     return {"total": total, "select": l_sel, "residual": l_res, "confidence": l_conf}
+
+
+def gate_scenes(scenes: Sequence[FusionScene], model: FusionModel) -> list[FusionScene]:
+    """The training scenes of a gate for ``model``: scenes cached with the third candidate, as pairs
+    (coarse SGM, SGM) with the ground truth kept only where ``model`` takes SGM."""
+    out = []
+    for sc in scenes:
+        if sc.coarse is None:
+            raise ValueError(f"{sc.family}/{sc.name}: cached without the third candidate")
+        with torch.inference_mode():
+            select = model(torch.from_numpy(sc.features[: len(FEATURE_NAMES)])[None])[0][0, 0].numpy()
+        gt = np.where(select <= 0, sc.gt, np.nan).astype(np.float32)
+        out.append(FusionScene(sc.features, sc.coarse, sc.sgm, gt, sc.name, sc.family))
+    return out
 
 
 def parse_family_weights(items: Sequence[str]) -> dict[str, float]:
@@ -172,10 +166,7 @@ def train_fusion(scenes: Sequence[FusionScene], cfg: FusionTrainConfig | None = 
     cfg = cfg or FusionTrainConfig()
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    model = FusionModel(model_config or FusionModelConfig(in_channels=len(feature_names(2))))
-    k = model.config.candidates
-    if any(len(sc.candidates()) != k for sc in scenes):
-        raise ValueError(f"the model chooses between {k} candidates; cache the scenes with as many")
+    model = FusionModel(model_config or FusionModelConfig(in_channels=len(FEATURE_NAMES)))
     weights = sampling_weights(scenes, cfg.family_weights)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
@@ -183,8 +174,8 @@ def train_fusion(scenes: Sequence[FusionScene], cfg: FusionTrainConfig | None = 
     t0 = time.perf_counter()
     run: dict[str, float] = {}
     for step in range(1, cfg.steps + 1):
-        feats, cands, gt = _batch(scenes, weights, cfg, rng)
-        losses = fusion_losses(model, feats, cands, gt, cfg)
+        feats, net, sgm, gt = _batch(scenes, weights, cfg, rng)
+        losses = fusion_losses(model, feats, net, sgm, gt, cfg)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         opt.step()
@@ -202,7 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from cfpnet.hub import resolve_weights
     from stereopipe.fusion.data import cached_scenes, source_label
     from stereopipe.fusion.matcher import default_candidate_matchers
-    from stereopipe.fusion.weights import merge_fusion_weights, save_fusion_weights
+    from stereopipe.fusion.weights import GATE_PREFIX, merge_fusion_weights, save_fusion_weights
     from stereopipe.hashing import file_sha256, tensors_sha256
 
     p = argparse.ArgumentParser(prog="python -m stereopipe.fusion.train", description=__doc__.split("\n")[0])
@@ -210,6 +201,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--cache", help="folder for the per-scene feature cache")
     p.add_argument("--merge", nargs="+", metavar="MODEL",
                    help="instead of training: write --out as the averaged ensemble of these fusion models")
+    p.add_argument("--gate", nargs="+", metavar="GATE", default=None,
+                   help="with --merge: also store these gates (trained by --gate-of on the merged model), averaged")
+    p.add_argument("--gate-of", metavar="MODEL", default=None,
+                   help="train a gate for this fusion model: where it takes SGM, SGM or SGM at half resolution "
+                        "(stereopipe.fusion.coarse); the scenes are cached with that third candidate")
     p.add_argument("--out", required=True, help="the .safetensors file to write")
     p.add_argument("--steps", type=int, default=FusionTrainConfig.steps)
     p.add_argument("--seed", type=int, default=0)
@@ -239,17 +235,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--network-regression-radius", default="full", metavar="R",
                    help="the network's soft-argmin window the model learns from: an integer (bins around the "
                         "argmax) or 'full' (all bins; the shipped model's) [full]")
-    p.add_argument("--candidates", type=int, choices=CANDIDATE_COUNTS, default=2,
-                   help="what the model chooses between: 2 (network, SGM) or 3 (also SGM at half resolution, "
-                        "stereopipe.fusion.coarse) [2]")
     args = p.parse_args(argv)
     if args.merge:
         try:
-            merge_fusion_weights(args.merge, args.out)
+            merge_fusion_weights(args.merge, args.out, gates=args.gate)
         except MatcherError as exc:
             p.error(str(exc))
-        print(f"wrote {args.out} ({len(args.merge)} models merged)")
+        gates = f", {len(args.gate)} gates" if args.gate else ""
+        print(f"wrote {args.out} ({len(args.merge)} models merged{gates})")
         return 0
+    if args.gate:
+        p.error("--gate goes with --merge")
+    base = None
+    if args.gate_of:
+        from stereopipe.fusion.weights import load_fusion_model
+
+        try:
+            base, _ = load_fusion_model(args.gate_of)
+        except MatcherError as exc:
+            p.error(f"--gate-of: {exc}")
     if not (args.data and args.cache):
         p.error("--data and --cache are needed to train")
     if args.width < 1 or not args.dilations or min(args.dilations) < 1:
@@ -284,7 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                road_prob=args.synthetic_road)]
     net, sgm = default_candidate_matchers()
     net.regression_radius = network_radius
-    scenes = cached_scenes(datasets, net, sgm, args.cache, candidates=args.candidates)
+    scenes = cached_scenes(datasets, net, sgm, args.cache, candidates=3 if base is not None else 2)
     excluded = set(args.exclude)  # a relit copy goes with its scene
     scenes = [s for s in scenes if source_label(s.family, s.name) not in excluded]
     unknown = sorted(set(family_weights) - {s.family for s in scenes})
@@ -295,11 +299,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         sampling_weights(scenes, family_weights)
     except ValueError as exc:
         p.error(f"--family-weight: {exc}")
+    features = feature_names(3) if base is not None else FEATURE_NAMES
+    if base is not None:
+        scenes = gate_scenes(scenes, base)
     model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed,
                                                    select_weighting=args.select_weighting,
                                                    family_weights=family_weights),
-                         FusionModelConfig(in_channels=len(feature_names(args.candidates)), width=args.width,
-                                           dilations=tuple(args.dilations), candidates=args.candidates))
+                         FusionModelConfig(in_channels=len(features), width=args.width,
+                                           dilations=tuple(args.dilations)))
     network = resolve_weights(None)
     command = "python -m stereopipe.fusion.train " + " ".join(argv if argv is not None else sys.argv[1:])
     save_fusion_weights(model, args.out, {
@@ -308,7 +315,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "network_weights": network.name, "network_sha256": file_sha256(network),
         "network_tensors_sha256": tensors_sha256(network), "sgm_params": dataclasses.asdict(sgm.params),
         NETWORK_REGRESSION_KEY: "full" if net.regression_radius is None else net.regression_radius,
-        "command": command})
+        "command": command,
+        **({"role": "gate", "base_tensors_sha256": tensors_sha256(args.gate_of, skip_prefix=GATE_PREFIX)}
+           if base is not None else {})}, features=features)
     print(f"wrote {args.out}")
     return 0
 

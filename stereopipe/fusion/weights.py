@@ -5,6 +5,12 @@ The metadata (JSON under the header key ``stereopipe``) holds ``config`` (:class
 ``validation``: a :class:`~stereopipe.matchers.validation_record.ValidationRecord`-shaped record of
 the fusion output against SGM on held-out scenes, which ``--method auto`` reads.
 
+A file may also hold a **gate** (metadata ``gate``, tensors under ``gate.``): a second model of the same
+shape over the features with the third candidate (:func:`~stereopipe.fusion.features.feature_names`
+``(3)``) that, where the main model takes SGM, chooses between SGM and SGM at half resolution
+(:mod:`stereopipe.fusion.coarse`) and gives the residual and confidence there. A gate trained on its own
+is a file of its own (metadata ``role: gate``) until ``--merge ... --gate`` puts it into a fusion file.
+
 The shipped file is ``stereopipe/fusion/weights/fusion.safetensors``.
 """
 
@@ -12,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +26,8 @@ from stereopipe.errors import MatcherError
 
 SHIPPED = Path(__file__).with_name("weights") / "fusion.safetensors"
 _KEY = "stereopipe"
+#: prefix of the gate's tensors in a fusion file that holds one
+GATE_PREFIX = "gate."
 
 
 def read_fusion_metadata(path: str | os.PathLike[str] = SHIPPED) -> dict[str, Any]:
@@ -45,16 +54,25 @@ def read_fusion_metadata(path: str | os.PathLike[str] = SHIPPED) -> dict[str, An
         raise MatcherError(f"fusion weights {p}: corrupt metadata ({exc})") from exc
 
 
-def save_fusion_weights(model: Any, path: str | os.PathLike[str], metadata: dict[str, Any]) -> Path:
-    """Write ``model`` (a :class:`~stereopipe.fusion.model.FusionModel`) and ``metadata`` atomically."""
+def save_fusion_weights(model: Any, path: str | os.PathLike[str], metadata: dict[str, Any],
+                        features: Sequence[str] | None = None, gate: tuple[Any, dict[str, Any]] | None = None) -> Path:
+    """Write ``model`` (a :class:`~stereopipe.fusion.model.FusionModel`) and ``metadata`` atomically.
+
+    ``features``: the channels it reads (default :data:`~stereopipe.fusion.features.FEATURE_NAMES`; a
+    gate file's are ``feature_names(3)``). ``gate``: ``(gate model, its metadata)`` to store with it.
+    """
     from safetensors.torch import save_file
 
     from stereopipe.export.atomic import atomic_path
-    from stereopipe.fusion.features import feature_names
+    from stereopipe.fusion.features import FEATURE_NAMES, feature_names
 
-    meta = {**metadata, "config": model.config.to_dict(),
-            "feature_names": list(feature_names(model.config.candidates))}
+    meta = {**metadata, "config": model.config.to_dict(), "feature_names": list(features or FEATURE_NAMES)}
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    if gate is not None:
+        gate_model, gate_meta = gate
+        meta["gate"] = {**{k: v for k, v in gate_meta.items() if k not in ("config", "feature_names", "role")},
+                        "config": gate_model.config.to_dict(), "feature_names": list(feature_names(3))}
+        state.update({GATE_PREFIX + k: v.detach().contiguous().cpu() for k, v in gate_model.state_dict().items()})
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(p) as tmp:
@@ -64,60 +82,90 @@ def save_fusion_weights(model: Any, path: str | os.PathLike[str], metadata: dict
 
 def update_fusion_metadata(path: str | os.PathLike[str], **fields: Any) -> None:
     """Rewrite a fusion weights file with ``fields`` merged into its metadata (e.g. ``validation``)."""
-    model, meta = load_fusion_model(path)
+    meta = read_fusion_metadata(path)
+    features = meta.get("feature_names")
+    model, meta = load_fusion_model(path, features=features)
+    gate = load_fusion_gate(path)
     meta.update(fields)
+    gate_meta = meta.pop("gate", None)
     for k in ("config", "feature_names"):
         meta.pop(k, None)
-    save_fusion_weights(model, path, meta)
+    save_fusion_weights(model, path, meta, features=features,
+                        gate=None if gate is None else (gate, gate_meta or {}))
 
 
-def load_fusion_model(path: str | os.PathLike[str] = SHIPPED) -> tuple[Any, dict[str, Any]]:
-    """``(model, metadata)`` from a fusion weights file, in eval mode on the CPU.
+def load_fusion_model(path: str | os.PathLike[str] = SHIPPED,
+                      features: Sequence[str] | None = None) -> tuple[Any, dict[str, Any]]:
+    """``(model, metadata)`` from a fusion weights file (its main model; :func:`load_fusion_gate` reads
+    its gate), in eval mode on the CPU. ``features``: the channels it must read (default
+    :data:`~stereopipe.fusion.features.FEATURE_NAMES`; ``feature_names(3)`` for a gate file).
 
     Raises:
         MatcherError: unreadable file, or features other than this version's.
     """
     from safetensors.torch import load_file
 
-    from stereopipe.fusion.features import feature_names
-    from stereopipe.fusion.model import FusionModel, FusionModelConfig
+    from stereopipe.fusion.features import FEATURE_NAMES
 
     meta = read_fusion_metadata(path)
-    try:
-        config = FusionModelConfig.from_dict(meta["config"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise MatcherError(f"fusion weights {path}: unreadable model config ({exc})") from exc
-    if tuple(meta.get("feature_names", ())) != feature_names(config.candidates):
-        raise MatcherError(f"fusion weights {path}: trained on other features than this version computes; "
+    state = {k: v for k, v in load_file(str(path)).items() if not k.startswith(GATE_PREFIX)}
+    model = _model_from(meta, state, tuple(features or FEATURE_NAMES), path)
+    return model, meta
+
+
+def load_fusion_gate(path: str | os.PathLike[str] = SHIPPED) -> Any | None:
+    """The gate a fusion weights file holds (module docstring), in eval mode on the CPU; None if none.
+
+    Raises:
+        MatcherError: unreadable file, or a gate on other features than this version's.
+    """
+    from safetensors.torch import load_file
+
+    from stereopipe.fusion.features import feature_names
+
+    meta = read_fusion_metadata(path)
+    if not isinstance(meta.get("gate"), dict):
+        return None
+    state = {k[len(GATE_PREFIX):]: v for k, v in load_file(str(path)).items() if k.startswith(GATE_PREFIX)}
+    return _model_from(meta["gate"], state, feature_names(3), f"{path} (its gate)")
+
+
+def _model_from(meta: dict[str, Any], state: dict[str, Any], features: tuple[str, ...], label: Any) -> Any:
+    from stereopipe.fusion.model import FusionModel, FusionModelConfig
+
+    if tuple(meta.get("feature_names", ())) != features:
+        raise MatcherError(f"fusion weights {label}: trained on other features than this version computes; "
                            "retrain them (python -m stereopipe.fusion.train)")
     try:
-        model = FusionModel(config)
-        state = load_file(str(path))
+        model = FusionModel(FusionModelConfig.from_dict(meta["config"]))
         if not any(k.startswith("members.") for k in state):  # a file from before members existed
             state = {f"members.0.{k}": v for k, v in state.items()}
         model.load_state_dict(state)
     except (KeyError, TypeError, RuntimeError) as exc:
-        raise MatcherError(f"fusion weights {path}: tensors do not match the config ({exc})") from exc
-    return model.eval(), meta
+        raise MatcherError(f"fusion weights {label}: tensors do not match the config ({exc})") from exc
+    return model.eval()
 
 
-def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.PathLike[str]) -> Path:
+def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.PathLike[str],
+                         gates: list[str | os.PathLike[str]] | None = None) -> Path:
     """One file whose model averages the members of the models at ``paths`` (``FusionModel.ensemble``);
     its ``trained_on`` is the union of theirs, ``members_from`` names the files, ``members`` keeps each
     one's seed, steps, weighting and command, and the network they were trained on (``network_weights``,
     ``network_sha256``, ``network_tensors_sha256``, which ``auto`` checks, and the soft-argmin window it
     ran with, ``network_regression_radius``) carries over.
 
+    ``gates``: gate files (``fusion.train --gate-of``) trained for that model, merged the same way and
+    stored with it; without them the gate a single input file holds is kept.
+
     Raises:
-        MatcherError: the models were trained on the outputs of different network weights.
+        MatcherError: the models were trained on the outputs of different network weights, or a gate
+        was trained for another model.
     """
+    from stereopipe.fusion.features import feature_names
     from stereopipe.fusion.model import FusionModel
+    from stereopipe.hashing import tensors_sha256
 
     loaded = [load_fusion_model(p) for p in paths]
-    shapes = {json.dumps({**m.config.to_dict(), "members": 1}, sort_keys=True) for m, _ in loaded}
-    if len(shapes) > 1:
-        raise MatcherError("--merge: the models differ in shape (features, width, depth or candidates); "
-                           "merge models of one shape")
     networks = {(meta.get("network_tensors_sha256") or meta.get("network_sha256"),
                  str(meta.get("network_regression_radius", "full"))) for _, meta in loaded}
     if len(networks) > 1:
@@ -133,4 +181,17 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
                 "network_regression_radius"):
         if key in loaded[0][1]:
             meta[key] = loaded[0][1][key]
-    return save_fusion_weights(model, out, meta)
+    gate = None
+    if gates:
+        bases = [tensors_sha256(p, skip_prefix=GATE_PREFIX) for p in paths]
+        got = [load_fusion_model(g, features=feature_names(3)) for g in gates]
+        for g, (_, gm) in zip(gates, got, strict=True):
+            if gm.get("role") != "gate" or gm.get("base_tensors_sha256") not in bases:
+                raise MatcherError(f"--gate {g}: not a gate trained for these models (fusion.train --gate-of)")
+        gate = (FusionModel.ensemble([m.float() for m, _ in got]),
+                {"members_from": [str(g) for g in gates],
+                 "members": [{k: m[k] for k in ("seed", "steps", "select_weighting", "command") if k in m}
+                             for _, m in got]})
+    elif len(paths) == 1 and load_fusion_gate(paths[0]) is not None:
+        gate = (load_fusion_gate(paths[0]), read_fusion_metadata(paths[0])["gate"])
+    return save_fusion_weights(model, out, meta, gate=gate)
