@@ -1,20 +1,26 @@
-"""The fusion's optional third candidate, SGM at half resolution: candidate, features, model, training,
-weights and matcher of a three-candidate fusion model."""
+"""The fusion's third candidate, SGM at half resolution, and the gate that takes it: the candidate, its
+features, gate training, gate files and the matcher with a gate."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.coarse import coarse_sgm
 from stereopipe.fusion.data import FusionScene
 from stereopipe.fusion.features import COARSE_FEATURE_NAMES, FEATURE_NAMES, feature_names, fusion_features
-from stereopipe.fusion.model import FusedEnsemble, FusionModel, FusionModelConfig
-from stereopipe.fusion.train import FusionTrainConfig, fusion_losses, train_fusion
-from stereopipe.fusion.weights import load_fusion_model, merge_fusion_weights, save_fusion_weights
+from stereopipe.fusion.model import FusionModel, FusionModelConfig
+from stereopipe.fusion.train import FusionTrainConfig, gate_scenes, train_fusion
+from stereopipe.fusion.weights import (
+    load_fusion_gate,
+    load_fusion_model,
+    merge_fusion_weights,
+    read_fusion_metadata,
+    save_fusion_weights,
+)
+from stereopipe.hashing import tensors_sha256
 from stereopipe.matchers.sgm import SGMMatcher
 from stereopipe.results import MatchResult
 from tests.test_fusion import texture_pair
@@ -52,95 +58,90 @@ def test_three_candidate_features_extend_the_two_candidate_ones():
     three, cand3 = fusion_features(left, right, net, sgm, 16, coarse)
     assert feature_names(2) == FEATURE_NAMES and feature_names(3) == FEATURE_NAMES + COARSE_FEATURE_NAMES
     np.testing.assert_array_equal(three[: len(FEATURE_NAMES)], two)  # the first channels are the same
-    assert cand2.coarse is None and len(cand2.stack()) == 2 and len(cand3.stack()) == 3
+    assert cand2.coarse is None and cand3.coarse is not None
     assert np.isfinite(three).all() and np.abs(three).max() <= 2.0
     i = feature_names(3).index("coarse_minus_net")
     assert np.median(np.abs(three[i][8:-8, 30:-8])) < 0.15  # coarse SGM agrees with d = 7 within ~1 px
     with pytest.raises(ValueError, match="2 or 3 candidates"):
         feature_names(4)
-    with pytest.raises(ValueError, match="2 or 3 candidates"):
-        FusionModelConfig(in_channels=THREE, candidates=4)
 
 
-def _three_way_scenes(n: int = 3) -> list[FusionScene]:
-    """Scenes in three vertical bands, one candidate right in each, and a feature that says the band."""
+def _banded_scenes(n: int = 3) -> list[FusionScene]:
+    """Scenes in three vertical bands: the network right in the first, SGM in the second, SGM at half
+    resolution in the third; one feature of the first 30 says "first band", one of the last 11 "third"."""
     rng = np.random.default_rng(2)
     out = []
     for i in range(n):
         h, w = 48, 72
         gt = rng.uniform(5, 40, size=(h, w)).astype(np.float32)
         band = np.repeat(np.arange(3), w // 3)[None, :].repeat(h, 0)
-        cands = [np.where(band == k, gt, gt + 6 * (1 + k)).astype(np.float32) for k in range(3)]
+        net, sgm, coarse = (np.where(band == k, gt, gt + 6 * (1 + k)).astype(np.float32) for k in range(3))
         feats = rng.normal(0, 0.1, size=(THREE, h, w)).astype(np.float32)
-        feats[0], feats[1] = band == 0, band == 2
-        out.append(FusionScene(feats, cands[0], cands[1], gt, f"s{i}", "synthetic", cands[2]))
+        feats[0], feats[len(FEATURE_NAMES)] = band == 0, band == 2
+        out.append(FusionScene(feats, net, sgm, gt, f"s{i}", "synthetic", coarse))
     return out
 
 
-def test_a_three_candidate_model_learns_which_candidate_to_take_and_round_trips(tmp_path):
-    from stereopipe.fusion.matcher import apply_fusion
+def test_a_gate_learns_where_to_take_the_third_candidate_and_is_stored_with_its_model(tmp_path):
+    """The main model picks network or SGM; its gate, trained only where the main model takes SGM, picks
+    SGM or SGM at half resolution there; a fusion file holds both and the fusion applies both."""
+    from stereopipe.fusion.features import Candidates
+    from stereopipe.fusion.matcher import fuse
 
-    scenes = _three_way_scenes()
-    cfg = FusionModelConfig(in_channels=THREE, candidates=3)
-    model = train_fusion(scenes, FusionTrainConfig(steps=80, batch=2, crop=32, lr=1e-2), cfg, log=lambda m: None)
+    scenes = _banded_scenes()
+    quiet = FusionTrainConfig(steps=80, batch=2, crop=32, lr=1e-2)
+    two = [FusionScene(s.features[: len(FEATURE_NAMES)], s.net, np.where(s.coarse == s.gt, s.gt, s.sgm), s.gt,
+                       s.name, s.family) for s in scenes]  # the main model sees SGM right in bands 2 and 3
+    main = train_fusion(two, quiet, log=lambda m: None)
+    base = save_fusion_weights(main, tmp_path / "main.safetensors", {"trained_on": ["synthetic"]})
+    gated = gate_scenes(scenes, main)
+    assert np.isnan(gated[0].gt[:, 2:20]).all() and np.isfinite(gated[0].gt[:, 28:]).all()
+    gate = train_fusion(gated, quiet, FusionModelConfig(in_channels=THREE), log=lambda m: None)
+    g = save_fusion_weights(gate, tmp_path / "gate.safetensors", {
+        "role": "gate", "base_tensors_sha256": tensors_sha256(base)}, features=feature_names(3))
+    with pytest.raises(MatcherError, match="other features"):
+        load_fusion_model(g)  # a gate file is not a fusion model on its own
+    out = merge_fusion_weights([base], tmp_path / "fusion.safetensors", gates=[g, g])
+    meta = read_fusion_metadata(out)
+    assert meta["trained_on"] == ["synthetic"] and meta["gate"]["feature_names"] == list(feature_names(3))
+    model, gate_again = load_fusion_model(out)[0], load_fusion_gate(out)
+    assert load_fusion_gate(base) is None and len(gate_again.members) == 2
+    assert tensors_sha256(out, skip_prefix="gate.") == tensors_sha256(base)  # the main model unchanged
     s = scenes[0]
-    disp, conf, choice = apply_fusion(model, s.features, s.candidates(), (0.0, 64.0))
+    cand = Candidates(s.net, s.sgm, np.ones(s.gt.shape, bool), np.ones(s.gt.shape, bool), s.coarse)
+    disp, conf, choice = fuse(model, gate_again, s.features, cand, (0.0, 64.0))
     for k, cols in enumerate((slice(2, 20), slice(28, 44), slice(52, 70))):
         assert (choice[:, cols] == k).mean() > 0.9, k
     assert np.median(np.abs(disp - s.gt)) < 0.5 and conf.shape == disp.shape
-    with pytest.raises(MatcherError, match="3 candidates, got 2"):
-        apply_fusion(model, s.features, s.candidates()[:2], (0.0, 64.0))
-    with pytest.raises(ValueError, match="cache the scenes"):  # two-candidate scenes for a three-way model
-        train_fusion([FusionScene(s.features, s.net, s.sgm, s.gt, "x", "y")], FusionTrainConfig(steps=1), cfg)
-    path = save_fusion_weights(model, tmp_path / "c3.safetensors", {"trained_on": ["synthetic"]})
-    again, meta = load_fusion_model(path)
-    assert again.config.candidates == 3 and meta["feature_names"] == list(feature_names(3))
-    two = save_fusion_weights(FusionModel(FusionModelConfig(in_channels=len(FEATURE_NAMES))), tmp_path / "c2.st", {})
-    with pytest.raises(MatcherError, match="differ in shape"):
-        merge_fusion_weights([path, two], tmp_path / "mixed.safetensors")
-    merged = merge_fusion_weights([path, path], tmp_path / "m.safetensors")
-    ens, _ = load_fusion_model(merged)
-    fused = FusedEnsemble.from_model(ens)
-    x = torch.from_numpy(s.features)[None]
-    with torch.inference_mode():
-        for a, b in zip(model(x), fused(x), strict=True):
-            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+    with pytest.raises(MatcherError, match="third candidate"):
+        fuse(model, gate_again, s.features, Candidates(s.net, s.sgm, cand.net_valid, cand.sgm_valid), (0.0, 64.0))
+    other = save_fusion_weights(FusionModel(FusionModelConfig(in_channels=len(FEATURE_NAMES))),
+                                tmp_path / "other.safetensors", {})
+    with pytest.raises(MatcherError, match="not a gate trained for these models"):
+        merge_fusion_weights([other], tmp_path / "x.safetensors", gates=[g])
+    kept = merge_fusion_weights([out], tmp_path / "kept.safetensors")  # re-merging keeps the gate
+    assert load_fusion_gate(kept) is not None
 
 
-@pytest.mark.parametrize("weighting", ["gap", "bad2"])
-def test_the_two_candidate_selection_loss_is_still_the_binary_one(weighting):
-    """The K-way loss reduces, for two candidates, to the binary cross-entropy of the shipped models."""
-    torch.manual_seed(0)
-    model = FusionModel(FusionModelConfig(in_channels=len(FEATURE_NAMES)))
-    feats = torch.randn(2, len(FEATURE_NAMES), 16, 16)
-    gt = torch.rand(2, 16, 16) * 30
-    gt[0, :3] = float("nan")
-    net, sgm = gt + torch.randn_like(gt) * 3, gt + torch.randn_like(gt) * 3
-    cfg = FusionTrainConfig(select_weighting=weighting)
-    got = fusion_losses(model, feats, torch.stack([torch.nan_to_num(net), torch.nan_to_num(sgm)], 1), gt, cfg)
-    select = model(feats)[0][:, 0]
-    g = torch.nan_to_num(gt)
-    e_n, e_s = (torch.nan_to_num(net) - g).abs(), (torch.nan_to_num(sgm) - g).abs()
-    w = (e_n - e_s).abs().clamp(max=4.0) / 4.0
-    if weighting == "bad2":
-        w = ((e_n <= 2.0) ^ (e_s <= 2.0)).float() + 0.1 * w
-    w = w * torch.isfinite(gt)
-    want = (F.binary_cross_entropy_with_logits(select, (e_n < e_s).float(), reduction="none") * w).sum() / w.sum()
-    torch.testing.assert_close(got["select"], want)
-
-
-def test_the_fusion_matcher_runs_a_three_candidate_model_and_reports_its_shares(tmp_path):
+def test_the_fusion_matcher_runs_a_gated_model_and_reports_its_shares(tmp_path):
     from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_matchers
+    from stereopipe.fusion.weights import update_fusion_metadata
 
     torch.manual_seed(0)
-    path = save_fusion_weights(FusionModel(FusionModelConfig(in_channels=THREE, candidates=3)),
-                               tmp_path / "c3.safetensors", {})
+    base = save_fusion_weights(FusionModel(FusionModelConfig(in_channels=len(FEATURE_NAMES))),
+                               tmp_path / "main.safetensors", {})
+    g = save_fusion_weights(FusionModel(FusionModelConfig(in_channels=THREE)), tmp_path / "gate.safetensors",
+                            {"role": "gate", "base_tensors_sha256": tensors_sha256(base)}, features=feature_names(3))
+    path = merge_fusion_weights([base], tmp_path / "fusion.safetensors", gates=[g])
+    update_fusion_metadata(path, cloud_min_confidence=0.4)  # a rewrite keeps the gate
+    assert load_fusion_gate(path) is not None and read_fusion_metadata(path)["cloud_min_confidence"] == 0.4
     net, sgm = default_candidate_matchers()
     matcher = LearnedFusionMatcher(net, sgm, path)
     left, right = texture_pair(96, 160)
     result = matcher.match(left, right, max_disparity=32)
     f = result.info["fusion"]
-    assert f["candidates"] == 3 and result.disparity.shape == (96, 160)
+    assert f["gate"] and result.disparity.shape == (96, 160)
     total = f["network_fraction"] + f["sgm_fraction"] + f["coarse_sgm_fraction"]
     assert total == pytest.approx(result.info["valid_fraction"])
     assert {"coarse_sgm_s", "features_s", "model_s", "refine_s"} <= set(result.info["timings"])
+    assert result.layers["coarse_sgm"].shape == (96, 160)
