@@ -4,7 +4,7 @@
 # the shipped recipe with its held-out record, KITTI 2012 cross-validation and cloud benchmark.
 #
 #   scripts/candidate_network.sh CHECKPOINT OUT [--search-bins full|adaptive] [--regression-radius R]
-#                                [--candidates 2|3]
+#                                [--gate]
 #
 # OUT/weights/default.safetensors   the network in shipped form (float16) with its validation record
 # OUT/net_table.md                  its per-scene table against SGM (MODEL_CARD.md's)
@@ -18,17 +18,18 @@
 # `training_families`, `cloud_min_confidence` are taken over from the shipped fusion file here) and the
 # docs. Smoke run: HELDOUT=../shared/data/middlebury2001 FUSION_DATA=../shared/data/kitti2012
 # FUSION_FAMILY_WEIGHTS=kitti2012+relit=0.5 FUSION_STEPS=20.
-# About 40 minutes on 2 cores (two fusion members and the two KITTI folds run in parallel).
+# About 40 minutes on 2 cores (two fusion members and the two KITTI folds run in parallel); --gate adds
+# about 45 (the scenes cached again with the third candidate, two gate members for the model and for each fold).
 set -euo pipefail
 ckpt=$(realpath "$1"); out=$(realpath -m "$2"); shift 2
 search=full
 ship_opts=()
-candidates=2  # what the fusion chooses between (python -m stereopipe.fusion.train --candidates)
+gate=0  # also the gate (SGM or SGM at half resolution where the model takes SGM; fusion.train --gate-of)
 while [ $# -gt 0 ]; do
   case $1 in
     --search-bins) search=$2; shift 2 ;;
     --regression-radius) ship_opts+=(--regression-radius "$2"); shift 2 ;;
-    --candidates) candidates=$2; shift 2 ;;
+    --gate) gate=1; shift ;;
     *) echo "candidate_network.sh: unknown option $1" >&2; exit 2 ;;
   esac
 done
@@ -66,7 +67,20 @@ cache="$out/fusion_cache"
 # shellcheck disable=SC2206
 fweights=(${FUSION_FAMILY_WEIGHTS:-middlebury2005_2006+relit=0.5 kitti2012+relit=0.5})
 common=(--data "${fdata[@]}" --cache "$cache" --relit --family-weight "${fweights[@]}"
-        --steps "${FUSION_STEPS:-4000}" --seed 0 --threads 1 --candidates "$candidates")
+        --steps "${FUSION_STEPS:-4000}" --seed 0 --threads 1)
+# train_gates MODEL NAME: the two gate members for MODEL (gap, bad2 weighting) in parallel, stored in it
+train_gates() {
+  local model=$1 name=$2; shift 2
+  "$py" -m stereopipe.fusion.train "${common[@]}" "$@" --gate-of "$model" --select-weighting gap \
+    --out "$out/${name}_gate_gap.safetensors" > "$out/${name}_gate_gap.log" 2>&1 &
+  local g1=$!
+  "$py" -m stereopipe.fusion.train "${common[@]}" "$@" --gate-of "$model" --select-weighting bad2 \
+    --out "$out/${name}_gate_bad2.safetensors" > "$out/${name}_gate_bad2.log" 2>&1 &
+  local g2=$!
+  wait "$g1"; wait "$g2"
+  "$py" -m stereopipe.fusion.train --merge "$model" --gate "$out/${name}_gate_gap.safetensors" \
+    "$out/${name}_gate_bad2.safetensors" --out "$model" >> "$out/merge.log" 2>&1
+}
 "$py" -m stereopipe.fusion.train "${common[@]}" --steps 1 --threads 2 --out "$out/cache_only.safetensors" > "$out/cache.log" 2>&1
 "$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting gap --out "$out/S0.safetensors" > "$out/S0.log" 2>&1 &
 p1=$!
@@ -74,6 +88,7 @@ p1=$!
 p2=$!
 wait "$p1"; wait "$p2"  # each by its pid, so that a failed member stops the run (set -e)
 "$py" -m stereopipe.fusion.train --merge "$out/S0.safetensors" "$out/B0.safetensors" --out "$out/fusion.safetensors" > "$out/merge.log" 2>&1
+if [ "$gate" = 1 ]; then train_gates "$out/fusion.safetensors" fusion; fi
 "$py" - "$out/fusion.safetensors" "$repo/stereopipe/fusion/weights/fusion.safetensors" <<'EOF'
 import sys
 from stereopipe.fusion.weights import read_fusion_metadata, update_fusion_metadata
@@ -92,6 +107,10 @@ p1=$!
 "$py" -m stereopipe.fusion.train "${common[@]}" --select-weighting gap --exclude "${b[@]}" --out "$out/foldB.safetensors" > "$out/foldB.log" 2>&1 &
 p2=$!
 wait "$p1"; wait "$p2"
+if [ "$gate" = 1 ]; then
+  train_gates "$out/foldA.safetensors" foldA --exclude "${a[@]}"
+  train_gates "$out/foldB.safetensors" foldB --exclude "${b[@]}"
+fi
 "$py" scripts/fusion_kitti_cv.py "$cache" "$out/foldA.safetensors" "$out/foldB.safetensors" --data "$D/kitti2012" > "$out/kitti_cv.md" 2>&1
 tail -2 "$out/kitti_cv.md"
 cp "$out/fusion.safetensors" stereopipe/fusion/weights/fusion.safetensors

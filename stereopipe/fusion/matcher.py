@@ -74,9 +74,18 @@ def run_candidates(net: Matcher, sgm: Matcher, left: np.ndarray, right: np.ndarr
     return a, b, {"sgm_s": t1 - t0, "cfpnet_s": time.perf_counter() - t1}
 
 
-def apply_fusion(model: Any, features: np.ndarray, net: np.ndarray, sgm: np.ndarray,
+def model_input(features: np.ndarray, dtype: Any) -> Any:
+    """C x H x W float32 features as the models' input: 1 x C x H x W ``dtype`` in channels-last memory."""
+    import torch
+
+    x = torch.from_numpy(np.ascontiguousarray(features))[None].to(dtype)
+    return x.contiguous(memory_format=torch.channels_last)
+
+
+def apply_fusion(model: Any, features: Any, net: np.ndarray, sgm: np.ndarray,
                  bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run the model on C x H x W ``features``: ``(disparity, confidence, takes_network)`` (H x W).
+    """Run the model on C x H x W ``features`` (numpy, or a :func:`model_input` tensor):
+    ``(disparity, confidence, takes_network)`` (H x W).
 
     ``disparity`` is the chosen candidate plus the residual, clipped to ``bounds`` (px). The model runs
     in its parameters' dtype (the matcher casts it to bfloat16 on CPUs with native bf16).
@@ -84,7 +93,7 @@ def apply_fusion(model: Any, features: np.ndarray, net: np.ndarray, sgm: np.ndar
     import torch
 
     dtype = next(model.parameters()).dtype
-    x = torch.from_numpy(np.ascontiguousarray(features))[None].to(dtype).contiguous(memory_format=torch.channels_last)
+    x = features if isinstance(features, torch.Tensor) else model_input(features, dtype)
     with torch.inference_mode():  # channels-last: oneDNN's fast layout for these convolutions (~1.8x)
         select, residual, conf = (t.float() for t in model(x))
     take = select[0, 0].contiguous().numpy() > 0
@@ -103,12 +112,13 @@ def fuse(model: Any, gate: Any | None, features: np.ndarray, cand: Candidates,
         ``(disparity, confidence, choice)`` H x W; ``choice`` uint8: 0 network, 1 SGM, 2 SGM at half
         resolution.
     """
-    disp, conf, take = apply_fusion(model, features[: model.config.in_channels], cand.net, cand.sgm, bounds)
+    if gate is not None and cand.coarse is None:
+        raise MatcherError("fusion: the gate needs the third candidate (SGM at half resolution)")
+    x = model_input(features, next(model.parameters()).dtype)  # converted once for both models
+    disp, conf, take = apply_fusion(model, x[:, : model.config.in_channels], cand.net, cand.sgm, bounds)
     choice = np.where(take, 0, 1).astype(np.uint8)
     if gate is not None:
-        if cand.coarse is None:
-            raise MatcherError("fusion: the gate needs the third candidate (SGM at half resolution)")
-        d_gate, c_gate, take_coarse = apply_fusion(gate, features, cand.coarse, cand.sgm, bounds)
+        d_gate, c_gate, take_coarse = apply_fusion(gate, x, cand.coarse, cand.sgm, bounds)
         disp, conf = np.where(take, disp, d_gate), np.where(take, conf, c_gate)
         choice[~take & take_coarse] = 2
     return disp, conf, choice
