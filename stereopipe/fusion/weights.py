@@ -158,8 +158,8 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
     stored with it; without them the gate a single input file holds is kept.
 
     Raises:
-        MatcherError: the models were trained on the outputs of different network weights, or a gate
-        was trained for another model.
+        MatcherError: the models were trained on the outputs of different network weights, or a
+            gate was trained for another model.
     """
     from stereopipe.fusion.features import feature_names
     from stereopipe.fusion.model import FusionModel
