@@ -101,6 +101,10 @@ def test_a_gate_learns_where_to_take_the_third_candidate_and_is_stored_with_its_
         "role": "gate", "base_tensors_sha256": tensors_sha256(base)}, features=feature_names(3))
     with pytest.raises(MatcherError, match="other features"):
         load_fusion_model(g)  # a gate file is not a fusion model on its own
+    from stereopipe.fusion.weights import update_fusion_metadata
+
+    update_fusion_metadata(g, note="kept")  # a gate file's metadata can be rewritten as a model's
+    assert read_fusion_metadata(g)["note"] == "kept" and read_fusion_metadata(g)["role"] == "gate"
     out = merge_fusion_weights([base], tmp_path / "fusion.safetensors", gates=[g, g])
     meta = read_fusion_metadata(out)
     assert meta["trained_on"] == ["synthetic"] and meta["gate"]["feature_names"] == list(feature_names(3))

@@ -57,6 +57,8 @@ COARSE_FEATURE_NAMES: tuple[str, ...] = (
     *(f"coarse_census_{o:+g}" for o in COST_OFFSETS),  # census cost at round(d_coarse) + o
     "coarse_roughness",    # clip(5x5 std of d_coarse, 8) / 8
 )
+
+
 def feature_names(candidates: int = 2) -> tuple[str, ...]:
     """The channels, in order, computed for ``candidates`` (2: network and SGM, the main model's; 3: also
     SGM at half resolution, a gate's)."""
@@ -83,7 +85,6 @@ class Candidates:
     net_valid: np.ndarray
     sgm_valid: np.ndarray
     coarse: np.ndarray | None = None
-
 
 
 def candidates(net: MatchResult, sgm: MatchResult) -> Candidates:
@@ -183,7 +184,7 @@ def fusion_features(
         net: the network's result (disparity px, confidence = peak mass).
         sgm: SGM's result with ``layers["raw"]`` and ``layers["lr_delta"]`` (``keep_layers=True``).
         num_disparities: the search range (px) both matchers were given.
-        coarse: for a three-candidate model, ``(disparity, matched)`` of
+        coarse: for a gate, ``(disparity, matched)`` of
             :func:`stereopipe.fusion.coarse.coarse_sgm` (H x W float32 px, NaN where none; H x W bool).
 
     Returns:

@@ -82,8 +82,9 @@ def save_fusion_weights(model: Any, path: str | os.PathLike[str], metadata: dict
 
 def update_fusion_metadata(path: str | os.PathLike[str], **fields: Any) -> None:
     """Rewrite a fusion weights file with ``fields`` merged into its metadata (e.g. ``validation``)."""
-    meta = read_fusion_metadata(path)
-    features = meta.get("feature_names")
+    from stereopipe.fusion.features import feature_names
+
+    features = feature_names(3) if read_fusion_metadata(path).get("role") == "gate" else None
     model, meta = load_fusion_model(path, features=features)
     gate = load_fusion_gate(path)
     meta.update(fields)
