@@ -15,8 +15,10 @@ several such members trained with different seeds (``members``); their raw outpu
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -31,6 +33,7 @@ class FusionModelConfig:
         max_residual: bound of the sub-pixel correction (px).
         confidence_px: the error bound (px) the confidence is a probability of staying within.
         members: number of independently trained members whose outputs are averaged.
+        scale: 1, or 2 to run on features averaged over 2x2 blocks (outputs interpolated back).
     """
 
     in_channels: int
@@ -39,6 +42,9 @@ class FusionModelConfig:
     max_residual: float = 1.5
     confidence_px: float = 1.0
     members: int = 1
+    #: 1: the model runs at the features' resolution; 2: on 2x2-averaged features, its raw outputs
+    #: brought back by bilinear interpolation (a quarter of the convolutions; a gate's choice)
+    scale: int = 1
 
     def to_dict(self) -> dict:
         return {**asdict(self), "dilations": list(self.dilations)}
@@ -65,6 +71,15 @@ class FusionMember(nn.Module):
         return self.head(torch.cat([self.body(features), features], dim=1))
 
 
+def _at_scale(scale: int, raw: Any, features: torch.Tensor) -> torch.Tensor:
+    """``raw(features)`` at full resolution, computed at ``1/scale`` of it when ``scale > 1``."""
+    if scale == 1:
+        return raw(features)
+    h, w = features.shape[-2:]
+    small = F.avg_pool2d(features, scale, ceil_mode=True)
+    return F.interpolate(raw(small), size=(h, w), mode="bilinear", align_corners=False)
+
+
 class FusionModel(nn.Module):
     """``features`` (B x C x H x W) -> ``(select, residual, confidence)``, each B x 1 x H x W."""
 
@@ -83,12 +98,14 @@ class FusionModel(nn.Module):
             dst.load_state_dict(src.state_dict())
         return out
 
-    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _raw(self, features: torch.Tensor) -> torch.Tensor:
         out = self.members[0](features)
         for member in self.members[1:]:
             out = out + member(features)
-        if len(self.members) > 1:
-            out = out / len(self.members)
+        return out / len(self.members) if len(self.members) > 1 else out
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = _at_scale(self.config.scale, self._raw, features)
         select, residual, confidence = out[:, 0:1], out[:, 1:2], out[:, 2:3]
         return select, self.config.max_residual * torch.tanh(residual), confidence
 
@@ -130,6 +147,6 @@ class FusedEnsemble(nn.Module):
         return model if len(model.members) == 1 else cls(model).eval()
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        out = self.head_hidden(self.body(features)) + self.head_features(features)
+        out = _at_scale(self.config.scale, lambda x: self.head_hidden(self.body(x)) + self.head_features(x), features)
         select, residual, confidence = out[:, 0:1], out[:, 1:2], out[:, 2:3]
         return select, self.config.max_residual * torch.tanh(residual), confidence

@@ -203,6 +203,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="instead of training: write --out as the averaged ensemble of these fusion models")
     p.add_argument("--gate", nargs="+", metavar="GATE", default=None,
                    help="with --merge: also store these gates (trained by --gate-of on the merged model), averaged")
+    p.add_argument("--scale", type=int, choices=(1, 2), default=1,
+                   help="run the model on 2x2-averaged features (2; outputs interpolated back) or not (1) [1]")
     p.add_argument("--gate-of", metavar="MODEL", default=None,
                    help="train a gate for this fusion model: where it takes SGM, SGM or SGM at half resolution "
                         "(stereopipe.fusion.coarse); the scenes are cached with that third candidate")
@@ -306,7 +308,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                    select_weighting=args.select_weighting,
                                                    family_weights=family_weights),
                          FusionModelConfig(in_channels=len(features), width=args.width,
-                                           dilations=tuple(args.dilations)))
+                                           dilations=tuple(args.dilations), scale=args.scale))
     network = resolve_weights(None)
     command = "python -m stereopipe.fusion.train " + " ".join(argv if argv is not None else sys.argv[1:])
     save_fusion_weights(model, args.out, {
