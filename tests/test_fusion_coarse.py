@@ -149,3 +149,20 @@ def test_the_fusion_matcher_runs_a_gated_model_and_reports_its_shares(tmp_path):
     assert total == pytest.approx(result.info["valid_fraction"])
     assert {"coarse_sgm_s", "features_s", "model_s", "refine_s"} <= set(result.info["timings"])
     assert result.layers["coarse_sgm"].shape == (96, 160)
+
+
+def test_a_model_at_half_resolution_keeps_the_shape_and_its_fused_form():
+    """``scale=2`` (a gate's option): the convolutions run on 2x2-averaged features, the outputs come
+    back at the input's size, odd sizes included, and the grouped form computes the same."""
+    from stereopipe.fusion.model import FusedEnsemble
+
+    torch.manual_seed(0)
+    model = FusionModel(FusionModelConfig(in_channels=THREE, members=2, scale=2)).eval()
+    x = torch.randn(1, THREE, 37, 53)
+    with torch.inference_mode():
+        out, fused = model(x), FusedEnsemble(model)(x)
+        small = model.members[0](torch.nn.functional.avg_pool2d(x, 2, ceil_mode=True))
+    assert all(t.shape == (1, 1, 37, 53) for t in out)
+    for a, b in zip(out, fused, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+    assert small.shape[-2:] == (19, 27)  # the convolutions see the halved grid, its last blocks partial
