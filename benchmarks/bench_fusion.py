@@ -7,7 +7,7 @@ the fusion reads) and the network run once; then, interleaved ``--repeats`` time
 (``CFPNetMatcher.match``, the shipped weights in the default dtype) and the fusion stage alone
 (``LearnedFusionMatcher.combine``: features + model + the weighted-median refinement). Prints the medians
 and their ratio (target <= 0.20), the split of the fusion stage into features, model and refinement (and the third
-candidate, SGM at half resolution, for a three-candidate model), and
+candidate, SGM at half resolution, for a fusion file with a gate), and
 the ratio without the refinement (``refine="none"``). ``--weights`` and ``--fusion-weights`` time a candidate
 network and the fusion model trained on it (``scripts/candidate_network.sh``'s OUT/weights/default.safetensors
 and OUT/fusion.safetensors) instead of the shipped pair.
@@ -62,7 +62,7 @@ def main() -> None:
         t_feat.append(r.info["timings"]["features_s"])
         t_model.append(r.info["timings"]["model_s"])
         t_refine.append(r.info["timings"]["refine_s"])
-        t_coarse.append(r.info["timings"].get("coarse_sgm_s", 0.0))  # three-candidate models only
+        t_coarse.append(r.info["timings"].get("coarse_sgm_s", 0.0))  # files with a gate only
     med = statistics.median
     print(f"384x1248, {args.threads} threads, median of {args.repeats}, network dtype {a.info['dtype']}, "
           f"{a.info.get('network_bins', '?')} disparity bins searched")

@@ -19,7 +19,8 @@
 # docs. Smoke run: HELDOUT=../shared/data/middlebury2001 FUSION_DATA=../shared/data/kitti2012
 # FUSION_FAMILY_WEIGHTS=kitti2012+relit=0.5 FUSION_STEPS=20.
 # About 40 minutes on 2 cores (two fusion members and the two KITTI folds run in parallel); --gate adds
-# about 45 (the scenes cached again with the third candidate, two gate members for the model and for each fold).
+# about 25 (the scenes cached again with the third candidate; two half-resolution gate members for the model
+# and for each fold).
 set -euo pipefail
 ckpt=$(realpath "$1"); out=$(realpath -m "$2"); shift 2
 search=full
@@ -71,10 +72,10 @@ common=(--data "${fdata[@]}" --cache "$cache" --relit --family-weight "${fweight
 # train_gates MODEL NAME: the two gate members for MODEL (gap, bad2 weighting) in parallel, stored in it
 train_gates() {
   local model=$1 name=$2; shift 2
-  "$py" -m stereopipe.fusion.train "${common[@]}" "$@" --gate-of "$model" --select-weighting gap \
+  "$py" -m stereopipe.fusion.train "${common[@]}" "$@" --gate-of "$model" --scale 2 --select-weighting gap \
     --out "$out/${name}_gate_gap.safetensors" > "$out/${name}_gate_gap.log" 2>&1 &
   local g1=$!
-  "$py" -m stereopipe.fusion.train "${common[@]}" "$@" --gate-of "$model" --select-weighting bad2 \
+  "$py" -m stereopipe.fusion.train "${common[@]}" "$@" --gate-of "$model" --scale 2 --select-weighting bad2 \
     --out "$out/${name}_gate_bad2.safetensors" > "$out/${name}_gate_bad2.log" 2>&1 &
   local g2=$!
   wait "$g1"; wait "$g2"

@@ -1,4 +1,4 @@
-"""The third candidate of a three-candidate fusion model: SGM on the pair at half resolution.
+"""The third candidate a fusion gate may take (stereopipe.fusion.weights): SGM on the pair at half resolution.
 
 At half resolution SGBM's 5x5 block covers a 10x10 patch and its paths integrate over twice the
 distance, so it matches textureless walls, road and sky that the full-resolution pass leaves to hole

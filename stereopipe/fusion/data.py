@@ -172,7 +172,8 @@ def matchers_fingerprint(net: Matcher, sgm: Matcher, candidates: int = 2) -> str
 
 
 def _cache_path(cache: Path, family: str, name: str, candidates: int = 2) -> Path:
-    """A scene's file; a three-candidate scene's ends in ``__c3`` (both kinds share a cache folder)."""
+    """A scene's file; one cached with the third candidate (for a gate) ends in ``__c3`` (both kinds share a
+    cache folder)."""
     tag = hashlib.sha1(f"{family}/{name}".encode()).hexdigest()[:8]
     kind = "" if candidates == 2 else f"__c{candidates}"
     return cache / f"{family}__{str(name).replace('/', '_')}__{tag}{kind}.npz"
