@@ -149,6 +149,14 @@ def test_the_fusion_matcher_runs_a_gated_model_and_reports_its_shares(tmp_path):
     assert total == pytest.approx(result.info["valid_fraction"])
     assert {"coarse_sgm_s", "features_s", "model_s", "refine_s"} <= set(result.info["timings"])
     assert result.layers["coarse_sgm"].shape == (96, 160)
+    # the features array is kept and refilled for the next pair of the same size: the same output
+    kept = matcher._buffers.features
+    again = matcher.match(left, right, max_disparity=32)
+    assert matcher._buffers.features is kept
+    np.testing.assert_array_equal(again.disparity, result.disparity)
+    np.testing.assert_array_equal(again.confidence, result.confidence)
+    matcher.match(*texture_pair(64, 160), max_disparity=32)  # another size: a new array
+    assert matcher._buffers.features.shape[1:] == (64, 160)
 
 
 def test_a_model_at_half_resolution_keeps_the_shape_and_its_fused_form():

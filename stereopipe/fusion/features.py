@@ -176,6 +176,7 @@ def fusion_features(
     sgm: MatchResult,
     num_disparities: int,
     coarse: tuple[np.ndarray, np.ndarray] | None = None,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Candidates]:
     """The fusion model's input and the candidates it chooses between.
 
@@ -186,6 +187,8 @@ def fusion_features(
         num_disparities: the search range (px) both matchers were given.
         coarse: for a gate, ``(disparity, matched)`` of
             :func:`stereopipe.fusion.coarse.coarse_sgm` (H x W float32 px, NaN where none; H x W bool).
+        out: a C x H x W float32 array to fill and return instead of a new one (a matcher keeps one per
+            image size: a new array's first write page-faults, 0.1-0.3 s at 384x1248 here).
 
     Returns:
         ``(features, candidates)``: C x H x W float32 in ``feature_names(2 or 3)`` order, and
@@ -204,7 +207,9 @@ def fusion_features(
     sl, sr = _signal(gl), _signal(gr)
     xs = np.arange(w, dtype=np.float32)[None, :]
     dmax = np.maximum(np.maximum(cand.net, cand.sgm), 1.0)
-    feats = np.empty((len(names), h, w), dtype=np.float32)  # filled in the order of names
+    shape = (len(names), h, w)
+    reuse = out is not None and out.shape == shape and out.dtype == np.float32 and out.flags.c_contiguous
+    feats = out if reuse else np.empty(shape, dtype=np.float32)  # filled in the order of names
     k = iter(range(len(names)))
 
     def put(value: np.ndarray | float) -> None:

@@ -15,6 +15,7 @@ validation; ``info["timings"]`` the network, SGM, feature, model and refinement 
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,8 @@ from stereopipe.matchers.base import Matcher
 from stereopipe.matchers.sgm import SGMMatcher
 from stereopipe.results import MatchResult
 
+#: the largest features array (bytes) a fusion matcher keeps between pairs to refill (384x1248: 58 MB)
+KEEP_FEATURES_BYTES = 256 * 2**20
 #: Advised cloud threshold on the fusion's confidence when the weights' metadata gives none.
 CLOUD_MIN_CONFIDENCE = 0.5
 #: SGM options added after fusion records began to store ``sgm_params``, with the behaviour SGM had
@@ -151,6 +154,8 @@ class LearnedFusionMatcher:
         self.sgm.keep_layers = True
         self.weights = Path(weights) if weights is not None else SHIPPED
         self.model, self.metadata = load_fusion_model(self.weights)
+        #: per thread, the last features array, refilled for a pair of the same size (no new pages)
+        self._buffers = threading.local()
         #: what the run says about the network's window when it was asked for another one
         self._window_warning: str | None = None
         if hasattr(self.net, "regression_radius"):
@@ -214,7 +219,10 @@ class LearnedFusionMatcher:
 
             coarse = coarse_sgm(self.sgm, l_img, r_img, lo + ndisp)
         t_coarse = time.perf_counter()
-        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp, coarse)
+        buffer = getattr(self._buffers, "features", None)
+        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp, coarse, out=buffer)
+        # the next pair of this size (and thread) fills it again; a very large one is not kept alive
+        self._buffers.features = feats if feats.nbytes <= KEEP_FEATURES_BYTES else None
         t3 = time.perf_counter()
         disp, conf, choice = fuse(self.model, self.gate, feats, cand, (float(lo), float(lo + ndisp)))
         take = choice == 0
