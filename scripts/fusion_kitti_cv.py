@@ -25,7 +25,7 @@ from cfpnet.metrics import bad_pixel_rate, d1_error  # noqa: E402
 from stereopipe.fusion.features import Candidates  # noqa: E402
 from stereopipe.fusion.matcher import fuse  # noqa: E402
 from stereopipe.fusion.refine import REFINE_METHODS, weighted_median  # noqa: E402
-from stereopipe.fusion.weights import load_fusion_gate, load_fusion_model  # noqa: E402
+from stereopipe.fusion.weights import load_fusion_file  # noqa: E402
 from stereopipe.images import read_image  # noqa: E402
 
 
@@ -44,8 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.refine == "wmf" and args.data is None:
         p.error("--refine wmf needs --data (the KITTI 2012 folder with training/image_0)")
-    models = {"foldA": load_fusion_model(args.fold_a)[0], "foldB": load_fusion_model(args.fold_b)[0]}
-    gates = {"foldA": load_fusion_gate(args.fold_a), "foldB": load_fusion_gate(args.fold_b)}
+    files = {"foldA": load_fusion_file(args.fold_a), "foldB": load_fusion_file(args.fold_b)}
+    models = {fold: f[0] for fold, f in files.items()}
+    gates = {fold: f[1] for fold, f in files.items()}
     if (gates["foldA"] is None) != (gates["foldB"] is None):
         p.error("one fold model has a gate and the other not")
     three = gates["foldA"] is not None  # a gate reads scenes cached with the third candidate (__c3 files)

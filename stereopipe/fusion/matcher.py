@@ -26,7 +26,7 @@ from stereopipe.errors import MatcherError
 from stereopipe.fusion.features import Candidates, fusion_features
 from stereopipe.fusion.model import FusedEnsemble
 from stereopipe.fusion.refine import REFINE_BEFORE_FIELD, REFINE_METHODS, weighted_median
-from stereopipe.fusion.weights import SHIPPED, load_fusion_gate, load_fusion_model
+from stereopipe.fusion.weights import SHIPPED, load_fusion_file
 from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers.base import Matcher
 from stereopipe.matchers.sgm import SGMMatcher
@@ -153,7 +153,7 @@ class LearnedFusionMatcher:
         self.net, self.sgm = net, sgm
         self.sgm.keep_layers = True
         self.weights = Path(weights) if weights is not None else SHIPPED
-        self.model, self.metadata = load_fusion_model(self.weights)
+        self.model, gate, self.metadata = load_fusion_file(self.weights)
         #: per thread, the last features array, refilled for a pair of the same size (no new pages)
         self._buffers = threading.local()
         #: what the run says about the network's window when it was asked for another one
@@ -170,7 +170,6 @@ class LearnedFusionMatcher:
             self.net.regression_radius = trained
         self.model = _prepared(FusedEnsemble.from_model(self.model), dtype)
         #: the file's gate (stereopipe.fusion.weights): SGM or SGM at half resolution where the model takes SGM
-        gate = load_fusion_gate(self.weights)
         self.gate = None if gate is None else _prepared(FusedEnsemble.from_model(gate), dtype)
         #: the point cloud's advised threshold (``PointCloudStage(min_confidence="auto")``)
         self.cloud_min_confidence = float(self.metadata.get("cloud_min_confidence", CLOUD_MIN_CONFIDENCE))
@@ -225,14 +224,14 @@ class LearnedFusionMatcher:
         self._buffers.features = feats if feats.nbytes <= KEEP_FEATURES_BYTES else None
         t3 = time.perf_counter()
         disp, conf, choice = fuse(self.model, self.gate, feats, cand, (float(lo), float(lo + ndisp)))
-        take = choice == 0
         none = ~(cand.net_valid | cand.sgm_valid)
         disp[none] = np.nan
         conf[none] = 0.0
         t4 = time.perf_counter()
         if vertical:
-            disp, conf, take, choice = (np.ascontiguousarray(x.T) for x in (disp, conf, take, choice))
+            disp, conf, choice = (np.ascontiguousarray(x.T) for x in (disp, conf, choice))
             a, b = _transposed(a), _transposed(b)
+        take = choice == 0
         if self.refine == "wmf":
             disp = weighted_median(disp, left)
         t5 = time.perf_counter()

@@ -290,7 +290,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                road_prob=args.synthetic_road)]
     net, sgm = default_candidate_matchers()
     net.regression_radius = network_radius
-    scenes = cached_scenes(datasets, net, sgm, args.cache, candidates=3 if base is not None else 2)
+    candidates = 3 if base is not None else 2  # a gate reads the scenes with the third candidate
+    scenes = cached_scenes(datasets, net, sgm, args.cache, candidates=candidates)
     excluded = set(args.exclude)  # a relit copy goes with its scene
     scenes = [s for s in scenes if source_label(s.family, s.name) not in excluded]
     unknown = sorted(set(family_weights) - {s.family for s in scenes})
@@ -301,7 +302,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sampling_weights(scenes, family_weights)
     except ValueError as exc:
         p.error(f"--family-weight: {exc}")
-    features = feature_names(3) if base is not None else FEATURE_NAMES
+    features = feature_names(candidates)
     if base is not None:
         scenes = gate_scenes(scenes, base)
     model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed,

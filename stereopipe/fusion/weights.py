@@ -85,8 +85,7 @@ def update_fusion_metadata(path: str | os.PathLike[str], **fields: Any) -> None:
     from stereopipe.fusion.features import feature_names
 
     features = feature_names(3) if read_fusion_metadata(path).get("role") == "gate" else None
-    model, meta = load_fusion_model(path, features=features)
-    gate = load_fusion_gate(path)
+    model, gate, meta = load_fusion_file(path, features=features)
     meta.update(fields)
     gate_meta = meta.pop("gate", None)
     for k in ("config", "feature_names"):
@@ -95,10 +94,10 @@ def update_fusion_metadata(path: str | os.PathLike[str], **fields: Any) -> None:
                         gate=None if gate is None else (gate, gate_meta or {}))
 
 
-def load_fusion_model(path: str | os.PathLike[str] = SHIPPED,
-                      features: Sequence[str] | None = None) -> tuple[Any, dict[str, Any]]:
-    """``(model, metadata)`` from a fusion weights file (its main model; :func:`load_fusion_gate` reads
-    its gate), in eval mode on the CPU. ``features``: the channels it must read (default
+def load_fusion_file(path: str | os.PathLike[str] = SHIPPED,
+                     features: Sequence[str] | None = None) -> tuple[Any, Any | None, dict[str, Any]]:
+    """``(model, gate or None, metadata)`` of a fusion weights file, read once, in eval mode on the CPU.
+    ``features``: the channels the model must read (default
     :data:`~stereopipe.fusion.features.FEATURE_NAMES`; ``feature_names(3)`` for a gate file).
 
     Raises:
@@ -106,11 +105,29 @@ def load_fusion_model(path: str | os.PathLike[str] = SHIPPED,
     """
     from safetensors.torch import load_file
 
-    from stereopipe.fusion.features import FEATURE_NAMES
+    from stereopipe.fusion.features import FEATURE_NAMES, feature_names
 
     meta = read_fusion_metadata(path)
-    state = {k: v for k, v in load_file(str(path)).items() if not k.startswith(GATE_PREFIX)}
+    tensors = load_file(str(path))
+    state = {k: v for k, v in tensors.items() if not k.startswith(GATE_PREFIX)}
     model = _model_from(meta, state, tuple(features or FEATURE_NAMES), path)
+    gate = None
+    if isinstance(meta.get("gate"), dict):
+        gate_state = {k[len(GATE_PREFIX):]: v for k, v in tensors.items() if k.startswith(GATE_PREFIX)}
+        gate = _model_from(meta["gate"], gate_state, feature_names(3), f"{path} (its gate)")
+    return model, gate, meta
+
+
+def load_fusion_model(path: str | os.PathLike[str] = SHIPPED,
+                      features: Sequence[str] | None = None) -> tuple[Any, dict[str, Any]]:
+    """``(model, metadata)`` from a fusion weights file (its main model; :func:`load_fusion_gate` reads
+    its gate, :func:`load_fusion_file` both), in eval mode on the CPU. ``features`` as for
+    :func:`load_fusion_file`.
+
+    Raises:
+        MatcherError: unreadable file, or features other than this version's.
+    """
+    model, _, meta = load_fusion_file(path, features)
     return model, meta
 
 
@@ -118,17 +135,11 @@ def load_fusion_gate(path: str | os.PathLike[str] = SHIPPED) -> Any | None:
     """The gate a fusion weights file holds (module docstring), in eval mode on the CPU; None if none.
 
     Raises:
-        MatcherError: unreadable file, or a gate on other features than this version's.
+        MatcherError: unreadable file, or a model or gate on other features than this version's.
     """
-    from safetensors.torch import load_file
-
-    from stereopipe.fusion.features import feature_names
-
-    meta = read_fusion_metadata(path)
-    if not isinstance(meta.get("gate"), dict):
+    if not isinstance(read_fusion_metadata(path).get("gate"), dict):
         return None
-    state = {k[len(GATE_PREFIX):]: v for k, v in load_file(str(path)).items() if k.startswith(GATE_PREFIX)}
-    return _model_from(meta["gate"], state, feature_names(3), f"{path} (its gate)")
+    return load_fusion_file(path)[1]
 
 
 def _model_from(meta: dict[str, Any], state: dict[str, Any], features: tuple[str, ...], label: Any) -> Any:
@@ -166,7 +177,8 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
     from stereopipe.fusion.model import FusionModel
     from stereopipe.hashing import tensors_sha256
 
-    loaded = [load_fusion_model(p) for p in paths]
+    files = [load_fusion_file(p) for p in paths]
+    loaded = [(m, meta) for m, _, meta in files]
     networks = {(meta.get("network_tensors_sha256") or meta.get("network_sha256"),
                  str(meta.get("network_regression_radius", "full"))) for _, meta in loaded}
     if len(networks) > 1:
@@ -176,8 +188,7 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
     model = FusionModel.ensemble([m.float() for m, _ in loaded])
     trained = sorted(set().union(*(set(meta.get("trained_on", [])) for _, meta in loaded)))
     meta: dict[str, Any] = {"trained_on": trained, "members_from": [str(p) for p in paths],
-                            "members": [{k: m[k] for k in ("seed", "steps", "select_weighting", "command") if k in m}
-                                        for _, m in loaded]}
+                            "members": [_member_summary(m) for _, m in loaded]}
     for key in ("network_weights", "network_sha256", "network_tensors_sha256", "sgm_params",
                 "network_regression_radius"):
         if key in loaded[0][1]:
@@ -190,9 +201,12 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
             if gm.get("role") != "gate" or gm.get("base_tensors_sha256") not in bases:
                 raise MatcherError(f"--gate {g}: not a gate trained for these models (fusion.train --gate-of)")
         gate = (FusionModel.ensemble([m.float() for m, _ in got]),
-                {"members_from": [str(g) for g in gates],
-                 "members": [{k: m[k] for k in ("seed", "steps", "select_weighting", "command") if k in m}
-                             for _, m in got]})
-    elif len(paths) == 1 and load_fusion_gate(paths[0]) is not None:
-        gate = (load_fusion_gate(paths[0]), read_fusion_metadata(paths[0])["gate"])
+                {"members_from": [str(g) for g in gates], "members": [_member_summary(m) for _, m in got]})
+    elif len(paths) == 1 and files[0][1] is not None:  # the gate the one input file holds stays
+        gate = (files[0][1], files[0][2]["gate"])
     return save_fusion_weights(model, out, meta, gate=gate)
+
+
+def _member_summary(meta: dict[str, Any]) -> dict[str, Any]:
+    """What a merged file keeps of each member's metadata."""
+    return {k: meta[k] for k in ("seed", "steps", "select_weighting", "command") if k in meta}
