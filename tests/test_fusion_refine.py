@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -102,3 +106,26 @@ def test_unknown_refinements_are_refused():
     net, sgm = default_candidate_matchers()
     with pytest.raises(MatcherError, match="refine must be one of"):
         LearnedFusionMatcher(net, sgm, refine="bilateral")
+
+
+def test_refinements_from_several_threads_take_turns_and_match_the_serial_ones():
+    """OpenCV's weighted median is not thread-safe (two calls at once on 384x1248 strips aborted the
+    process with a corrupted heap); the refinement serialises its calls, so threads get the serial result.
+    Run in a child process, so that a regression fails this test instead of killing the suite."""
+    code = """
+import numpy as np, cv2
+from concurrent.futures import ThreadPoolExecutor
+from stereopipe.fusion.refine import weighted_median
+rng = np.random.default_rng(0)
+img = (rng.random((384, 1248, 3)) * 255).astype(np.uint8)
+d = np.clip(cv2.GaussianBlur(rng.random((384, 1248)).astype(np.float32), (0, 0), 4) * 500, 0, 60)
+strips = [(0, 197), (187, 384)] * 4
+serial = [weighted_median(d[a:b], img[a:b]) for a, b in strips]
+with ThreadPoolExecutor(2) as ex:
+    threaded = list(ex.map(lambda s: weighted_median(d[s[0]:s[1]], img[s[0]:s[1]]), strips))
+assert all(np.array_equal(s, t, equal_nan=True) for s, t in zip(serial, threaded))
+print("same")
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 0 and proc.stdout.strip() == "same", proc.stderr[-2000:]

@@ -15,13 +15,16 @@ families). Invalid (NaN) pixels do not vote and stay NaN.
 With a colour guide OpenCV clusters the colours from its global random generator, so the same input gave
 other outputs on 6-8 % of the pixels from call to call; the generator is seeded (:data:`WMF_SEED`) before
 each call, which makes the refinement reproducible (and resets OpenCV's generator, ``cv2.setRNGSeed``, of
-the calling thread).
+the calling thread). OpenCV's filter is not thread-safe (two calls at once corrupted the heap and aborted
+the process, `tests/test_fusion_refine.py`), so calls from several threads take turns (:data:`_WMF_LOCK`).
 
 Chosen on the training families (radius 3/5/7/11, full and half resolution: radius 5 at full
 resolution was best on both); measured on the held-out scenes in FUSION_CARD.md.
 """
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 
@@ -39,6 +42,8 @@ GUIDE_STEP = 4
 WMF_SEED = 0
 #: what a fusion record that predates the refinement was measured with
 REFINE_BEFORE_FIELD = "none"
+#: one weighted-median call at a time in this process (OpenCV's filter shares state between calls)
+_WMF_LOCK = threading.Lock()
 
 
 def guide_image(image: np.ndarray) -> np.ndarray:
@@ -87,9 +92,10 @@ def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_
     level = (hi - lo) / 255.0 if hi > lo else 1.0
     levels = np.zeros(d.shape, np.uint8)
     levels[valid] = np.clip(np.rint((d[valid] - lo) / level), 0, 255).astype(np.uint8)
-    cv2.setRNGSeed(WMF_SEED)
-    out = cv2.ximgproc.weightedMedianFilter(guide, levels, int(radius), sigma=float(sigma) / step,
-                                            mask=valid.astype(np.uint8))
+    mask = valid.astype(np.uint8)
+    with _WMF_LOCK:
+        cv2.setRNGSeed(WMF_SEED)
+        out = cv2.ximgproc.weightedMedianFilter(guide, levels, int(radius), sigma=float(sigma) / step, mask=mask)
     refined = (lo + level * out.astype(np.float64)).astype(np.float32)
     refined[~valid] = np.nan
     return refined
