@@ -174,3 +174,20 @@ def test_a_model_at_half_resolution_keeps_the_shape_and_its_fused_form():
     for a, b in zip(out, fused, strict=True):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
     assert small.shape[-2:] == (19, 27)  # the convolutions see the halved grid, its last blocks partial
+
+
+def test_re_merging_a_merged_file_keeps_its_members_record(tmp_path):
+    """Storing a gate with a shipped (merged) model keeps that model's members, the files they came from
+    and the fields all inputs agree on, instead of one summary of the merged file."""
+    cfg = FusionModelConfig(in_channels=len(FEATURE_NAMES))
+    a = save_fusion_weights(FusionModel(cfg), tmp_path / "a.safetensors",
+                            {"seed": 0, "command": "train a", "cloud_min_confidence": 0.5})
+    b = save_fusion_weights(FusionModel(cfg), tmp_path / "b.safetensors",
+                            {"seed": 1, "command": "train b", "cloud_min_confidence": 0.5})
+    pair = merge_fusion_weights([a, b], tmp_path / "pair.safetensors")
+    meta = read_fusion_metadata(pair)
+    assert [m["seed"] for m in meta["members"]] == [0, 1] and "command" not in meta  # the commands differ
+    assert meta["cloud_min_confidence"] == 0.5
+    again = read_fusion_metadata(merge_fusion_weights([pair], tmp_path / "again.safetensors"))
+    assert again["members"] == meta["members"] and again["members_from"] == [str(a), str(b)]
+    assert again["cloud_min_confidence"] == 0.5

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -187,12 +187,16 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
                            "retrain them on one")
     model = FusionModel.ensemble([m.float() for m, _ in loaded])
     trained = sorted(set().union(*(set(meta.get("trained_on", [])) for _, meta in loaded)))
-    meta: dict[str, Any] = {"trained_on": trained, "members_from": [str(p) for p in paths],
-                            "members": [_member_summary(m) for _, m in loaded]}
+    meta: dict[str, Any] = {"trained_on": trained, "members_from": _members_from(paths, [m for _, m in loaded]),
+                            "members": _members(m for _, m in loaded)}
     for key in ("network_weights", "network_sha256", "network_tensors_sha256", "sgm_params",
                 "network_regression_radius"):
         if key in loaded[0][1]:
             meta[key] = loaded[0][1][key]
+    for key in ("command", "training_families", "cloud_min_confidence"):  # kept where all agree
+        values = [m.get(key) for _, m in loaded]
+        if values[0] is not None and all(v == values[0] for v in values):
+            meta[key] = values[0]
     gate = None
     if gates:
         bases = [tensors_sha256(p, skip_prefix=GATE_PREFIX) for p in paths]
@@ -201,12 +205,27 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
             if gm.get("role") != "gate" or gm.get("base_tensors_sha256") not in bases:
                 raise MatcherError(f"--gate {g}: not a gate trained for these models (fusion.train --gate-of)")
         gate = (FusionModel.ensemble([m.float() for m, _ in got]),
-                {"members_from": [str(g) for g in gates], "members": [_member_summary(m) for _, m in got]})
+                {"members_from": _members_from(gates, [m for _, m in got]), "members": _members(m for _, m in got)})
     elif len(paths) == 1 and files[0][1] is not None:  # the gate the one input file holds stays
         gate = (files[0][1], files[0][2]["gate"])
     return save_fusion_weights(model, out, meta, gate=gate)
 
 
-def _member_summary(meta: dict[str, Any]) -> dict[str, Any]:
-    """What a merged file keeps of each member's metadata."""
-    return {k: meta[k] for k in ("seed", "steps", "select_weighting", "command") if k in meta}
+def _members(metas: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """What a merged file keeps of each member's metadata (seed, steps, weighting, command); an input
+    that is itself a merge contributes its members, so re-merging a shipped file keeps its record."""
+    out: list[dict[str, Any]] = []
+    for meta in metas:
+        if "members" in meta:
+            out.extend(meta["members"])
+        else:
+            out.append({k: meta[k] for k in ("seed", "steps", "select_weighting", "command") if k in meta})
+    return out
+
+
+def _members_from(paths: Iterable[str | os.PathLike[str]], metas: list[dict[str, Any]]) -> list[str]:
+    """The files the members came from: a merged input names its own ``members_from``."""
+    out: list[str] = []
+    for path, meta in zip(paths, metas, strict=True):
+        out.extend(meta.get("members_from") or [str(path)])
+    return out
