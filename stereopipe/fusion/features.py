@@ -8,6 +8,7 @@ each is scaled to roughly [-1, 1] so that one model serves images of any size an
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -175,7 +176,7 @@ def fusion_features(
     net: MatchResult,
     sgm: MatchResult,
     num_disparities: int,
-    coarse: tuple[np.ndarray, np.ndarray] | None = None,
+    coarse: tuple[np.ndarray, np.ndarray] | Callable[[], tuple[np.ndarray, np.ndarray]] | None = None,
     out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Candidates]:
     """The fusion model's input and the candidates it chooses between.
@@ -186,7 +187,9 @@ def fusion_features(
         sgm: SGM's result with ``layers["raw"]`` and ``layers["lr_delta"]`` (``keep_layers=True``).
         num_disparities: the search range (px) both matchers were given.
         coarse: for a gate, ``(disparity, matched)`` of
-            :func:`stereopipe.fusion.coarse.coarse_sgm` (H x W float32 px, NaN where none; H x W bool).
+            :func:`stereopipe.fusion.coarse.coarse_sgm` (H x W float32 px, NaN where none; H x W bool),
+            or a function returning it, called once the other channels are filled (so that it may be
+            computed meanwhile in another thread).
         out: a C x H x W float32 array to fill and return instead of a new one (a matcher keeps one per
             image size: a new array's first write page-faults, 0.1-0.3 s at 384x1248 here).
 
@@ -244,7 +247,7 @@ def fusion_features(
     put(cv2.blur(np.abs(sl[..., 1]), (WINDOW, WINDOW)) * (TRUNCATION[1] / 64.0))
     put(gl / 255.0)
     if coarse is not None:
-        dc, matched_c = coarse
+        dc, matched_c = coarse() if callable(coarse) else coarse
         cand.coarse = np.where(np.isfinite(dc), dc, cand.sgm).astype(np.float32)
         put(cand.coarse / scale)
         put(np.clip(cand.coarse - cand.sgm, -DIFF_CLIP, DIFF_CLIP) / DIFF_CLIP)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +66,32 @@ def default_candidate_matchers(weights: str | Path | None = None) -> tuple[Match
     return CFPNetMatcher(None if weights is None else str(weights), dtype="auto"), SGMMatcher(keep_layers=True)
 
 
+class BackgroundCall:
+    """``fn(*args)`` started in a thread; :meth:`result` waits for it and returns its value (or raises
+    its exception), any number of times. ``seconds``: how long ``fn`` ran."""
+
+    def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
+        self._value: Any = None
+        self._error: BaseException | None = None
+        self.seconds = 0.0
+        self._thread = threading.Thread(target=self._run, args=(fn, args), name="stereopipe-coarse-sgm")
+        self._thread.start()
+
+    def _run(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._value = fn(*args)
+        except BaseException as exc:  # handed to the caller
+            self._error = exc
+        self.seconds = time.perf_counter() - t0
+
+    def result(self) -> Any:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
 def run_candidates(net: Matcher, sgm: Matcher, left: np.ndarray, right: np.ndarray,
                    geometry: RectifiedGeometry | None = None, max_disparity: int | None = None
                    ) -> tuple[MatchResult, MatchResult, dict[str, float]]:
@@ -77,12 +104,18 @@ def run_candidates(net: Matcher, sgm: Matcher, left: np.ndarray, right: np.ndarr
     return a, b, {"sgm_s": t1 - t0, "cfpnet_s": time.perf_counter() - t1}
 
 
-def model_input(features: np.ndarray, dtype: Any) -> Any:
-    """C x H x W float32 features as the models' input: 1 x C x H x W ``dtype`` in channels-last memory."""
+def model_input(features: np.ndarray, dtype: Any, out: Any | None = None) -> Any:
+    """C x H x W float32 features as the models' input: 1 x C x H x W ``dtype`` in channels-last memory.
+
+    ``out``: a tensor of that shape, dtype and layout to fill and return instead of a new one (one pass
+    over the features instead of two, and no new pages; the matcher keeps one per thread)."""
     import torch
 
-    x = torch.from_numpy(np.ascontiguousarray(features))[None].to(dtype)
-    return x.contiguous(memory_format=torch.channels_last)
+    src = torch.from_numpy(np.ascontiguousarray(features))[None]
+    fits = (out is not None and tuple(out.shape) == tuple(src.shape) and out.dtype == dtype
+            and out.is_contiguous(memory_format=torch.channels_last))
+    x = out if fits else torch.empty(src.shape, dtype=dtype, memory_format=torch.channels_last)
+    return x.copy_(src)
 
 
 def apply_fusion(model: Any, features: Any, net: np.ndarray, sgm: np.ndarray,
@@ -105,11 +138,12 @@ def apply_fusion(model: Any, features: Any, net: np.ndarray, sgm: np.ndarray,
     return disp, torch.sigmoid(conf[0, 0]).contiguous().numpy().astype(np.float32), take
 
 
-def fuse(model: Any, gate: Any | None, features: np.ndarray, cand: Candidates,
+def fuse(model: Any, gate: Any | None, features: Any, cand: Candidates,
          bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The fusion of one pair: ``model`` chooses between the network and SGM (:func:`apply_fusion` on the
     first ``in_channels`` feature channels); where it takes SGM, a ``gate`` (None: none) chooses between
     SGM and SGM at half resolution (``cand.coarse``; all channels) and gives the residual and confidence.
+    ``features``: C x H x W float32 numpy, or their :func:`model_input` tensor.
 
     Returns:
         ``(disparity, confidence, choice)`` H x W; ``choice`` uint8: 0 network, 1 SGM, 2 SGM at half
@@ -117,7 +151,9 @@ def fuse(model: Any, gate: Any | None, features: np.ndarray, cand: Candidates,
     """
     if gate is not None and cand.coarse is None:
         raise MatcherError("fusion: the gate needs the third candidate (SGM at half resolution)")
-    x = model_input(features, next(model.parameters()).dtype)  # converted once for both models
+    import torch
+
+    x = features if isinstance(features, torch.Tensor) else model_input(features, next(model.parameters()).dtype)
     disp, conf, take = apply_fusion(model, x[:, : model.config.in_channels], cand.net, cand.sgm, bounds)
     choice = np.where(take, 0, 1).astype(np.uint8)
     if gate is not None:
@@ -212,18 +248,20 @@ class LearnedFusionMatcher:
         if vertical:  # the features run along rows: transpose everything, then back
             l_img, r_img = np.swapaxes(l_img, 0, 1), np.swapaxes(r_img, 0, 1)
             a, b = _transposed(a), _transposed(b)
-        coarse = None
-        if self.gate is not None:  # SGM at half resolution, the gate's candidate
+        coarse_job = None
+        if self.gate is not None:  # SGM at half resolution, the gate's candidate, beside the other features
             from stereopipe.fusion.coarse import coarse_sgm
 
-            coarse = coarse_sgm(self.sgm, l_img, r_img, lo + ndisp)
-        t_coarse = time.perf_counter()
+            coarse_job = BackgroundCall(coarse_sgm, self.sgm, l_img, r_img, lo + ndisp)
         buffer = getattr(self._buffers, "features", None)
-        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp, coarse, out=buffer)
+        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp, coarse_job and coarse_job.result, out=buffer)
+        coarse = None if coarse_job is None else coarse_job.result()
         # the next pair of this size (and thread) fills it again; a very large one is not kept alive
         self._buffers.features = feats if feats.nbytes <= KEEP_FEATURES_BYTES else None
         t3 = time.perf_counter()
-        disp, conf, choice = fuse(self.model, self.gate, feats, cand, (float(lo), float(lo + ndisp)))
+        x = model_input(feats, next(self.model.parameters()).dtype, getattr(self._buffers, "model_input", None))
+        self._buffers.model_input = x if feats.nbytes <= KEEP_FEATURES_BYTES else None
+        disp, conf, choice = fuse(self.model, self.gate, x, cand, (float(lo), float(lo + ndisp)))
         none = ~(cand.net_valid | cand.sgm_valid)
         disp[none] = np.nan
         conf[none] = 0.0
@@ -280,8 +318,10 @@ class LearnedFusionMatcher:
             "network_info": {k: v for k, v in a.info.items() if k != "warnings"},
             "sgm_info": {k: v for k, v in b.info.items() if k != "warnings"},
             "time_s": t5 - t2,
-            "timings": {**({"coarse_sgm_s": t_coarse - t2} if coarse is not None else {}),
-                        "features_s": t3 - t_coarse, "model_s": t4 - t3, "refine_s": t5 - t4},
+            # the third candidate runs in a thread while the other features are computed: its own time,
+            # and the features' wall time including any wait for it
+            "timings": {**({"coarse_sgm_s": coarse_job.seconds} if coarse_job is not None else {}),
+                        "features_s": t3 - t2, "model_s": t4 - t3, "refine_s": t5 - t4},
             "warnings": [*warnings, *b.info.get("warnings", [])],
         }
         layers = {"network": a.disparity, "sgm": b.disparity, "takes_network": take}
