@@ -6,11 +6,13 @@ The KITTI 2015 frame 000046 (1242x375) is padded by edge replication to 1248x384
 the fusion reads) and the network run once; then, interleaved ``--repeats`` times, the network's match
 (``CFPNetMatcher.match``, the shipped weights in the default dtype) and the fusion stage alone
 (``LearnedFusionMatcher.combine``: features + model + the weighted-median refinement). Prints the medians
-and their ratio (target <= 0.20), the split of the fusion stage into features, model and refinement (and the third
-candidate, SGM at half resolution, for a fusion file with a gate), and
-the ratio without the refinement (``refine="none"``). ``--weights`` and ``--fusion-weights`` time a candidate
-network and the fusion model trained on it (``scripts/candidate_network.sh``'s OUT/weights/default.safetensors
-and OUT/fusion.safetensors) instead of the shipped pair.
+and their ratio (target <= 0.20), the split of the fusion stage into features, model and refinement (and
+the third candidate, SGM at half resolution, for a fusion file with a gate), and the ratio without the
+refinement (``refine="none"``). The third candidate runs in a thread while the other features are
+computed, so its time is part of the features' wall time, not added to it. ``--weights`` and
+``--fusion-weights`` time a candidate network and the fusion model trained on it
+(``scripts/candidate_network.sh``'s OUT/weights/default.safetensors and OUT/fusion.safetensors) instead of
+the shipped pair.
 """
 
 from __future__ import annotations
@@ -70,8 +72,10 @@ def main() -> None:
     print(f"| network (`CFPNetMatcher.match`) | {med(t_net):.3f} |")
     print(f"| fusion stage (`combine`) | {med(t_fus):.3f} ({med(t_fus) / med(t_net):.2f}x the network) |")
     if any(t_coarse):
-        print(f"| of which SGM at half resolution (the third candidate) | {med(t_coarse):.3f} |")
-    print(f"| of which features | {med(t_feat):.3f} |")
+        print(f"| SGM at half resolution (the third candidate; its own time, in a thread beside the features) "
+              f"| {med(t_coarse):.3f} |")
+    print(f"| of which features{' (with any wait for the third candidate)' if any(t_coarse) else ''} "
+          f"| {med(t_feat):.3f} |")
     print(f"| of which the model | {med(t_model):.3f} |")
     print(f"| of which the refinement | {med(t_refine):.3f} |")
     bare = med([f - r for f, r in zip(t_fus, t_refine, strict=True)])  # per repeat, then the median

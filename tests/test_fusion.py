@@ -239,8 +239,11 @@ def test_fusion_method_runs_and_reports(tmp_path):
     c = result.confidence[np.isfinite(result.disparity)]
     assert c.min() >= 0 and c.max() <= 1
     f = result.info["fusion"]
-    assert f["network_fraction"] + f["sgm_fraction"] == pytest.approx(result.info["valid_fraction"])
-    assert set(result.info["timings"]) == {"sgm_s", "cfpnet_s", "features_s", "model_s", "refine_s"}
+    shares = f["network_fraction"] + f["sgm_fraction"] + f.get("coarse_sgm_fraction", 0.0)
+    assert shares == pytest.approx(result.info["valid_fraction"])
+    assert f["gate"] == ("coarse_sgm_fraction" in f)  # the shipped file's gate takes SGM at half resolution
+    assert set(result.info["timings"]) == {"sgm_s", "cfpnet_s", "features_s", "model_s", "refine_s",
+                                           *(["coarse_sgm_s"] if f["gate"] else [])}
     assert f["refine"] == "wmf"
     inner = result.disparity[10:-10, 40:-10]
     assert np.median(np.abs(inner - 7.0)) < 0.5
