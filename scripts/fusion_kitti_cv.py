@@ -47,9 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     files = {"foldA": load_fusion_file(args.fold_a), "foldB": load_fusion_file(args.fold_b)}
     models = {fold: f[0] for fold, f in files.items()}
     gates = {fold: f[1] for fold, f in files.items()}
-    if set(gates["foldA"]) != set(gates["foldB"]):
-        p.error("the fold models hold different gates")
-    three = bool(gates["foldA"])  # a gate reads scenes cached with the third candidate (__c3 files)
+    if (gates["foldA"] is None) != (gates["foldB"] is None):
+        p.error("one fold model has a gate and the other not")
+    three = gates["foldA"] is not None  # a gate reads scenes cached with the third candidate (__c3 files)
     files = [f for f in sorted(Path(args.cache).glob("kitti2012__*.npz")) if f.stem.endswith("__c3") == three]
     if not files:
         raise SystemExit(f"fusion_kitti_cv: no kitti2012 scenes cached in {args.cache}")

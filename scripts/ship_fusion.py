@@ -60,7 +60,7 @@ def candidates(result: MatchResult, sample: dict[str, Any]) -> dict[str, np.ndar
 
 
 def columns(matcher: LearnedFusionMatcher) -> tuple[str, ...]:
-    return COLUMNS_THREE if matcher.gates else COLUMNS
+    return COLUMNS_THREE if matcher.gate is not None else COLUMNS
 
 
 def score_all(matcher: LearnedFusionMatcher, paths: list[str]) -> list[dict[str, Any]]:

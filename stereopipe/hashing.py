@@ -16,11 +16,11 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-def tensors_sha256(path: str | os.PathLike[str], skip_prefix: str | tuple[str, ...] | None = None) -> str | None:
+def tensors_sha256(path: str | os.PathLike[str], skip_prefix: str | None = None) -> str | None:
     """Hex SHA-256 of the tensors of a ``.safetensors`` file, blind to its metadata and to the tensors'
     names (the sorted digests of each tensor's dtype, shape and bytes): a network whose validation record
     is rewritten, or whose keys are saved in another layout, keeps it. ``skip_prefix``: leave out the
-    tensors whose names start with it, or with one of them (a fusion file's gates). None for other files or a file
+    tensors whose names start with it (a fusion file's gate). None for other files or a file
     safetensors cannot read."""
     if Path(path).suffix != ".safetensors":
         return None

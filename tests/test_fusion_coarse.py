@@ -113,13 +113,12 @@ def test_a_gate_learns_where_to_take_the_third_candidate_and_is_stored_with_its_
     assert tensors_sha256(out, skip_prefix="gate.") == tensors_sha256(base)  # the main model unchanged
     s = scenes[0]
     cand = Candidates(s.net, s.sgm, np.ones(s.gt.shape, bool), np.ones(s.gt.shape, bool), s.coarse)
-    disp, conf, choice = fuse(model, {"sgm": gate_again}, s.features, cand, (0.0, 64.0))
+    disp, conf, choice = fuse(model, gate_again, s.features, cand, (0.0, 64.0))
     for k, cols in enumerate((slice(2, 20), slice(28, 44), slice(52, 70))):
         assert (choice[:, cols] == k).mean() > 0.9, k
     assert np.median(np.abs(disp - s.gt)) < 0.5 and conf.shape == disp.shape
     with pytest.raises(MatcherError, match="third candidate"):
-        fuse(model, {"sgm": gate_again}, s.features, Candidates(s.net, s.sgm, cand.net_valid, cand.sgm_valid),
-             (0.0, 64.0))
+        fuse(model, gate_again, s.features, Candidates(s.net, s.sgm, cand.net_valid, cand.sgm_valid), (0.0, 64.0))
     other = save_fusion_weights(FusionModel(FusionModelConfig(in_channels=len(FEATURE_NAMES))),
                                 tmp_path / "other.safetensors", {})
     with pytest.raises(MatcherError, match="not a gate trained for these models"):
@@ -192,44 +191,3 @@ def test_re_merging_a_merged_file_keeps_its_members_record(tmp_path):
     again = read_fusion_metadata(merge_fusion_weights([pair], tmp_path / "again.safetensors"))
     assert again["members"] == meta["members"] and again["members_from"] == [str(a), str(b)]
     assert again["cloud_min_confidence"] == 0.5
-
-
-def test_a_network_side_gate_takes_the_third_candidate_where_the_model_wrongly_takes_the_network(tmp_path):
-    """``--gate-side network``: where the main model takes the network, a gate chooses between the
-    network and SGM at half resolution; a file holds gates of both sides, each under its own key."""
-    from stereopipe.fusion.features import Candidates
-    from stereopipe.fusion.matcher import fuse
-
-    scenes = _banded_scenes()
-    quiet = FusionTrainConfig(steps=80, batch=2, crop=32, lr=1e-2)
-    # the main model sees the network right in bands 1 and 3 (where SGM at half resolution is right)
-    two = [FusionScene(s.features[: len(FEATURE_NAMES)], np.where(s.coarse == s.gt, s.gt, s.net), s.sgm, s.gt,
-                       s.name, s.family) for s in scenes]
-    two = [FusionScene(np.concatenate([np.maximum(s.features[:1], sc.features[len(FEATURE_NAMES):][:1]),
-                                       s.features[1:]]), s.net, s.sgm, s.gt, s.name, s.family)
-           for s, sc in zip(two, scenes, strict=True)]  # its "network band" flag covers band 3 too
-    main = train_fusion(two, quiet, log=lambda m: None)
-    base = save_fusion_weights(main, tmp_path / "main.safetensors", {"trained_on": ["synthetic"]})
-    gated = gate_scenes([FusionScene(np.concatenate([t.features, s.features[len(FEATURE_NAMES):]]), s.net, s.sgm,
-                                     s.gt, s.name, s.family, s.coarse) for s, t in zip(scenes, two, strict=True)],
-                        main, side="network")
-    assert np.isnan(gated[0].gt[:, 28:44]).all() and np.isfinite(gated[0].gt[:, 2:20]).all()
-    with pytest.raises(ValueError, match="gate side"):
-        gate_scenes(scenes, main, side="both")
-    gate = train_fusion(gated, quiet, FusionModelConfig(in_channels=THREE), log=lambda m: None)
-    g = save_fusion_weights(gate, tmp_path / "gate.safetensors", {
-        "role": "gate", "gate_side": "network", "base_tensors_sha256": tensors_sha256(base)},
-        features=feature_names(3))
-    out = merge_fusion_weights([base], tmp_path / "fusion.safetensors", gates=[g])
-    meta = read_fusion_metadata(out)
-    assert "network_gate" in meta and "gate" not in meta
-    assert load_fusion_gate(out) is None and load_fusion_gate(out, "network") is not None
-    model, net_gate = load_fusion_model(out)[0], load_fusion_gate(out, "network")
-    s, t = scenes[0], two[0]
-    features = np.concatenate([t.features, s.features[len(FEATURE_NAMES):]])
-    cand = Candidates(s.net, s.sgm, np.ones(s.gt.shape, bool), np.ones(s.gt.shape, bool), s.coarse)
-    _, _, choice = fuse(model, {"network": net_gate}, features, cand, (0.0, 64.0))
-    for k, cols in enumerate((slice(2, 20), slice(28, 44), slice(52, 70))):
-        assert (choice[:, cols] == k).mean() > 0.9, k
-    kept = merge_fusion_weights([out], tmp_path / "kept.safetensors")  # re-merging keeps it
-    assert load_fusion_gate(kept, "network") is not None

@@ -138,31 +138,28 @@ def apply_fusion(model: Any, features: Any, net: np.ndarray, sgm: np.ndarray,
     return disp, torch.sigmoid(conf[0, 0]).contiguous().numpy().astype(np.float32), take
 
 
-def fuse(model: Any, gates: dict[str, Any], features: Any, cand: Candidates,
+def fuse(model: Any, gate: Any | None, features: Any, cand: Candidates,
          bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The fusion of one pair: ``model`` chooses between the network and SGM (:func:`apply_fusion` on the
-    first ``in_channels`` feature channels); where it takes SGM, the ``"sgm"`` gate of ``gates`` (if any)
-    chooses between SGM and SGM at half resolution (``cand.coarse``; all channels), and where it takes the
-    network, the ``"network"`` gate between the network and that candidate; a gate gives the residual and
-    confidence where it acts. ``features``: C x H x W float32 numpy, or their :func:`model_input` tensor.
+    first ``in_channels`` feature channels); where it takes SGM, a ``gate`` (None: none) chooses between
+    SGM and SGM at half resolution (``cand.coarse``; all channels) and gives the residual and confidence.
+    ``features``: C x H x W float32 numpy, or their :func:`model_input` tensor.
 
     Returns:
         ``(disparity, confidence, choice)`` H x W; ``choice`` uint8: 0 network, 1 SGM, 2 SGM at half
         resolution.
     """
-    if gates and cand.coarse is None:
+    if gate is not None and cand.coarse is None:
         raise MatcherError("fusion: the gate needs the third candidate (SGM at half resolution)")
     import torch
 
     x = features if isinstance(features, torch.Tensor) else model_input(features, next(model.parameters()).dtype)
     disp, conf, take = apply_fusion(model, x[:, : model.config.in_channels], cand.net, cand.sgm, bounds)
     choice = np.where(take, 0, 1).astype(np.uint8)
-    for side, where, other in (("sgm", ~take, cand.sgm), ("network", take, cand.net)):
-        if gates.get(side) is None:
-            continue
-        d_gate, c_gate, take_coarse = apply_fusion(gates[side], x, cand.coarse, other, bounds)
-        disp, conf = np.where(where, d_gate, disp), np.where(where, c_gate, conf)
-        choice[where & take_coarse] = 2
+    if gate is not None:
+        d_gate, c_gate, take_coarse = apply_fusion(gate, x, cand.coarse, cand.sgm, bounds)
+        disp, conf = np.where(take, disp, d_gate), np.where(take, conf, c_gate)
+        choice[~take & take_coarse] = 2
     return disp, conf, choice
 
 
@@ -192,7 +189,7 @@ class LearnedFusionMatcher:
         self.net, self.sgm = net, sgm
         self.sgm.keep_layers = True
         self.weights = Path(weights) if weights is not None else SHIPPED
-        self.model, gates, self.metadata = load_fusion_file(self.weights)
+        self.model, gate, self.metadata = load_fusion_file(self.weights)
         #: per thread, the last features array, refilled for a pair of the same size (no new pages)
         self._buffers = threading.local()
         #: what the run says about the network's window when it was asked for another one
@@ -208,9 +205,8 @@ class LearnedFusionMatcher:
                     f"was trained on {_window(trained)} and runs its network so")
             self.net.regression_radius = trained
         self.model = _prepared(FusedEnsemble.from_model(self.model), dtype)
-        #: the file's gates by side (stereopipe.fusion.weights): where the model takes SGM ("sgm") or the
-        #: network ("network"), that candidate or SGM at half resolution
-        self.gates = {side: _prepared(FusedEnsemble.from_model(g), dtype) for side, g in gates.items()}
+        #: the file's gate (stereopipe.fusion.weights): SGM or SGM at half resolution where the model takes SGM
+        self.gate = None if gate is None else _prepared(FusedEnsemble.from_model(gate), dtype)
         #: the point cloud's advised threshold (``PointCloudStage(min_confidence="auto")``)
         self.cloud_min_confidence = float(self.metadata.get("cloud_min_confidence", CLOUD_MIN_CONFIDENCE))
 
@@ -253,7 +249,7 @@ class LearnedFusionMatcher:
             l_img, r_img = np.swapaxes(l_img, 0, 1), np.swapaxes(r_img, 0, 1)
             a, b = _transposed(a), _transposed(b)
         coarse_job = None
-        if self.gates:  # SGM at half resolution, the gates' candidate, beside the other features
+        if self.gate is not None:  # SGM at half resolution, the gate's candidate, beside the other features
             from stereopipe.fusion.coarse import coarse_sgm
 
             coarse_job = BackgroundCall(coarse_sgm, self.sgm, l_img, r_img, lo + ndisp)
@@ -265,7 +261,7 @@ class LearnedFusionMatcher:
         t3 = time.perf_counter()
         x = model_input(feats, next(self.model.parameters()).dtype, getattr(self._buffers, "model_input", None))
         self._buffers.model_input = x if feats.nbytes <= KEEP_FEATURES_BYTES else None
-        disp, conf, choice = fuse(self.model, self.gates, x, cand, (float(lo), float(lo + ndisp)))
+        disp, conf, choice = fuse(self.model, self.gate, x, cand, (float(lo), float(lo + ndisp)))
         none = ~(cand.net_valid | cand.sgm_valid)
         disp[none] = np.nan
         conf[none] = 0.0
@@ -312,8 +308,7 @@ class LearnedFusionMatcher:
             "fusion": {
                 "weights": str(self.weights),
                 "refine": self.refine,
-                "gate": bool(self.gates),
-                "gates": sorted(self.gates),
+                "gate": self.gate is not None,
                 "network_fraction": float((take & valid).mean()),
                 "sgm_fraction": float(((choice == 1) & valid).mean()),
                 **({"coarse_sgm_fraction": float(((choice == 2) & valid).mean())} if coarse is not None else {}),

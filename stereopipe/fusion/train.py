@@ -10,8 +10,7 @@ Losses per pixel with ground truth ``g`` (candidates ``n`` network, ``s`` SGM, e
 
 A **gate** (``--gate-of MODEL``; :mod:`stereopipe.fusion.weights`) is trained the same way on the
 features with the third candidate, its two candidates being SGM at half resolution (in the network's
-place) and SGM, on the pixels where ``MODEL`` takes SGM only; with ``--gate-side network``, SGM at half
-resolution and the network, on the pixels where ``MODEL`` takes the network.
+place) and SGM, on the pixels where ``MODEL`` takes SGM only.
 
 Random crops of ``crop`` px, Adam with a cosine decay. Deterministic for a seed.
 
@@ -107,23 +106,17 @@ def fusion_losses(model: FusionModel, feats: torch.Tensor, net: torch.Tensor, sg
     return {"total": total, "select": l_sel, "residual": l_res, "confidence": l_conf}
 
 
-def gate_scenes(scenes: Sequence[FusionScene], model: FusionModel, side: str = "sgm") -> list[FusionScene]:
+def gate_scenes(scenes: Sequence[FusionScene], model: FusionModel) -> list[FusionScene]:
     """The training scenes of a gate for ``model``: scenes cached with the third candidate, as pairs
-    (coarse SGM, SGM) with the ground truth kept only where ``model`` takes SGM (``side="sgm"``), or as
-    pairs (coarse SGM, network) with it kept only where ``model`` takes the network (``"network"``)."""
-    if side not in ("sgm", "network"):
-        raise ValueError(f"gate side: 'sgm' or 'network', got {side!r}")
+    (coarse SGM, SGM) with the ground truth kept only where ``model`` takes SGM."""
     out = []
     for sc in scenes:
         if sc.coarse is None:
             raise ValueError(f"{sc.family}/{sc.name}: cached without the third candidate")
         with torch.inference_mode():
             select = model(torch.from_numpy(sc.features[: len(FEATURE_NAMES)])[None])[0][0, 0].numpy()
-        takes_network = select > 0
-        acts = takes_network if side == "network" else ~takes_network
-        gt = np.where(acts, sc.gt, np.nan).astype(np.float32)
-        other = sc.net if side == "network" else sc.sgm
-        out.append(FusionScene(sc.features, sc.coarse, other, gt, sc.name, sc.family))
+        gt = np.where(select <= 0, sc.gt, np.nan).astype(np.float32)
+        out.append(FusionScene(sc.features, sc.coarse, sc.sgm, gt, sc.name, sc.family))
     return out
 
 
@@ -200,7 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from cfpnet.hub import resolve_weights
     from stereopipe.fusion.data import cached_scenes, source_label
     from stereopipe.fusion.matcher import default_candidate_matchers
-    from stereopipe.fusion.weights import GATE_PREFIXES, merge_fusion_weights, save_fusion_weights
+    from stereopipe.fusion.weights import GATE_PREFIX, merge_fusion_weights, save_fusion_weights
     from stereopipe.hashing import file_sha256, tensors_sha256
 
     p = argparse.ArgumentParser(prog="python -m stereopipe.fusion.train", description=__doc__.split("\n")[0])
@@ -215,9 +208,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--gate-of", metavar="MODEL", default=None,
                    help="train a gate for this fusion model: where it takes SGM, SGM or SGM at half resolution "
                         "(stereopipe.fusion.coarse); the scenes are cached with that third candidate")
-    p.add_argument("--gate-side", choices=("sgm", "network"), default="sgm",
-                   help="with --gate-of: the gate acts where the model takes SGM (sgm) or the network "
-                        "(network: network or SGM at half resolution there) [sgm]")
     p.add_argument("--out", required=True, help="the .safetensors file to write")
     p.add_argument("--steps", type=int, default=FusionTrainConfig.steps)
     p.add_argument("--seed", type=int, default=0)
@@ -314,7 +304,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--family-weight: {exc}")
     features = feature_names(candidates)
     if base is not None:
-        scenes = gate_scenes(scenes, base, args.gate_side)
+        scenes = gate_scenes(scenes, base)
     model = train_fusion(scenes, FusionTrainConfig(steps=args.steps, seed=args.seed,
                                                    select_weighting=args.select_weighting,
                                                    family_weights=family_weights),
@@ -329,8 +319,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "network_tensors_sha256": tensors_sha256(network), "sgm_params": dataclasses.asdict(sgm.params),
         NETWORK_REGRESSION_KEY: "full" if net.regression_radius is None else net.regression_radius,
         "command": command,
-        **({"role": "gate", "gate_side": args.gate_side,
-            "base_tensors_sha256": tensors_sha256(args.gate_of, skip_prefix=GATE_PREFIXES)}
+        **({"role": "gate", "base_tensors_sha256": tensors_sha256(args.gate_of, skip_prefix=GATE_PREFIX)}
            if base is not None else {})}, features=features)
     print(f"wrote {args.out}")
     return 0

@@ -5,14 +5,11 @@ The metadata (JSON under the header key ``stereopipe``) holds ``config`` (:class
 ``validation``: a :class:`~stereopipe.matchers.validation_record.ValidationRecord`-shaped record of
 the fusion output against SGM on held-out scenes, which ``--method auto`` reads.
 
-A file may also hold **gates**: models of the same shape over the features with the third candidate
-(:func:`~stereopipe.fusion.features.feature_names` ``(3)``), SGM at half resolution
-(:mod:`stereopipe.fusion.coarse`). The ``sgm`` gate (metadata ``gate``, tensors under ``gate.``) chooses,
-where the main model takes SGM, between SGM and that candidate; the ``network`` gate (metadata
-``network_gate``, tensors under ``network_gate.``), where the main model takes the network, between the
-network and that candidate. Each gives the residual and confidence where it acts. A gate trained on its
-own is a file of its own (metadata ``role: gate``, ``gate_side``) until ``--merge ... --gate`` puts it
-into a fusion file.
+A file may also hold a **gate** (metadata ``gate``, tensors under ``gate.``): a second model of the same
+shape over the features with the third candidate (:func:`~stereopipe.fusion.features.feature_names`
+``(3)``) that, where the main model takes SGM, chooses between SGM and SGM at half resolution
+(:mod:`stereopipe.fusion.coarse`) and gives the residual and confidence there. A gate trained on its own
+is a file of its own (metadata ``role: gate``) until ``--merge ... --gate`` puts it into a fusion file.
 
 The shipped file is ``stereopipe/fusion/weights/fusion.safetensors``.
 """
@@ -29,13 +26,8 @@ from stereopipe.errors import MatcherError
 
 SHIPPED = Path(__file__).with_name("weights") / "fusion.safetensors"
 _KEY = "stereopipe"
-#: per side a gate acts on (where the main model takes SGM or the network): its metadata key and the
-#: prefix of its tensors in a fusion file
-GATE_SIDES: dict[str, tuple[str, str]] = {"sgm": ("gate", "gate."), "network": ("network_gate", "network_gate.")}
-#: prefix of the SGM-side gate's tensors
-GATE_PREFIX = GATE_SIDES["sgm"][1]
-#: the prefixes of all gates' tensors (what the main model's tensor hash leaves out)
-GATE_PREFIXES: tuple[str, ...] = tuple(prefix for _, prefix in GATE_SIDES.values())
+#: prefix of the gate's tensors in a fusion file that holds one
+GATE_PREFIX = "gate."
 
 
 def read_fusion_metadata(path: str | os.PathLike[str] = SHIPPED) -> dict[str, Any]:
@@ -63,13 +55,11 @@ def read_fusion_metadata(path: str | os.PathLike[str] = SHIPPED) -> dict[str, An
 
 
 def save_fusion_weights(model: Any, path: str | os.PathLike[str], metadata: dict[str, Any],
-                        features: Sequence[str] | None = None,
-                        gates: dict[str, tuple[Any, dict[str, Any]]] | None = None) -> Path:
+                        features: Sequence[str] | None = None, gate: tuple[Any, dict[str, Any]] | None = None) -> Path:
     """Write ``model`` (a :class:`~stereopipe.fusion.model.FusionModel`) and ``metadata`` atomically.
 
     ``features``: the channels it reads (default :data:`~stereopipe.fusion.features.FEATURE_NAMES`; a
-    gate file's are ``feature_names(3)``). ``gates``: per side (:data:`GATE_SIDES`), ``(gate model, its
-    metadata)`` to store with it.
+    gate file's are ``feature_names(3)``). ``gate``: ``(gate model, its metadata)`` to store with it.
     """
     from safetensors.torch import save_file
 
@@ -78,11 +68,11 @@ def save_fusion_weights(model: Any, path: str | os.PathLike[str], metadata: dict
 
     meta = {**metadata, "config": model.config.to_dict(), "feature_names": list(features or FEATURE_NAMES)}
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
-    for side, (gate_model, gate_meta) in (gates or {}).items():
-        key, prefix = GATE_SIDES[side]
-        meta[key] = {**{k: v for k, v in gate_meta.items() if k not in ("config", "feature_names", "role")},
-                     "config": gate_model.config.to_dict(), "feature_names": list(feature_names(3))}
-        state.update({prefix + k: v.detach().contiguous().cpu() for k, v in gate_model.state_dict().items()})
+    if gate is not None:
+        gate_model, gate_meta = gate
+        meta["gate"] = {**{k: v for k, v in gate_meta.items() if k not in ("config", "feature_names", "role")},
+                        "config": gate_model.config.to_dict(), "feature_names": list(feature_names(3))}
+        state.update({GATE_PREFIX + k: v.detach().contiguous().cpu() for k, v in gate_model.state_dict().items()})
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(p) as tmp:
@@ -95,19 +85,18 @@ def update_fusion_metadata(path: str | os.PathLike[str], **fields: Any) -> None:
     from stereopipe.fusion.features import feature_names
 
     features = feature_names(3) if read_fusion_metadata(path).get("role") == "gate" else None
-    model, gates, meta = load_fusion_file(path, features=features)
+    model, gate, meta = load_fusion_file(path, features=features)
     meta.update(fields)
-    gate_metas = {side: meta.pop(key, None) or {} for side, (key, _) in GATE_SIDES.items()}
+    gate_meta = meta.pop("gate", None)
     for k in ("config", "feature_names"):
         meta.pop(k, None)
     save_fusion_weights(model, path, meta, features=features,
-                        gates={side: (g, gate_metas[side]) for side, g in gates.items()})
+                        gate=None if gate is None else (gate, gate_meta or {}))
 
 
 def load_fusion_file(path: str | os.PathLike[str] = SHIPPED,
-                     features: Sequence[str] | None = None) -> tuple[Any, dict[str, Any], dict[str, Any]]:
-    """``(model, gates, metadata)`` of a fusion weights file, read once, in eval mode on the CPU;
-    ``gates``: the gates it holds, by side (:data:`GATE_SIDES`; empty for none).
+                     features: Sequence[str] | None = None) -> tuple[Any, Any | None, dict[str, Any]]:
+    """``(model, gate or None, metadata)`` of a fusion weights file, read once, in eval mode on the CPU.
     ``features``: the channels the model must read (default
     :data:`~stereopipe.fusion.features.FEATURE_NAMES`; ``feature_names(3)`` for a gate file).
 
@@ -120,14 +109,13 @@ def load_fusion_file(path: str | os.PathLike[str] = SHIPPED,
 
     meta = read_fusion_metadata(path)
     tensors = load_file(str(path))
-    state = {k: v for k, v in tensors.items() if not k.startswith(GATE_PREFIXES)}
+    state = {k: v for k, v in tensors.items() if not k.startswith(GATE_PREFIX)}
     model = _model_from(meta, state, tuple(features or FEATURE_NAMES), path)
-    gates = {}
-    for side, (key, prefix) in GATE_SIDES.items():
-        if isinstance(meta.get(key), dict):
-            gate_state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
-            gates[side] = _model_from(meta[key], gate_state, feature_names(3), f"{path} (its {side} gate)")
-    return model, gates, meta
+    gate = None
+    if isinstance(meta.get("gate"), dict):
+        gate_state = {k[len(GATE_PREFIX):]: v for k, v in tensors.items() if k.startswith(GATE_PREFIX)}
+        gate = _model_from(meta["gate"], gate_state, feature_names(3), f"{path} (its gate)")
+    return model, gate, meta
 
 
 def load_fusion_model(path: str | os.PathLike[str] = SHIPPED,
@@ -143,16 +131,15 @@ def load_fusion_model(path: str | os.PathLike[str] = SHIPPED,
     return model, meta
 
 
-def load_fusion_gate(path: str | os.PathLike[str] = SHIPPED, side: str = "sgm") -> Any | None:
-    """The ``side`` gate a fusion weights file holds (module docstring), in eval mode on the CPU; None if
-    none.
+def load_fusion_gate(path: str | os.PathLike[str] = SHIPPED) -> Any | None:
+    """The gate a fusion weights file holds (module docstring), in eval mode on the CPU; None if none.
 
     Raises:
         MatcherError: unreadable file, or a model or gate on other features than this version's.
     """
-    if not isinstance(read_fusion_metadata(path).get(GATE_SIDES[side][0]), dict):
+    if not isinstance(read_fusion_metadata(path).get("gate"), dict):
         return None
-    return load_fusion_file(path)[1][side]
+    return load_fusion_file(path)[1]
 
 
 def _model_from(meta: dict[str, Any], state: dict[str, Any], features: tuple[str, ...], label: Any) -> Any:
@@ -179,9 +166,8 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
     ``network_sha256``, ``network_tensors_sha256``, which ``auto`` checks, and the soft-argmin window it
     ran with, ``network_regression_radius``) carries over.
 
-    ``gates``: gate files (``fusion.train --gate-of``) trained for that model, grouped by their side
-    (``gate_side``, :data:`GATE_SIDES`), each group merged the same way and stored with it; without
-    them the gates a single input file holds are kept.
+    ``gates``: gate files (``fusion.train --gate-of``) trained for that model, merged the same way and
+    stored with it; without them the gate a single input file holds is kept.
 
     Raises:
         MatcherError: the models were trained on the outputs of different network weights, or a
@@ -211,25 +197,18 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
         values = [m.get(key) for _, m in loaded]
         if values[0] is not None and all(v == values[0] for v in values):
             meta[key] = values[0]
-    merged: dict[str, tuple[Any, dict[str, Any]]] = {}
+    gate = None
     if gates:
-        bases = [tensors_sha256(p, skip_prefix=GATE_PREFIXES) for p in paths]
-        by_side: dict[str, list[tuple[str | os.PathLike[str], Any, dict[str, Any]]]] = {}
-        for g in gates:
-            gate_model, gm = load_fusion_model(g, features=feature_names(3))
+        bases = [tensors_sha256(p, skip_prefix=GATE_PREFIX) for p in paths]
+        got = [load_fusion_model(g, features=feature_names(3)) for g in gates]
+        for g, (_, gm) in zip(gates, got, strict=True):
             if gm.get("role") != "gate" or gm.get("base_tensors_sha256") not in bases:
                 raise MatcherError(f"--gate {g}: not a gate trained for these models (fusion.train --gate-of)")
-            side = gm.get("gate_side", "sgm")
-            if side not in GATE_SIDES:
-                raise MatcherError(f"--gate {g}: unknown gate side {side!r}")
-            by_side.setdefault(side, []).append((g, gate_model, gm))
-        for side, got in by_side.items():
-            merged[side] = (FusionModel.ensemble([m.float() for _, m, _ in got]),
-                            {"members_from": _members_from([g for g, _, _ in got], [m for _, _, m in got]),
-                             "members": _members(m for _, _, m in got)})
-    elif len(paths) == 1:  # the gates the one input file holds stay
-        merged = {side: (g, files[0][2][GATE_SIDES[side][0]]) for side, g in files[0][1].items()}
-    return save_fusion_weights(model, out, meta, gates=merged)
+        gate = (FusionModel.ensemble([m.float() for m, _ in got]),
+                {"members_from": _members_from(gates, [m for _, m in got]), "members": _members(m for _, m in got)})
+    elif len(paths) == 1 and files[0][1] is not None:  # the gate the one input file holds stays
+        gate = (files[0][1], files[0][2]["gate"])
+    return save_fusion_weights(model, out, meta, gate=gate)
 
 
 def _members(metas: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
