@@ -129,3 +129,19 @@ print("same")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                           cwd=Path(__file__).resolve().parents[1])
     assert proc.returncode == 0 and proc.stdout.strip() == "same", proc.stderr[-2000:]
+
+
+def test_other_weights_of_opencvs_filter_run_and_a_wrong_name_is_refused():
+    """``weight`` picks OpenCV's weighting of colour differences (``scripts/refine_variants.py`` compares
+    them); the Gaussian one keeps the edge on the image edge where ignoring the colours ("off") does not."""
+    image, truth = two_surfaces()
+    noisy = truth.copy()
+    noisy[:, 40:42] = 30.0  # the left surface fattened 2 px into the right one
+    sharp = weighted_median(noisy, image, weight="exp")
+    blind = weighted_median(noisy, image, weight="off")
+    assert np.abs(sharp[:, 40:42] - 10.0).max() < 0.5
+    assert np.abs(blind[:, 40:42] - 10.0).min() > 5.0  # a plain median: 30 is most of each 11x11 window
+    for w in ("iv1", "iv2", "cos", "jac"):
+        assert weighted_median(noisy, image, weight=w).shape == truth.shape
+    with pytest.raises(ValueError, match="weight must be one of"):
+        weighted_median(noisy, image, weight="gauss")

@@ -66,7 +66,7 @@ def guide_image(image: np.ndarray) -> np.ndarray:
 
 
 def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_RADIUS,
-                    sigma: float = WMF_SIGMA, guide_step: int = GUIDE_STEP) -> np.ndarray:
+                    sigma: float = WMF_SIGMA, guide_step: int = GUIDE_STEP, weight: str = "exp") -> np.ndarray:
     """H x W float32 disparity (px, NaN invalid) refined by the image-guided weighted median.
 
     Args:
@@ -75,9 +75,14 @@ def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_
         radius: window radius in px.
         sigma: colour scale of the weights, in grey levels of the full 0-255 scale.
         guide_step: the guide's colours are divided by this (1: all 256 levels per channel).
+        weight: OpenCV's weight of a neighbour's colour difference: ``"exp"`` (the Gaussian above; the
+            shipped one), ``"iv1"``, ``"iv2"``, ``"cos"``, ``"jac"`` or ``"off"`` (``cv2.ximgproc.WMF_*``).
     """
     import cv2
 
+    kinds = {"exp": "WMF_EXP", "iv1": "WMF_IV1", "iv2": "WMF_IV2", "cos": "WMF_COS", "jac": "WMF_JAC", "off": "WMF_OFF"}
+    if weight not in kinds:
+        raise ValueError(f"refinement: weight must be one of {', '.join(kinds)}, got {weight!r}")
     d = np.asarray(disparity, dtype=np.float32)
     guide = guide_image(image)
     if guide.shape[:2] != d.shape:
@@ -95,7 +100,8 @@ def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_
     mask = valid.astype(np.uint8)
     with _WMF_LOCK:
         cv2.setRNGSeed(WMF_SEED)
-        out = cv2.ximgproc.weightedMedianFilter(guide, levels, int(radius), sigma=float(sigma) / step, mask=mask)
+        out = cv2.ximgproc.weightedMedianFilter(guide, levels, int(radius), sigma=float(sigma) / step,
+                                                weightType=getattr(cv2.ximgproc, kinds[weight]), mask=mask)
     refined = (lo + level * out.astype(np.float64)).astype(np.float32)
     refined[~valid] = np.nan
     return refined
