@@ -191,3 +191,37 @@ def test_re_merging_a_merged_file_keeps_its_members_record(tmp_path):
     again = read_fusion_metadata(merge_fusion_weights([pair], tmp_path / "again.safetensors"))
     assert again["members"] == meta["members"] and again["members_from"] == [str(a), str(b)]
     assert again["cloud_min_confidence"] == 0.5
+
+
+def test_the_third_candidate_runs_beside_the_features_and_its_errors_reach_the_caller(monkeypatch, tmp_path):
+    """The half-resolution SGM runs in a thread while the other features are computed: its result is the
+    one a direct call gives, and an exception it raises comes out of ``combine`` (no thread left behind)."""
+    import threading
+
+    import stereopipe.fusion.coarse as coarse_module
+    from stereopipe.fusion.matcher import BackgroundCall, LearnedFusionMatcher, default_candidate_matchers
+
+    call = BackgroundCall(lambda a, b: a + b, 2, 3)
+    assert call.result() == 5 and call.result() == 5 and call.seconds >= 0.0
+    failing = BackgroundCall(lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        failing.result()
+    base = save_fusion_weights(FusionModel(FusionModelConfig(in_channels=len(FEATURE_NAMES))),
+                               tmp_path / "main.safetensors", {})
+    g = save_fusion_weights(FusionModel(FusionModelConfig(in_channels=THREE)), tmp_path / "gate.safetensors",
+                            {"role": "gate", "base_tensors_sha256": tensors_sha256(base)}, features=feature_names(3))
+    path = merge_fusion_weights([base], tmp_path / "fusion.safetensors", gates=[g])
+    net, sgm = default_candidate_matchers()
+    matcher = LearnedFusionMatcher(net, sgm, path)
+    left, right = texture_pair(64, 128)
+    result = matcher.match(left, right, max_disparity=32)
+    direct = coarse_sgm(sgm, left, right, 32)[0]
+    np.testing.assert_array_equal(result.layers["coarse_sgm"], direct)
+
+    def broken(*args: object) -> None:
+        raise MatcherError("coarse SGM failed")
+
+    monkeypatch.setattr(coarse_module, "coarse_sgm", broken)
+    with pytest.raises(MatcherError, match="coarse SGM failed"):
+        matcher.match(left, right, max_disparity=32)
+    assert not any(t.name == "stereopipe-coarse-sgm" for t in threading.enumerate())
