@@ -67,14 +67,14 @@ def default_candidate_matchers(weights: str | Path | None = None) -> tuple[Match
 
 
 class BackgroundCall:
-    """``fn(*args)`` started in a thread; :meth:`result` waits for it and returns its value (or raises
-    its exception), any number of times. ``seconds``: how long ``fn`` ran."""
+    """``fn(*args)`` started in a thread named ``name``; :meth:`result` waits for it and returns its value
+    (or raises its exception), any number of times. ``seconds``: how long ``fn`` ran."""
 
-    def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
+    def __init__(self, fn: Callable[..., Any], *args: Any, name: str = "stereopipe-background") -> None:
         self._value: Any = None
         self._error: BaseException | None = None
         self.seconds = 0.0
-        self._thread = threading.Thread(target=self._run, args=(fn, args), name="stereopipe-coarse-sgm")
+        self._thread = threading.Thread(target=self._run, args=(fn, args), name=name)
         self._thread.start()
 
     def _run(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
@@ -252,9 +252,10 @@ class LearnedFusionMatcher:
         if self.gate is not None:  # SGM at half resolution, the gate's candidate, beside the other features
             from stereopipe.fusion.coarse import coarse_sgm
 
-            coarse_job = BackgroundCall(coarse_sgm, self.sgm, l_img, r_img, lo + ndisp)
+            coarse_job = BackgroundCall(coarse_sgm, self.sgm, l_img, r_img, lo + ndisp, name="stereopipe-coarse-sgm")
         buffer = getattr(self._buffers, "features", None)
-        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp, coarse_job and coarse_job.result, out=buffer)
+        feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp, None if coarse_job is None else coarse_job.result,
+                                      out=buffer)
         coarse = None if coarse_job is None else coarse_job.result()
         # the next pair of this size (and thread) fills it again; a very large one is not kept alive
         self._buffers.features = feats if feats.nbytes <= KEEP_FEATURES_BYTES else None

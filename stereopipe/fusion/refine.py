@@ -36,6 +36,9 @@ REFINE_METHODS: tuple[str, ...] = FUSION_REFINE
 #: the window radius (px) and the colour scale (grey levels) of the weighted median
 WMF_RADIUS = 5
 WMF_SIGMA = 25.0
+#: OpenCV's weightings of a neighbour's colour difference (``cv2.ximgproc.WMF_*``); "exp" is the shipped one
+WMF_WEIGHTS: dict[str, str] = {"exp": "WMF_EXP", "iv1": "WMF_IV1", "iv2": "WMF_IV2", "cos": "WMF_COS",
+                               "jac": "WMF_JAC", "off": "WMF_OFF"}
 #: the guide's colours are divided by this before filtering (64 levels per channel)
 GUIDE_STEP = 4
 #: the seed of OpenCV's random generator before each filter call (its colour clustering draws from it)
@@ -80,9 +83,8 @@ def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_
     """
     import cv2
 
-    kinds = {"exp": "WMF_EXP", "iv1": "WMF_IV1", "iv2": "WMF_IV2", "cos": "WMF_COS", "jac": "WMF_JAC", "off": "WMF_OFF"}
-    if weight not in kinds:
-        raise ValueError(f"refinement: weight must be one of {', '.join(kinds)}, got {weight!r}")
+    if weight not in WMF_WEIGHTS:
+        raise ValueError(f"refinement: weight must be one of {', '.join(WMF_WEIGHTS)}, got {weight!r}")
     d = np.asarray(disparity, dtype=np.float32)
     guide = guide_image(image)
     if guide.shape[:2] != d.shape:
@@ -101,7 +103,7 @@ def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_
     with _WMF_LOCK:
         cv2.setRNGSeed(WMF_SEED)
         out = cv2.ximgproc.weightedMedianFilter(guide, levels, int(radius), sigma=float(sigma) / step,
-                                                weightType=getattr(cv2.ximgproc, kinds[weight]), mask=mask)
+                                                weightType=getattr(cv2.ximgproc, WMF_WEIGHTS[weight]), mask=mask)
     refined = (lo + level * out.astype(np.float64)).astype(np.float32)
     refined[~valid] = np.nan
     return refined
