@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from cfpnet.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from cfpnet.hub import WEIGHTS_DIR  # noqa: E402
-from stereopipe.matchers.cfpnet import REGRESSION_RADIUS_KEY, SEARCH_BINS_KEY  # noqa: E402
+from stereopipe.matchers.cfpnet import REGRESSION_RADIUS_KEY, SEARCH_BINS_KEY, SUBPIXEL_KEY  # noqa: E402
 from stereopipe.matchers.validation_record import ValidationRecord, ValidationRecordError  # noqa: E402
 
 #: the deciding metric of ``--method auto``: bad-2 over all GT pixels, a missing prediction counted as bad
@@ -107,6 +107,8 @@ def record(args: argparse.Namespace) -> None:
     except ValidationRecordError as exc:
         raise SystemExit(f"ship_weights: {exc}") from exc
     meta["validation"] = v.to_dict()
+    if args.subpixel is not None:  # what CFPNetMatcher(subpixel=None) follows: the output the record measured
+        meta[SUBPIXEL_KEY] = args.subpixel
     # the stored tensors are float16 already; writing them as float16 again is lossless
     save_checkpoint(target, model, config, meta, dtype=torch.float16)
     fused = f", fusion {100 * v.fusion_mean:.1f} %" if v.fusion_mean is not None else ""
@@ -136,6 +138,9 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--sgm", type=Path, required=True, help="eval folder of SGM on the same scenes")
     r.add_argument("--fusion", type=Path, default=None, help="eval folder of --fusion (optional)")
     r.add_argument("--command", default="see MODEL_CARD.md", help="the eval command, stored in the record")
+    r.add_argument("--subpixel", choices=("cost", "none"), default=None,
+                   help="the sub-pixel refinement the evaluations ran with, stored as the matcher's default "
+                        "(metadata 'subpixel'; default: leave it as it is)")
     args = ap.parse_args(argv)
     (ship if args.step == "ship" else record)(args)
 

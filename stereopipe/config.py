@@ -308,6 +308,9 @@ class CFPNetParams(_Config):
             weights' full range (false), or as the weights' metadata says (null, the default).
         regression_radius: the soft-argmin over +-R bins around the most likely disparity (an integer
             R >= 0), over all bins ("full"), or as the weights' metadata says (null, the default).
+        subpixel: "cost" (the disparity refined against the full-resolution matching cost), "none" (the
+            network's regression as is), or as the weights' metadata says (null, the default: "cost" for
+            the shipped weights).
     """
 
     stage: ClassVar[str] = "disparity"
@@ -321,6 +324,7 @@ class CFPNetParams(_Config):
     range_downscale: bool = False
     adaptive_bins: bool | None = None
     regression_radius: int | str | None = None
+    subpixel: str | None = None
 
     def __post_init__(self) -> None:
         w = "cfpnet"
@@ -341,6 +345,8 @@ class CFPNetParams(_Config):
         r = self.regression_radius
         if not (r is None or r == "full" or (_is_int(r) and 0 <= r <= MAX_CONFIDENCE_RADIUS)):
             raise _fail(w, "regression_radius", f"an integer 0-{MAX_CONFIDENCE_RADIUS}, \"full\" or null", r)
+        if self.subpixel is not None:
+            _set(self, "subpixel", _choice(w, "subpixel", self.subpixel, ("cost", "none")))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, where: str | None = None) -> CFPNetParams:

@@ -71,7 +71,7 @@ def test_odd_size_shapes_nan_and_confidence(model):
     assert np.all(dropped.confidence[invalid] == 0)
     assert 0 < np.isfinite(dropped.disparity).mean() < 1
     assert res.info["method"] == "cfpnet" and res.info["time_s"] > 0
-    assert set(res.info["timings"]) == {"preprocess_s", "network_s", "postprocess_s"}
+    assert set(res.info["timings"]) == {"preprocess_s", "network_s", "postprocess_s", "subpixel_s"}
     assert "peak mass" in res.info["confidence"]
 
 

@@ -58,12 +58,14 @@ def _prepared(model: Any, dtype: str) -> Any:
 
 
 def default_candidate_matchers(weights: str | Path | None = None) -> tuple[Matcher, SGMMatcher]:
-    """The two matchers the shipped fusion model was trained on: the shipped CFP-Net (``dtype="auto"``;
-    ``weights`` for another network, e.g. a candidate whose fusion model is being measured) and the
-    default SGM, keeping its layers."""
+    """The two matchers the shipped fusion model was trained on: the shipped CFP-Net (``dtype="auto"``,
+    its regression as is, ``subpixel="none"``: the fusion reads the network's own estimate and refines it
+    itself; ``weights`` for another network, e.g. a candidate whose fusion model is being measured) and
+    the default SGM, keeping its layers."""
     from stereopipe.matchers.cfpnet import CFPNetMatcher
 
-    return CFPNetMatcher(None if weights is None else str(weights), dtype="auto"), SGMMatcher(keep_layers=True)
+    net = CFPNetMatcher(None if weights is None else str(weights), dtype="auto", subpixel="none")
+    return net, SGMMatcher(keep_layers=True)
 
 
 class BackgroundCall:
@@ -170,8 +172,9 @@ class LearnedFusionMatcher:
         net: the network matcher (a :class:`~stereopipe.matchers.cfpnet.CFPNetMatcher`).
         sgm: an :class:`SGMMatcher`; ``keep_layers`` is switched on.
             The network's soft-argmin window (``regression_radius``) is set to the one the model was
-            trained on (metadata ``network_regression_radius``; all bins for models without it), so that
-            the model reads the candidate it learned from, whatever the weights' own default.
+            trained on (metadata ``network_regression_radius``; all bins for models without it), and its
+            sub-pixel refinement is switched off (``subpixel="none"``), so that the model reads the
+            candidate it learned from, whatever the weights' own default.
         weights: the fusion model file (default: the shipped one).
         dtype: the model's precision: ``"float32"``, ``"bfloat16"`` or ``"auto"`` (bfloat16 on CPUs with
             native bf16 arithmetic, as the network's ``auto``; 3x faster, benchmarks/README.md).
@@ -204,6 +207,8 @@ class LearnedFusionMatcher:
                     f"fusion: the network's soft-argmin window was asked as {_window(asked)}; the fusion model "
                     f"was trained on {_window(trained)} and runs its network so")
             self.net.regression_radius = trained
+        if hasattr(self.net, "subpixel"):  # the model was trained on the network's unrefined estimate
+            self.net.subpixel = "none"
         self.model = _prepared(FusedEnsemble.from_model(self.model), dtype)
         #: the file's gate (stereopipe.fusion.weights): SGM or SGM at half resolution where the model takes SGM
         self.gate = None if gate is None else _prepared(FusedEnsemble.from_model(gate), dtype)

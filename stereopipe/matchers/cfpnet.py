@@ -71,6 +71,9 @@ _DTYPES = {"float32": torch.float32, "fp32": torch.float32, "bfloat16": torch.bf
 SEARCH_BINS_KEY = "search_bins"
 #: the weights' metadata key with the window of their soft-argmin (an int, bins; absent: all bins)
 REGRESSION_RADIUS_KEY = "regression_radius"
+#: weights metadata key: how the matcher finishes the disparity ("cost": :mod:`stereopipe.matchers.subpixel`;
+#: absent: "none"), set by ``scripts/ship_weights.py record --subpixel`` with the record measured so
+SUBPIXEL_KEY = "subpixel"
 CONFIDENCE_DEFINITION = "softmax peak mass within +-{r} px of the most likely disparity"
 
 
@@ -105,6 +108,15 @@ def format_bytes(n: float) -> str:
         if n >= size:
             return f"{n / size:.2f} {unit}"
     return f"{n / 1024:.1f} KiB"
+
+
+def parse_subpixel(value: Any) -> str:
+    """``"cost"`` or ``"none"`` (:data:`~stereopipe.matchers.subpixel.SUBPIXEL_METHODS`); MatcherError else."""
+    from stereopipe.matchers.subpixel import SUBPIXEL_METHODS
+
+    if value not in SUBPIXEL_METHODS:
+        raise MatcherError(f"cfpnet: subpixel must be one of {', '.join(SUBPIXEL_METHODS)}, got {value!r}")
+    return str(value)
 
 
 def parse_regression_radius(value: Any) -> int | None:
@@ -169,6 +181,11 @@ class CFPNetMatcher:
             disparity (an int >= 0), or over all bins (``"full"``). None (default): as the weights'
             metadata says (``metadata["regression_radius"]``, set by ``scripts/ship_weights.py ship
             --regression-radius R`` for weights whose validation record was measured so), else full.
+        subpixel: ``"cost"``: the network's disparity refined against the full-resolution matching cost
+            (:func:`stereopipe.matchers.subpixel.refine_against_cost`: the cheapest of ``round(d)``
+            and its two neighbours, plus a parabola's sub-pixel offset, where that minimum is clear);
+            ``"none"``: the network's regression as is. None (default): as the weights' metadata says
+            (``metadata["subpixel"]``, set by ``scripts/ship_weights.py record --subpixel``), else "none".
 
     Raises:
         MatcherError: no trained weights (says how to get them), unusable checkpoint, bad device.
@@ -192,6 +209,7 @@ class CFPNetMatcher:
         range_downscale: bool = False,
         adaptive_bins: bool | None = None,
         regression_radius: int | str | None = None,
+        subpixel: str | None = None,
     ) -> None:
         if dtype not in (*_DTYPES, "auto"):
             raise MatcherError(f"cfpnet: dtype must be one of {sorted(_DTYPES)} or 'auto', got {dtype!r}")
@@ -225,6 +243,8 @@ class CFPNetMatcher:
             self.metadata.get(REGRESSION_RADIUS_KEY) if regression_radius is None else regression_radius)
         #: whether the window was asked for (``regression_radius`` given) rather than taken from the metadata
         self.regression_radius_asked = regression_radius is not None
+        #: how the disparity is finished (see ``subpixel``)
+        self.subpixel = parse_subpixel(self.metadata.get(SUBPIXEL_KEY, "none") if subpixel is None else subpixel)
         norm = self.metadata.get("normalisation") or {}
         self.mean = tuple(norm.get("mean", IMAGENET_MEAN))
         self.std = tuple(norm.get("std", IMAGENET_STD))
@@ -393,6 +413,12 @@ class CFPNetMatcher:
             if conf_t is not None:
                 conf_t = _resize(conf_t, (h, w))
         disp = disp_t[0].cpu().numpy().astype(np.float32)
+        t_sub = time.perf_counter()
+        if self.subpixel == "cost":  # the last pixel from the full-resolution images (rows along the baseline)
+            from stereopipe.matchers.subpixel import refine_against_cost
+
+            disp = np.clip(refine_against_cost(disp, left, right), 0.0, float(max_d)).astype(np.float32)
+        t_sub = time.perf_counter() - t_sub
         conf = np.ones_like(disp) if conf_t is None else conf_t[0].cpu().numpy().astype(np.float32)
         if conf_t is None:
             warnings.append("cfpnet: the network gave no probability volume; confidence is 1 on valid pixels")
@@ -416,6 +442,7 @@ class CFPNetMatcher:
             "network_max_disparity": net_max,
             "network_bins": bins,
             "regression_radius": self.regression_radius,
+            "subpixel": self.subpixel,
             "scale_factor": factor,
             "memory_estimate_bytes": est,
             "memory_limit_bytes": limit,
@@ -424,7 +451,8 @@ class CFPNetMatcher:
             "valid_fraction": float(valid.mean()),
             "outside_right": self.outside_right,
             "time_s": t3 - t0,
-            "timings": {"preprocess_s": t1 - t0, "network_s": t2 - t1, "postprocess_s": t3 - t2},
+            "timings": {"preprocess_s": t1 - t0, "network_s": t2 - t1, "postprocess_s": t3 - t2,
+                        "subpixel_s": t_sub},
             "warnings": warnings,
         }
         if self.metadata.get("validation"):
