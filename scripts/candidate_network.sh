@@ -3,7 +3,7 @@
 # "Shipping new default weights"): the network's held-out record, and a fusion model retrained on it by
 # the shipped recipe with its held-out record, KITTI 2012 cross-validation and cloud benchmark.
 #
-#   scripts/candidate_network.sh CHECKPOINT OUT [--search-bins full|adaptive] [--regression-radius R]
+#   scripts/candidate_network.sh CHECKPOINT OUT [--search-bins full|adaptive] [--regression-radius R] [--subpixel cost]
 #                                [--gate]
 #
 # OUT/weights/default.safetensors   the network in shipped form (float16) with its validation record
@@ -30,6 +30,7 @@ while [ $# -gt 0 ]; do
   case $1 in
     --search-bins) search=$2; shift 2 ;;
     --regression-radius) ship_opts+=(--regression-radius "$2"); shift 2 ;;
+    --subpixel) ship_opts+=(--subpixel "$2"); shift 2 ;;
     --gate) gate=1; shift ;;
     *) echo "candidate_network.sh: unknown option $1" >&2; exit 2 ;;
   esac

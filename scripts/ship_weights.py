@@ -86,6 +86,9 @@ def ship(args: argparse.Namespace) -> None:
     meta.pop(REGRESSION_RADIUS_KEY, None)
     if args.regression_radius is not None:  # what CFPNetMatcher(regression_radius=None) follows
         meta[REGRESSION_RADIUS_KEY] = args.regression_radius
+    meta.pop(SUBPIXEL_KEY, None)
+    if args.subpixel is not None:  # what CFPNetMatcher(subpixel=None) follows
+        meta[SUBPIXEL_KEY] = args.subpixel
     target = args.out_dir / f"{args.name}.safetensors"
     save_checkpoint(target, model, config, meta, dtype=torch.float16)
     print(f"wrote {target} (float16, {sum(p.numel() for p in model.parameters()):,} parameters) from "
@@ -133,6 +136,9 @@ def main(argv: list[str] | None = None) -> None:
                    help="the matcher's soft-argmin window by default: +-R bins around the most likely "
                         "disparity (CFPNetMatcher regression_radius); the record must be measured the same "
                         "way [all bins]")
+    s.add_argument("--subpixel", choices=("cost", "none"), default=None,
+                   help="the matcher's sub-pixel refinement by default (CFPNetMatcher subpixel; the shipped "
+                        "weights: cost); the record must be measured the same way [none]")
     r = sub.add_parser("record", help="attach the validation record from two `stereopipe eval` folders")
     r.add_argument("--cfpnet", type=Path, required=True, help="eval folder of the shipped weights (--no-fusion)")
     r.add_argument("--sgm", type=Path, required=True, help="eval folder of SGM on the same scenes")

@@ -111,3 +111,13 @@ def test_ship_stores_the_regression_window_or_drops_an_inherited_one(tmp_path: P
     assert read_checkpoint_metadata(tmp_path / "win" / "default.safetensors")["regression_radius"] == 4
     ship.main(["--out-dir", str(tmp_path / "plain"), "ship", str(ckpt)])
     assert "regression_radius" not in read_checkpoint_metadata(tmp_path / "plain" / "default.safetensors")
+
+
+def test_ship_stores_the_sub_pixel_refinement_or_drops_an_inherited_one(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "run" / "final", cfpnet.build(TINY), metadata={"subpixel": "cost"})
+    ship = _script()
+    ship.main(["--out-dir", str(tmp_path / "sub"), "ship", "--subpixel", "cost", str(ckpt)])
+    assert read_checkpoint_metadata(tmp_path / "sub" / "default.safetensors")["subpixel"] == "cost"
+    ship.main(["--out-dir", str(tmp_path / "plain"), "ship", str(ckpt)])
+    assert "subpixel" not in read_checkpoint_metadata(tmp_path / "plain" / "default.safetensors")
