@@ -72,7 +72,7 @@ SEARCH_BINS_KEY = "search_bins"
 #: the weights' metadata key with the window of their soft-argmin (an int, bins; absent: all bins)
 REGRESSION_RADIUS_KEY = "regression_radius"
 #: weights metadata key: how the matcher finishes the disparity ("cost": :mod:`stereopipe.matchers.subpixel`;
-#: absent: "none"), set by ``scripts/ship_weights.py record --subpixel`` with the record measured so
+#: absent: "none"), set by ``scripts/ship_weights.py ship|record --subpixel`` with the record measured so
 SUBPIXEL_KEY = "subpixel"
 CONFIDENCE_DEFINITION = "softmax peak mass within +-{r} px of the most likely disparity"
 
@@ -185,7 +185,7 @@ class CFPNetMatcher:
             (:func:`stereopipe.matchers.subpixel.refine_against_cost`: the cheapest of ``round(d)``
             and its two neighbours, plus a parabola's sub-pixel offset, where that minimum is clear);
             ``"none"``: the network's regression as is. None (default): as the weights' metadata says
-            (``metadata["subpixel"]``, set by ``scripts/ship_weights.py record --subpixel``), else "none".
+            (``metadata["subpixel"]``, set by ``scripts/ship_weights.py ship|record --subpixel``), else "none".
 
     Raises:
         MatcherError: no trained weights (says how to get them), unusable checkpoint, bad device.
