@@ -629,6 +629,14 @@ class PipelineConfig:
             return self
         return PipelineConfig(tuple(s.replace(**changes) if s.stage == stage else s for s in self.stages))
 
+    def override_part(self, stage: str, part: str, **changes: Any) -> PipelineConfig:
+        """A copy in which the ``part`` sub-configuration (e.g. ``cfpnet``) of every ``stage`` config has
+        ``changes`` applied (no such stage: unchanged)."""
+        if not changes:
+            return self
+        return PipelineConfig(tuple(s.replace(**{part: dataclasses.replace(getattr(s, part), **changes)})
+                                    if s.stage == stage else s for s in self.stages))
+
     def with_stage(self, config: StageConfig) -> PipelineConfig:
         """A copy with ``config`` appended unless a stage of its type is already there."""
         if self.get(config.stage) is not None:

@@ -123,8 +123,11 @@ def test_cli_flags_override_the_loaded_config(tmp_path: Path) -> None:
     assert same == loaded
     config = apply_flags(loaded, {"method": "cfpnet", "depth_range": (0.5, 4.0), "device": "cpu",
                                   "fusion": False, "weights": tmp_path / "w.safetensors", "mesh": True,
-                                  "ascii_ply": True, "gt_path": tmp_path / "gt.pfm"})
+                                  "ascii_ply": True, "gt_path": tmp_path / "gt.pfm", "subpixel": "none"})
     d = config.pipeline.get("disparity")
+    assert d.cfpnet.subpixel == "none" and d.cfpnet.on_memory == "downscale"  # a sub-configuration's field
+    with pytest.raises(ConfigError, match="subpixel"):
+        apply_flags(loaded, {"subpixel": "parabola"})
     assert d.method == "cfpnet" and d.depth_range == (0.5, 4.0) and d.fusion is False
     assert d.weights == str(tmp_path / "w.safetensors") and d.device == "cpu"
     assert d.max_disparity == 64 and d.sgm.lr_check  # kept from the file

@@ -58,6 +58,9 @@ from stereopipe.config import FUSION_REFINE
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default="auto",
               show_default=True, help="Precision of the network (auto: bfloat16 on CPUs with native bf16).")
+@click.option("--subpixel", type=click.Choice(["cost", "none"]), default=None,
+              help="--method cfpnet: the network's disparity refined against the full-resolution cost or not "
+                   "[default: as the weights say; cost for the shipped ones].")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the metrics as JSON on stdout (means, per family, per scene, failures, outputs).")
 @verbosity_options
@@ -74,6 +77,7 @@ def eval_cmd(
     fusion: bool | None,
     device: str,
     dtype: str,
+    subpixel: str | None,
     as_json: bool,
 ) -> None:
     """Evaluate a matcher on DATASET_PATH... (scene folders, dataset roots or list files).
@@ -84,7 +88,7 @@ def eval_cmd(
     """
     from cfpnet.data.detect import open_datasets
     from cfpnet.errors import CFPNetError
-    from stereopipe.config import DisparityConfig
+    from stereopipe.config import CFPNetParams, DisparityConfig
     from stereopipe.errors import StereopipeError
     from stereopipe.evaluate import evaluate, format_table, write_report
     from stereopipe.matchers.select import select_matcher
@@ -102,7 +106,7 @@ def eval_cmd(
             matcher, reason = select_matcher(DisparityConfig(
                 method=method, weights=str(weights) if weights else None, device=device, dtype=dtype,
                 fusion_weights=str(fusion_weights) if fusion_weights else None, fusion_refine=fusion_refine,
-                fusion=fusion))
+                fusion=fusion, cfpnet=CFPNetParams(subpixel=subpixel)))
             console.detail(f"{n} scenes in {len(datasets)} dataset(s); matcher: {reason}")
             bar = console.ProgressCallback("eval", "scene")
             done = [0]

@@ -42,6 +42,11 @@ from stereopipe.errors import InputError
 @click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default=None,
               help="Precision of the network [default: auto: bfloat16 on CPUs with native bf16 (measured as "
                    "accurate, benchmarks/README.md), else float32].")
+@click.option("--subpixel", type=click.Choice(["cost", "none"]), default=None,
+              help="--method cfpnet: how the network's disparity is finished [default: as the weights say; "
+                   "cost for the shipped ones: refined against the full-resolution matching cost "
+                   "(MODEL_CARD.md); none: the network's regression as is]. The learned fusion always reads "
+                   "the unrefined network.")
 @click.option("--max-disparity", type=click.IntRange(min=1), default=None, help="Disparity search bound in pixels.")
 @click.option("--depth-range", type=(float, float), default=None, metavar="ZMIN ZMAX",
               help="Depth range in metres; sets the disparity search range and drops points outside it.")
@@ -134,6 +139,7 @@ FLAG_FIELDS: dict[str, tuple[str, ...]] = {
     "fusion_weights": ("disparity.fusion_weights",),
     "fusion_refine": ("disparity.fusion_refine",),
     "dtype": ("disparity.dtype",),
+    "subpixel": ("disparity.cfpnet.subpixel",),
     "max_disparity": ("disparity.max_disparity",),
     "depth_range": ("disparity.depth_range", "depth.z_range"),
     "fusion": ("disparity.fusion",),
@@ -177,7 +183,10 @@ def apply_flags(config: ProcessConfig, flags: Mapping[str, Any]) -> ProcessConfi
                 value_here: Any = None  # the rectify stage's CPU path is its default (no torch device)
             else:
                 value_here = str(value) if isinstance(value, Path) else value
-            if stage:
+            if "." in stage:  # a field of a stage's sub-configuration, e.g. disparity.cfpnet.subpixel
+                stage, sub = stage.split(".", 1)
+                pipeline = pipeline.override_part(stage, sub, **{name: value_here})
+            elif stage:
                 pipeline = pipeline.override(stage, **{name: value_here})
             else:
                 process[name] = value_here

@@ -16,7 +16,8 @@ from stereopipe.cli.process import EXIT_SOME_FRAMES_FAILED, apply_flags, process
 from stereopipe.config import ProcessConfig, load_config
 
 #: options of ``stereopipe process`` that mean the same here (shared, not redefined)
-SHARED_OPTIONS = ("method", "mesh", "device", "weights", "fusion_weights", "fusion_refine", "dtype", "max_disparity",
+SHARED_OPTIONS = ("method", "mesh", "device", "weights", "fusion_weights", "fusion_refine", "dtype", "subpixel",
+                  "max_disparity",
                   "depth_range",
                   "rescale_calibration",
                   "calib_units", "square_size", "fusion", "ascii_ply", "max_pixels", "mesh_method", "cloud_format",
