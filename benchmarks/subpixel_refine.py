@@ -1,10 +1,10 @@
 """The network alone with its disparity refined against the full-resolution matching cost, per setting.
 
-    .venv/bin/python benchmarks/subpixel_refine.py DATASET... [--radii 0 1 2 3] [--gaps 0 0.01 0.02 0.04 0.06]
+    .venv/bin/python benchmarks/subpixel_refine.py DATASET... [--radii 1] [--windows 5 9 11] [--gaps 0.01 0.02]
     .venv/bin/python benchmarks/subpixel_refine.py --time [--repeats 5]
 
 Runs the shipped network once per scene with ``subpixel="none"`` (its windowed soft-argmin as is, the
-baseline), then :func:`stereopipe.matchers.subpixel.refine_against_cost` with each radius and cost gap on
+baseline), then :func:`stereopipe.matchers.subpixel.refine_against_cost` with each radius, cost window and gap on
 its output, and prints the scene means of bad-1, bad-2, EPE and D1 per family over the pixels the
 dataset gives ground truth for (invalid = bad; the search range as ``stereopipe eval`` chooses it).
 Choose on the training families (Middlebury 2005/2006, KITTI 2012); MODEL_CARD.md, "Sub-pixel
@@ -26,7 +26,7 @@ from cfpnet.data.detect import open_datasets
 from cfpnet.metrics import d1_error
 from stereopipe.evaluate import _as_rgb, choose_max_disparity, iter_loaders
 from stereopipe.matchers.cfpnet import CFPNetMatcher
-from stereopipe.matchers.subpixel import SUBPIXEL_MIN_GAP, SUBPIXEL_RADIUS, refine_against_cost
+from stereopipe.matchers.subpixel import SUBPIXEL_MIN_GAP, SUBPIXEL_RADIUS, SUBPIXEL_WINDOW, refine_against_cost
 
 
 def scores(d: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> tuple[float, float, float, float]:
@@ -41,6 +41,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("datasets", nargs="*")
     ap.add_argument("--radii", type=int, nargs="+", default=[0, 1, 2, 3])
+    ap.add_argument("--windows", type=int, nargs="+", default=[5, 9, 11])
     ap.add_argument("--gaps", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.04, 0.06])
     ap.add_argument("--time", action="store_true", help="time the refinement against the network instead")
     ap.add_argument("--repeats", type=int, default=5)
@@ -51,7 +52,7 @@ def main() -> None:
         return
     if not args.datasets:
         ap.error("give dataset folders (or --time)")
-    settings = [(r, g) for r in args.radii for g in args.gaps]
+    settings = [(r, win, g) for r in args.radii for win in args.windows for g in args.gaps]
     rows: dict[str, dict[str, list[tuple[float, ...]]]] = {}
     datasets, _ = open_datasets(args.datasets)
     for label, load in iter_loaders(datasets):
@@ -63,9 +64,9 @@ def main() -> None:
         valid = np.asarray(sample["valid"]).astype(bool) & np.isfinite(gt)
         out = rows.setdefault(family, {})
         out.setdefault("none", []).append(scores(d, gt, valid))
-        for r, g in settings:
-            refined = refine_against_cost(d, left, right, r, g)
-            out.setdefault(f"radius {r}, gap {g:g}", []).append(scores(refined, gt, valid))
+        for r, win, g in settings:
+            refined = refine_against_cost(d, left, right, r, g, win)
+            out.setdefault(f"radius {r}, window {win}, gap {g:g}", []).append(scores(refined, gt, valid))
     for family, by in rows.items():
         print(f"\n{family} ({len(by['none'])} scenes): bad-1 %, bad-2 %, EPE px, D1 %")
         print("| refinement | bad-1 % | bad-2 % | EPE px | D1 % |\n| --- | ---: | ---: | ---: | ---: |")
@@ -85,7 +86,7 @@ def timing(net: CFPNetMatcher, repeats: int) -> None:
         t0 = time.perf_counter()
         d = net.match(left, right, None, 192).disparity
         t1 = time.perf_counter()
-        refine_against_cost(d, left, right, SUBPIXEL_RADIUS, SUBPIXEL_MIN_GAP)
+        refine_against_cost(d, left, right, SUBPIXEL_RADIUS, SUBPIXEL_MIN_GAP, SUBPIXEL_WINDOW)
         t_net.append(t1 - t0)
         t_ref.append(time.perf_counter() - t1)
     med = statistics.median

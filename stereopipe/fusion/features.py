@@ -117,9 +117,11 @@ def _signal(g: np.ndarray) -> np.ndarray:
     return cv2.merge([g / TRUNCATION[0], gx / TRUNCATION[1]])
 
 
-def matching_cost(sig_left: np.ndarray, sig_right: np.ndarray, disparity: np.ndarray) -> np.ndarray:
-    """Mean over a WINDOW x WINDOW box of the truncated absolute difference between the left signal at
-    x and the right signal at x - d (linear interpolation), scaled to [0, 1] (H x W float32).
+def matching_cost(sig_left: np.ndarray, sig_right: np.ndarray, disparity: np.ndarray,
+                  window: int = WINDOW) -> np.ndarray:
+    """Mean over a ``window`` x ``window`` box (default WINDOW) of the truncated absolute difference
+    between the left signal at x and the right signal at x - d (linear interpolation), scaled to [0, 1]
+    (H x W float32).
 
     Args:
         sig_left, sig_right: H x W x 2 float32 from :func:`_signal`.
@@ -131,7 +133,7 @@ def matching_cost(sig_left: np.ndarray, sig_right: np.ndarray, disparity: np.nda
     warped = cv2.remap(sig_right, map_x, np.ascontiguousarray(map_y), cv2.INTER_LINEAR,
                        borderMode=cv2.BORDER_CONSTANT, borderValue=(-1e4, -1e4))
     diff = np.minimum(cv2.absdiff(sig_left, warped), 1.0)  # truncated, both channels in [0, 1]
-    box = cv2.blur(diff, (WINDOW, WINDOW), borderType=cv2.BORDER_REFLECT)
+    box = cv2.blur(diff, (window, window), borderType=cv2.BORDER_REFLECT)
     return 0.5 * (box[..., 0] + box[..., 1])
 
 
@@ -150,16 +152,16 @@ def census(g: np.ndarray, radius: int = 2) -> np.ndarray:
     return out
 
 
-def census_cost(c_left: np.ndarray, c_right: np.ndarray, disparity: np.ndarray) -> np.ndarray:
-    """WINDOW x WINDOW mean of the Hamming distance between left census at x and right census at
-    x - round(d), divided by 24 (H x W float32 in [0, 1]; 1 outside the right image)."""
+def census_cost(c_left: np.ndarray, c_right: np.ndarray, disparity: np.ndarray, window: int = WINDOW) -> np.ndarray:
+    """``window`` x ``window`` mean (default WINDOW) of the Hamming distance between left census at x and
+    right census at x - round(d), divided by 24 (H x W float32 in [0, 1]; 1 outside the right image)."""
     h, w = disparity.shape
     xr = np.arange(w)[None, :] - np.rint(disparity).astype(np.int64)
     inside = (xr >= 0) & (xr < w)
     ham = np.bitwise_count(c_left ^ np.take_along_axis(c_right, np.clip(xr, 0, w - 1), axis=1))
     ham = ham.astype(np.float32) / 24.0
     ham[~inside] = 1.0
-    return cv2.blur(ham, (WINDOW, WINDOW), borderType=cv2.BORDER_REFLECT)
+    return cv2.blur(ham, (window, window), borderType=cv2.BORDER_REFLECT)
 
 
 def local_std(d: np.ndarray) -> np.ndarray:

@@ -10,9 +10,10 @@ best and second-best values closer than ``min_gap``: texture too weak or repeate
 network's value stays.
 
 The cost is the fusion's (:mod:`stereopipe.fusion.features`): 5x5 census Hamming distance plus truncated
-absolute differences of grey level and x-derivative, each averaged over 5x5 and scaled to [0, 1].
-``radius = 1`` and ``min_gap = 0.02`` were chosen on the training families (Middlebury 2005/2006 and the
-KITTI 2012 frames: radius 0 to 3, gaps 0 to 0.06; MODEL_CARD.md, "Sub-pixel refinement").
+absolute differences of grey level and x-derivative, each averaged over a ``window`` x ``window`` box and
+scaled to [0, 1]. ``radius = 1``, ``window = 11`` and ``min_gap = 0.01`` were chosen on the training
+families (Middlebury 2005/2006 and the KITTI 2012 frames: radius 0 to 3, windows 3 to 13, gaps 0 to
+0.06; MODEL_CARD.md, "Sub-pixel refinement").
 """
 
 from __future__ import annotations
@@ -23,17 +24,20 @@ from stereopipe.fusion.features import _signal, census, census_cost, grey, match
 
 #: the ways :class:`~stereopipe.matchers.cfpnet.CFPNetMatcher` can finish its disparity
 SUBPIXEL_METHODS: tuple[str, ...] = ("cost", "none")
-#: integer offsets searched around the rounded disparity (px), and the cost margin that decides
+#: integer offsets searched around the rounded disparity (px), the cost's box (px) and the cost margin
+#: that decides
 SUBPIXEL_RADIUS = 1
-SUBPIXEL_MIN_GAP = 0.02
+SUBPIXEL_WINDOW = 11
+SUBPIXEL_MIN_GAP = 0.01
 
 
 def refine_against_cost(disparity: np.ndarray, left: np.ndarray, right: np.ndarray,
-                        radius: int = SUBPIXEL_RADIUS, min_gap: float = SUBPIXEL_MIN_GAP) -> np.ndarray:
+                        radius: int = SUBPIXEL_RADIUS, min_gap: float = SUBPIXEL_MIN_GAP,
+                        window: int = SUBPIXEL_WINDOW) -> np.ndarray:
     """H x W float32 disparity (px, NaN invalid) of the rectified pair ``left``/``right`` (H x W x 3 uint8
     RGB or H x W grey, disparity along x), moved to the cheapest of ``round(d) + k``, ``|k| <= radius``,
     plus its parabola's sub-pixel offset (within ±0.5 px), where that minimum is clear by ``min_gap``;
-    elsewhere, and on NaN pixels, the input."""
+    elsewhere, and on NaN pixels, the input. ``window``: the box (px) the pixel costs are averaged over."""
     d = np.asarray(disparity, dtype=np.float32)
     valid = np.isfinite(d)
     if not valid.any():
@@ -42,7 +46,7 @@ def refine_against_cost(disparity: np.ndarray, left: np.ndarray, right: np.ndarr
     sl, sr = _signal(gl), _signal(gr)
     cl, cr = census(gl), census(gr)
     d0 = np.rint(np.where(valid, d, 0.0)).astype(np.float32)
-    costs = np.stack([census_cost(cl, cr, d0 + k) + matching_cost(sl, sr, d0 + k)
+    costs = np.stack([census_cost(cl, cr, d0 + k, window) + matching_cost(sl, sr, d0 + k, window)
                       for k in range(-radius - 1, radius + 2)])  # (2 radius + 3) x H x W
     inner = costs[1:-1]
     best = inner.argmin(axis=0)
