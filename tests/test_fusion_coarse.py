@@ -191,6 +191,10 @@ def test_re_merging_a_merged_file_keeps_its_members_record(tmp_path):
     again = read_fusion_metadata(merge_fusion_weights([pair], tmp_path / "again.safetensors"))
     assert again["members"] == meta["members"] and again["members_from"] == [str(a), str(b)]
     assert again["cloud_min_confidence"] == 0.5
+    half = save_fusion_weights(FusionModel(FusionModelConfig(in_channels=len(FEATURE_NAMES), scale=2)),
+                               tmp_path / "half.safetensors", {})
+    with pytest.raises(MatcherError, match="differ in shape"):  # not averaged into one model's scale
+        merge_fusion_weights([a, half], tmp_path / "mixed.safetensors")
 
 
 def test_the_third_candidate_runs_beside_the_features_and_its_errors_reach_the_caller(monkeypatch, tmp_path):

@@ -14,6 +14,7 @@ several such members trained with different seeds (``members``); their raw outpu
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -80,6 +81,11 @@ def _at_scale(scale: int, raw: Any, features: torch.Tensor) -> torch.Tensor:
     return F.interpolate(raw(small), size=(h, w), mode="bilinear", align_corners=False)
 
 
+def _split(config: FusionModelConfig, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Raw B x 3 x H x W -> ``(select logit, residual px, confidence logit)``, each B x 1 x H x W."""
+    return raw[:, 0:1], config.max_residual * torch.tanh(raw[:, 1:2]), raw[:, 2:3]
+
+
 class FusionModel(nn.Module):
     """``features`` (B x C x H x W) -> ``(select, residual, confidence)``, each B x 1 x H x W."""
 
@@ -90,8 +96,16 @@ class FusionModel(nn.Module):
 
     @classmethod
     def ensemble(cls, models: list[FusionModel]) -> FusionModel:
-        """One model whose members are those of ``models`` (same shape), outputs averaged."""
+        """One model whose members are those of ``models``, outputs averaged.
+
+        Raises:
+            ValueError: the models differ in shape (features, width, depth, bounds or scale).
+        """
         first = models[0].config
+        shapes = {json.dumps({**m.config.to_dict(), "members": 1}, sort_keys=True) for m in models}
+        if len(shapes) > 1:
+            raise ValueError("the models differ in shape (features, width, depth, bounds or scale); "
+                             "an ensemble needs models of one shape")
         out = cls(FusionModelConfig.from_dict({**first.to_dict(), "members": sum(m.config.members for m in models)}))
         members = [mem for m in models for mem in m.members]
         for dst, src in zip(out.members, members, strict=True):
@@ -105,9 +119,7 @@ class FusionModel(nn.Module):
         return out / len(self.members) if len(self.members) > 1 else out
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        out = _at_scale(self.config.scale, self._raw, features)
-        select, residual, confidence = out[:, 0:1], out[:, 1:2], out[:, 2:3]
-        return select, self.config.max_residual * torch.tanh(residual), confidence
+        return _split(self.config, _at_scale(self.config.scale, self._raw, features))
 
 
 class FusedEnsemble(nn.Module):
@@ -147,6 +159,5 @@ class FusedEnsemble(nn.Module):
         return model if len(model.members) == 1 else cls(model).eval()
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        out = _at_scale(self.config.scale, lambda x: self.head_hidden(self.body(x)) + self.head_features(x), features)
-        select, residual, confidence = out[:, 0:1], out[:, 1:2], out[:, 2:3]
-        return select, self.config.max_residual * torch.tanh(residual), confidence
+        raw = _at_scale(self.config.scale, lambda x: self.head_hidden(self.body(x)) + self.head_features(x), features)
+        return _split(self.config, raw)

@@ -170,11 +170,10 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
     stored with it; without them the gate a single input file holds is kept.
 
     Raises:
-        MatcherError: the models were trained on the outputs of different network weights, or a
-            gate was trained for another model.
+        MatcherError: the models were trained on the outputs of different network weights or differ
+            in shape, or a gate was trained for another model.
     """
     from stereopipe.fusion.features import feature_names
-    from stereopipe.fusion.model import FusionModel
     from stereopipe.hashing import tensors_sha256
 
     files = [load_fusion_file(p) for p in paths]
@@ -185,7 +184,7 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
         raise MatcherError("--merge: the models were trained with different network weights "
                            f"({', '.join(sorted(f'{str(n)[:12]} radius {r}' for n, r in networks))}); "
                            "retrain them on one")
-    model = FusionModel.ensemble([m.float() for m, _ in loaded])
+    model = _ensemble([m for m, _ in loaded], "--merge")
     trained = sorted(set().union(*(set(meta.get("trained_on", [])) for _, meta in loaded)))
     meta: dict[str, Any] = {"trained_on": trained, "members_from": _members_from(paths, [m for _, m in loaded]),
                             "members": _members(m for _, m in loaded)}
@@ -204,11 +203,21 @@ def merge_fusion_weights(paths: list[str | os.PathLike[str]], out: str | os.Path
         for g, (_, gm) in zip(gates, got, strict=True):
             if gm.get("role") != "gate" or gm.get("base_tensors_sha256") not in bases:
                 raise MatcherError(f"--gate {g}: not a gate trained for these models (fusion.train --gate-of)")
-        gate = (FusionModel.ensemble([m.float() for m, _ in got]),
+        gate = (_ensemble([m for m, _ in got], "--gate"),
                 {"members_from": _members_from(gates, [m for _, m in got]), "members": _members(m for _, m in got)})
     elif len(paths) == 1 and files[0][1] is not None:  # the gate the one input file holds stays
         gate = (files[0][1], files[0][2]["gate"])
     return save_fusion_weights(model, out, meta, gate=gate)
+
+
+def _ensemble(models: list[Any], option: str) -> Any:
+    """``FusionModel.ensemble`` of ``models`` in float32; MatcherError naming ``option`` if they differ in shape."""
+    from stereopipe.fusion.model import FusionModel
+
+    try:
+        return FusionModel.ensemble([m.float() for m in models])
+    except ValueError as exc:
+        raise MatcherError(f"{option}: {exc}") from exc
 
 
 def _members(metas: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
