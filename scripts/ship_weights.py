@@ -31,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from cfpnet.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from cfpnet.hub import WEIGHTS_DIR  # noqa: E402
+from stereopipe.config import CFPNET_SUBPIXEL  # noqa: E402
 from stereopipe.matchers.cfpnet import REGRESSION_RADIUS_KEY, SEARCH_BINS_KEY, SUBPIXEL_KEY  # noqa: E402
 from stereopipe.matchers.validation_record import ValidationRecord, ValidationRecordError  # noqa: E402
 
@@ -136,7 +137,7 @@ def main(argv: list[str] | None = None) -> None:
                    help="the matcher's soft-argmin window by default: +-R bins around the most likely "
                         "disparity (CFPNetMatcher regression_radius); the record must be measured the same "
                         "way [all bins]")
-    s.add_argument("--subpixel", choices=("cost", "none"), default=None,
+    s.add_argument("--subpixel", choices=CFPNET_SUBPIXEL, default=None,
                    help="the matcher's sub-pixel refinement by default (CFPNetMatcher subpixel; the shipped "
                         "weights: cost); the record must be measured the same way [none]")
     r = sub.add_parser("record", help="attach the validation record from two `stereopipe eval` folders")
@@ -144,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--sgm", type=Path, required=True, help="eval folder of SGM on the same scenes")
     r.add_argument("--fusion", type=Path, default=None, help="eval folder of --fusion (optional)")
     r.add_argument("--command", default="see MODEL_CARD.md", help="the eval command, stored in the record")
-    r.add_argument("--subpixel", choices=("cost", "none"), default=None,
+    r.add_argument("--subpixel", choices=CFPNET_SUBPIXEL, default=None,
                    help="the sub-pixel refinement the evaluations ran with, stored as the matcher's default "
                         "(metadata 'subpixel'; default: leave it as it is)")
     args = ap.parse_args(argv)

@@ -39,6 +39,8 @@ SGM_MODES = ("sgbm", "hh", "sgbm_3way", "hh4")
 SGM_PHOTOMETRIC = ("auto", "raw", "normalized")
 #: refinements of the fused disparity (stereopipe.fusion.refine.REFINE_METHODS and the CLI's choices are this)
 FUSION_REFINE = ("wmf", "none")
+#: how CFP-Net's disparity is finished (stereopipe.matchers.subpixel.SUBPIXEL_METHODS and the CLI's choices are this)
+CFPNET_SUBPIXEL = ("cost", "none")
 CFPNET_DTYPES = ("auto", "float32", "fp32", "float16", "fp16", "bfloat16", "bf16")
 MESH_METHODS = ("grid", "poisson", "ball_pivoting")
 CLOUD_NORMALS = ("grid", "knn", "none")
@@ -346,7 +348,7 @@ class CFPNetParams(_Config):
         if not (r is None or r == "full" or (_is_int(r) and 0 <= r <= MAX_CONFIDENCE_RADIUS)):
             raise _fail(w, "regression_radius", f"an integer 0-{MAX_CONFIDENCE_RADIUS}, \"full\" or null", r)
         if self.subpixel is not None:
-            _set(self, "subpixel", _choice(w, "subpixel", self.subpixel, ("cost", "none")))
+            _set(self, "subpixel", _choice(w, "subpixel", self.subpixel, CFPNET_SUBPIXEL))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, where: str | None = None) -> CFPNetParams:

@@ -10,7 +10,7 @@ import click
 from stereopipe.cli import console
 from stereopipe.cli.console import verbosity_options
 from stereopipe.cli.params import OutputFolder
-from stereopipe.config import FUSION_REFINE
+from stereopipe.config import CFPNET_SUBPIXEL, FUSION_REFINE
 
 
 @click.command("eval")
@@ -58,7 +58,7 @@ from stereopipe.config import FUSION_REFINE
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default="auto",
               show_default=True, help="Precision of the network (auto: bfloat16 on CPUs with native bf16).")
-@click.option("--subpixel", type=click.Choice(["cost", "none"]), default=None,
+@click.option("--subpixel", type=click.Choice(CFPNET_SUBPIXEL), default=None,
               help="--method cfpnet: the network's disparity refined against the full-resolution cost or not "
                    "[default: as the weights say; cost for the shipped ones].")
 @click.option("--json", "as_json", is_flag=True,

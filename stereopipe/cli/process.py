@@ -11,7 +11,7 @@ import click
 from stereopipe.cli import console
 from stereopipe.cli.console import verbosity_options
 from stereopipe.cli.params import OutputFolder
-from stereopipe.config import FUSION_REFINE, MeshConfig, ProcessConfig, load_config
+from stereopipe.config import CFPNET_SUBPIXEL, FUSION_REFINE, MeshConfig, ProcessConfig, load_config
 from stereopipe.errors import InputError
 
 
@@ -42,7 +42,7 @@ from stereopipe.errors import InputError
 @click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default=None,
               help="Precision of the network [default: auto: bfloat16 on CPUs with native bf16 (measured as "
                    "accurate, benchmarks/README.md), else float32].")
-@click.option("--subpixel", type=click.Choice(["cost", "none"]), default=None,
+@click.option("--subpixel", type=click.Choice(CFPNET_SUBPIXEL), default=None,
               help="--method cfpnet: how the network's disparity is finished [default: as the weights say; "
                    "cost for the shipped ones: refined against the full-resolution matching cost "
                    "(MODEL_CARD.md); none: the network's regression as is]. The learned fusion always reads "

@@ -20,10 +20,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from stereopipe.config import CFPNET_SUBPIXEL
 from stereopipe.fusion.features import _signal, census, census_cost, grey, matching_cost
 
-#: the ways :class:`~stereopipe.matchers.cfpnet.CFPNetMatcher` can finish its disparity
-SUBPIXEL_METHODS: tuple[str, ...] = ("cost", "none")
+#: the ways :class:`~stereopipe.matchers.cfpnet.CFPNetMatcher` can finish its disparity (the configuration's)
+SUBPIXEL_METHODS: tuple[str, ...] = CFPNET_SUBPIXEL
 #: integer offsets searched around the rounded disparity (px), the cost's box (px) and the cost margin
 #: that decides
 SUBPIXEL_RADIUS = 1
