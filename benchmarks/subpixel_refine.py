@@ -23,18 +23,17 @@ import time
 import numpy as np
 
 from cfpnet.data.detect import open_datasets
-from cfpnet.metrics import d1_error
+from cfpnet.metrics import bad_pixel_rate, d1_error, epe
 from stereopipe.evaluate import _as_rgb, choose_max_disparity, iter_loaders
 from stereopipe.matchers.cfpnet import CFPNetMatcher
 from stereopipe.matchers.subpixel import SUBPIXEL_MIN_GAP, SUBPIXEL_RADIUS, SUBPIXEL_WINDOW, refine_against_cost
 
 
 def scores(d: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> tuple[float, float, float, float]:
-    """bad-1 %, bad-2 %, EPE px (valid predictions) and D1 % over ``valid`` (a missing prediction is bad)."""
-    err = np.abs(np.nan_to_num(d, nan=np.inf) - gt)[valid]
-    finite = np.isfinite(err)
-    return (100 * float(np.mean(err > 1)), 100 * float(np.mean(err > 2)), float(np.mean(err[finite])),
-            100 * d1_error(np.where(valid, d, np.nan), np.where(valid, gt, np.nan)))
+    """bad-1 %, bad-2 %, EPE px (valid predictions) and D1 % over ``valid`` (a missing prediction is bad;
+    ``cfpnet.metrics``)."""
+    return (100 * bad_pixel_rate(d, gt, 1.0, valid), 100 * bad_pixel_rate(d, gt, 2.0, valid), epe(d, gt, valid),
+            100 * d1_error(d, gt, valid))
 
 
 def main() -> None:

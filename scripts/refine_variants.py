@@ -23,6 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cfpnet.data.detect import open_datasets  # noqa: E402
+from cfpnet.metrics import bad_pixel_rate  # noqa: E402
 from stereopipe.evaluate import _as_rgb, choose_max_disparity, iter_loaders  # noqa: E402
 from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_matchers  # noqa: E402
 from stereopipe.fusion.refine import weighted_median  # noqa: E402
@@ -48,10 +49,6 @@ VARIANTS: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
     "radius 5, colour scale 40": passes(1, sigma=40.0),
     **{f"radius 5, weight {w}": passes(1, weight=w) for w in ("iv1", "iv2", "cos", "jac")},
 }
-
-
-def bad(d: np.ndarray, gt: np.ndarray, valid: np.ndarray, t: float) -> float:
-    return float(((np.abs(np.nan_to_num(d, nan=np.inf) - gt) > t) & valid).sum() / max(valid.sum(), 1) * 100)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         valid = np.asarray(sample["valid"]).astype(bool) & np.isfinite(gt)
         for variant, run in VARIANTS.items():
             out = run(fused, left)
-            row = (bad(out, gt, valid, 2), bad(out, gt, valid, 1))
+            row = (100 * bad_pixel_rate(out, gt, 2.0, valid), 100 * bad_pixel_rate(out, gt, 1.0, valid))
             scores.setdefault(variant, {}).setdefault(family, []).append(row)
         print(f"{label} ({weights.name if weights else 'shipped'})", file=sys.stderr, flush=True)
     families = sorted(next(iter(scores.values())))
