@@ -262,11 +262,11 @@ class LearnedFusionMatcher:
         feats, cand = fusion_features(l_img, r_img, a, b, lo + ndisp, None if coarse_job is None else coarse_job.result,
                                       out=buffer)
         coarse = None if coarse_job is None else coarse_job.result()
-        # the next pair of this size (and thread) fills it again; a very large one is not kept alive
-        self._buffers.features = feats if feats.nbytes <= KEEP_FEATURES_BYTES else None
         t3 = time.perf_counter()
         x = model_input(feats, next(self.model.parameters()).dtype, getattr(self._buffers, "model_input", None))
-        self._buffers.model_input = x if feats.nbytes <= KEEP_FEATURES_BYTES else None
+        # the next pair of this size (and thread) fills both again; very large ones are not kept alive
+        keep = feats.nbytes <= KEEP_FEATURES_BYTES
+        self._buffers.features, self._buffers.model_input = (feats, x) if keep else (None, None)
         disp, conf, choice = fuse(self.model, self.gate, x, cand, (float(lo), float(lo + ndisp)))
         none = ~(cand.net_valid | cand.sgm_valid)
         disp[none] = np.nan
