@@ -10,7 +10,8 @@ import torch
 import torch.nn.functional as F
 
 from cfpnet import build, disparity_loss
-from cfpnet.model.fast_train import batch_norm_train, interp_matrix, upsampled_soft_argmin
+from cfpnet.errors import CFPNetError
+from cfpnet.model.fast_train import batch_norm_train, interp_matrix, upsampled_soft_argmin, upsampled_soft_argmin_ce
 from cfpnet.model.regression import disparity_regression
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -122,6 +123,56 @@ def test_upsampled_soft_argmin_value_and_gradient() -> None:
     (ga,) = torch.autograd.grad(ref, low, g)
     (gb,) = torch.autograd.grad(out, low, g)
     torch.testing.assert_close(gb, ga, rtol=1e-4, atol=1e-5)
+
+
+def test_upsampled_soft_argmin_ce_is_autograd_cross_entropy_against_a_laplacian() -> None:
+    """The distribution loss's written-out backward equals autograd through the plain resize, log-softmax
+    and a Laplacian target; pixels without ground truth (NaN) give 0 and no gradient."""
+    torch.manual_seed(2)
+    low = torch.randn(2, 1, 8, 6, 7, dtype=torch.float64).float().requires_grad_()
+    size, max_d, scale = (32, 24, 28), 30, 1.5
+    target = torch.rand(2, 24, 28) * (max_d - 1)
+    target[0, :3] = float("nan")
+    disp, ce = upsampled_soft_argmin_ce(low, size, max_d, target, scale)
+    logits = F.interpolate(low, size=size, mode="trilinear", align_corners=False)[:, 0, :max_d]
+    logp = torch.log_softmax(logits, dim=1)
+    bins = torch.arange(max_d, dtype=torch.float32).view(1, -1, 1, 1)
+    has = torch.isfinite(target)
+    q = torch.softmax(-(bins - torch.where(has, target, 0.0)[:, None]).abs() / scale, dim=1)
+    ce_ref = torch.where(has, -(q * logp).sum(dim=1), 0.0)
+    disp_ref = (logp.exp() * bins).sum(dim=1)
+    torch.testing.assert_close(disp, disp_ref, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(ce, ce_ref, rtol=1e-5, atol=1e-5)
+    assert float(ce.detach()[0, :3].abs().max()) == 0.0 and float(ce.detach()[1].min()) > 0.0
+    gd, gc = torch.randn_like(disp), torch.randn_like(ce)
+    (ga,) = torch.autograd.grad((disp_ref * gd + ce_ref * gc).sum(), low)
+    (gb,) = torch.autograd.grad((disp * gd + ce * gc).sum(), low)
+    torch.testing.assert_close(gb, ga, rtol=1e-4, atol=1e-5)
+    # the cross-entropy is lowest for a sharp mode at the target
+    sharp = torch.zeros(1, 1, 8, 6, 7)
+    sharp[:, :, 2] = 30.0  # the 1/4-resolution bin 2: about disparity 2 * 4 + 1.5 at full resolution
+    _, ce_near = upsampled_soft_argmin_ce(sharp, size, max_d, torch.full((1, 24, 28), 9.5), scale)
+    _, ce_far = upsampled_soft_argmin_ce(sharp, size, max_d, torch.full((1, 24, 28), 25.0), scale)
+    assert float(ce_near.mean()) < float(ce_far.mean()) - 5.0
+
+
+def test_network_forward_with_a_target_returns_the_cross_entropy() -> None:
+    model = _tiny(upsampling="trilinear")
+    left, right, gt = _pair(h=60, w=90)  # padded to 64 x 96 inside: the target is padded alike
+    model.train()
+    gt[:, :5] = float("nan")
+    disp, ce = model(left, right, target=gt, target_scale=1.0)
+    assert disp.shape == ce.shape == gt.shape
+    assert float(ce.detach()[:, :5].abs().max()) == 0.0 and bool((ce.detach()[:, 5:] > 0).all())
+    torch.testing.assert_close(disp, model(left, right))  # the same disparity as without a target
+    (ce.mean() + disp.mean()).backward()
+    assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
+    model.eval()
+    with pytest.raises(CFPNetError, match="fast training path"):
+        model(left, right, target=gt)
+    model.train()
+    with pytest.raises(CFPNetError, match="does not match"):
+        model(left, right, target=gt[:, :10])
 
 
 def test_batch_norm_train_matches_module_and_running_stats() -> None:

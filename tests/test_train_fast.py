@@ -46,3 +46,26 @@ def test_loop_options_are_checked(tmp_path) -> None:
     cfg["train"]["fast"] = "yes please"
     with pytest.raises(TrainConfigError):
         config_from_dict(cfg)
+
+
+def test_cross_entropy_loss_is_added_and_checked(tmp_path) -> None:
+    """``loss.ce_weight`` adds the distribution loss: the first step's loss grows by it (same weights,
+    same batch), training still runs, and the option is checked."""
+    first = {}
+    for w in (0.0, 0.5):
+        cfg = _cfg(tmp_path, True)
+        cfg["out_dir"] = str(tmp_path / f"ce{w}")
+        cfg["loss"] = {"ce_weight": w, "ce_scale": 1.0}
+        trainer = Trainer(config_from_dict(cfg), validator=Validator([], 32))
+        it = trainer._batches()
+        trainer.model.train()
+        first[w] = [trainer.train_step(it) for _ in range(2)]
+    assert first[0.5][0] > first[0.0][0] + 0.5  # a cross-entropy of a few nats at the start, x 0.5
+    assert all(v == v and v < 1e4 for v in first[0.5])
+    cfg = _cfg(tmp_path, False)
+    cfg["loss"] = {"ce_weight": 0.5}
+    with pytest.raises(TrainConfigError, match="fast training path"):
+        config_from_dict(cfg)
+    cfg["loss"] = {"ce_weight": -1.0}
+    with pytest.raises(TrainConfigError, match="loss.ce_weight"):
+        config_from_dict(cfg)

@@ -99,6 +99,82 @@ class _UpsampledSoftArgmin(torch.autograd.Function):
         return torch.matmul(torch.matmul(uh.t(), gt), uw), None, None, None
 
 
+def _resize_operands(low: torch.Tensor, size: tuple[int, int, int], max_disparity: int
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The B x D4 x H4 x W4 float32 logits (a B x 1 x ... input squeezed) and the D (first ``max_disparity``
+    rows), H and W interpolation matrices of the resize to ``size`` = (D, H, W)."""
+    if low.dim() == 5:
+        low = low[:, 0]
+    low = low.float().contiguous()
+    dev = low.device
+    return (low, interp_matrix(size[0], low.shape[1], dev)[:max_disparity], interp_matrix(size[1], low.shape[2], dev),
+            interp_matrix(size[2], low.shape[3], dev))
+
+
+def _laplace_target(values: torch.Tensor, target: torch.Tensor, scale: float) -> torch.Tensor:
+    """B x D x n target distribution ``q_d ~ exp(-|d - target| / scale)`` over the bins ``values``
+    (1 x D x 1) for the B x 1 x n ground-truth disparities ``target`` (px, finite)."""
+    return torch.softmax((values - target).abs_().div_(-scale), dim=1)
+
+
+class _UpsampledSoftArgminCE(torch.autograd.Function):
+    """:class:`_UpsampledSoftArgmin` plus the per-pixel cross-entropy of the same softmax against a
+    Laplacian target around the ground truth (``-sum_d q_d log p_d``; 0 where there is none). Backward:
+    ``dL/dc_d = g_disp p_d (d - disp) + g_ce (p_d - q_d)``, per block, nothing D x H x W kept."""
+
+    @staticmethod
+    def forward(ctx, low: torch.Tensor, ud: torch.Tensor, uh: torch.Tensor,  # type: ignore[override]
+                uw: torch.Tensor, target: torch.Tensor, scale: float) -> tuple[torch.Tensor, torch.Tensor]:
+        b = low.shape[0]
+        h, w = uh.shape[0], uw.shape[0]
+        t = _resize_hw(low, uh, uw)
+        values = torch.arange(ud.shape[0], device=low.device, dtype=low.dtype).view(1, -1, 1)
+        tgt = target.reshape(b, 1, h * w).float()
+        has = torch.isfinite(tgt)
+        tgt0 = torch.where(has, tgt, 0.0)
+        disps, ces = [], []
+        for i in range(0, h * w, CHUNK):
+            logits = torch.matmul(ud, t[:, :, i: i + CHUNK])
+            lse = torch.logsumexp(logits, dim=1, keepdim=True)
+            p = torch.exp(logits - lse)
+            disps.append(torch.matmul(values.view(1, 1, -1), p))
+            q = _laplace_target(values, tgt0[:, :, i: i + CHUNK], scale)
+            ce = lse - (q * logits).sum(dim=1, keepdim=True)
+            ces.append(torch.where(has[:, :, i: i + CHUNK], ce, 0.0))
+        disp, ce = torch.cat(disps, dim=2), torch.cat(ces, dim=2)
+        ctx.save_for_backward(t, disp, ud, uh, uw, tgt0, has)
+        ctx.scale = scale
+        return disp.view(b, h, w), ce.view(b, h, w)
+
+    @staticmethod
+    def backward(ctx, grad_disp: torch.Tensor, grad_ce: torch.Tensor):  # type: ignore[override]
+        t, disp, ud, uh, uw, tgt0, has = ctx.saved_tensors
+        b, d4, n = t.shape
+        h, w = uh.shape[0], uw.shape[0]
+        values = torch.arange(ud.shape[0], device=t.device, dtype=t.dtype).view(1, -1, 1)
+        gd = (torch.zeros_like(disp) if grad_disp is None else grad_disp.float().reshape(b, 1, n))
+        gce = (torch.zeros_like(disp) if grad_ce is None else grad_ce.float().reshape(b, 1, n)) * has
+        parts = []
+        for i in range(0, n, CHUNK):
+            s = slice(i, i + CHUNK)
+            p = _chunk_softmax(ud, t[:, :, s])
+            q = _laplace_target(values, tgt0[:, :, s], ctx.scale)
+            gc = p * (values - disp[:, :, s]) * gd[:, :, s] + (p - q) * gce[:, :, s]
+            parts.append(torch.matmul(ud.t(), gc))
+        gt = torch.cat(parts, dim=2).view(b, d4, h, w)
+        return torch.matmul(torch.matmul(uh.t(), gt), uw), None, None, None, None, None
+
+
+def upsampled_soft_argmin_ce(low: torch.Tensor, size: tuple[int, int, int], max_disparity: int,
+                             target: torch.Tensor, scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`upsampled_soft_argmin` and, from the same softmax, the per-pixel cross-entropy against a
+    Laplacian distribution of ``scale`` bins around ``target`` (B x H x W ground truth, px; NaN where
+    there is none, which gives 0). Returns (B x H x W disparity px, B x H x W cross-entropy, nats)."""
+    low, ud, uh, uw = _resize_operands(low, size, max_disparity)
+    with torch.autocast(device_type=low.device.type, enabled=False):
+        return _UpsampledSoftArgminCE.apply(low, ud, uh, uw, target, float(scale))
+
+
 def upsampled_soft_argmin(low: torch.Tensor, size: tuple[int, int, int], max_disparity: int) -> torch.Tensor:
     """Soft-argmin of the trilinearly resized logits, computed separably in float32.
 
@@ -111,14 +187,8 @@ def upsampled_soft_argmin(low: torch.Tensor, size: tuple[int, int, int], max_dis
         B x H x W disparity in pixels (float32): equal, up to float rounding, to
         ``disparity_regression(F.interpolate(low, size, mode="trilinear")[:, 0, :max_disparity])``.
     """
-    if low.dim() == 5:
-        low = low[:, 0]
-    low = low.float().contiguous()
-    dev = low.device
-    ud = interp_matrix(size[0], low.shape[1], dev)[:max_disparity]
-    uh = interp_matrix(size[1], low.shape[2], dev)
-    uw = interp_matrix(size[2], low.shape[3], dev)
-    with torch.autocast(device_type=dev.type, enabled=False):
+    low, ud, uh, uw = _resize_operands(low, size, max_disparity)
+    with torch.autocast(device_type=low.device.type, enabled=False):
         return _UpsampledSoftArgmin.apply(low, ud, uh, uw)
 
 
@@ -175,16 +245,21 @@ def _cpu_bf16_autocast(x: torch.Tensor) -> bool:
             and torch.get_autocast_dtype("cpu") == torch.bfloat16)
 
 
-def fast_train_disparity(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+def fast_train_disparity(model: nn.Module, left: torch.Tensor, right: torch.Tensor,
+                         target: torch.Tensor | None = None, target_scale: float = 1.0):
     """The training forward of :class:`cfpnet.model.network.CFPNet` on padded inputs.
 
     Args:
         model: the CFPNet (its named sub-modules and parameters are used as they are).
         left, right: B x 3 x H x W, H and W multiples of 32.
+        target: B x H x W ground-truth disparity (px, NaN where none) for the distribution loss, or None.
+        target_scale: the Laplacian target's scale (bins) around ``target``.
 
     Returns:
         B x H x W float32 disparity (pixels); differentiable in every parameter, equal up to float
-        rounding to the plain modules' ``disparity_regression(aggregation(concat_volume(...)))``.
+        rounding to the plain modules' ``disparity_regression(aggregation(concat_volume(...)))``. With
+        ``target``: (disparity, B x H x W cross-entropy of the softmax against the target, nats; 0 where
+        ``target`` is NaN), trilinear upsampling only (:func:`upsampled_soft_argmin_ce`).
     """
     from cfpnet.model.cost_volume import concat_volume
     from cfpnet.model.regression import disparity_regression
@@ -209,7 +284,11 @@ def fast_train_disparity(model: nn.Module, left: torch.Tensor, right: torch.Tens
     fused = _run(agg.fusion, _cat([_path(agg.path_a, costs), _path(agg.path_b, costs)]))
     up = agg.upsample
     if up.mode == "trilinear":
+        if target is not None:
+            return upsampled_soft_argmin_ce(up.classify(fused), size, cfg.max_disparity, target, target_scale)
         return upsampled_soft_argmin(up.classify(fused), size, cfg.max_disparity)
+    if target is not None:
+        raise ValueError("fast_train_disparity: a cross-entropy target needs trilinear upsampling")
     cost = _run(up.to_full, _run(up.to_half, fused)).float()
     if tuple(cost.shape[-3:]) != size:
         cost = F.interpolate(cost, size=size, mode="trilinear", align_corners=False)

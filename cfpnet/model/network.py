@@ -98,12 +98,16 @@ class CFPNet(nn.Module):
         return feats[: left.shape[0]], feats[left.shape[0]:]
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False,
-                confidence_radius: int = 0, regression_radius: int | None = None):
+                confidence_radius: int = 0, regression_radius: int | None = None,
+                target: torch.Tensor | None = None, target_scale: float = 1.0):
         """B x 3 x H x W pair -> B x H x W disparity (pixels); with ``return_confidence`` also the
         B x H x W peak-mass confidence, the probability within +-``confidence_radius`` px of the most
         likely disparity (0: the softmax peak). ``regression_radius``: the soft-argmin over that many
         bins either side of the most likely disparity only (:mod:`cfpnet.model.regression`; None: over
-        all, the training objective)."""
+        all, the training objective). ``target`` (B x H x W ground-truth disparity, px, NaN where none;
+        training only, on the fast training path): returns (disparity, B x H x W cross-entropy of the
+        disparity softmax against a Laplacian of ``target_scale`` bins around the target, nats), the
+        distribution loss of ``loss.ce_weight`` (:func:`cfpnet.model.fast_train.upsampled_soft_argmin_ce`)."""
         self._check_inputs(left, right)
         if confidence_radius < 0:
             raise CFPNetError(f"CFPNet confidence_radius: expected >= 0 bins, got {confidence_radius}")
@@ -114,6 +118,19 @@ class CFPNet(nn.Module):
         h, w = int(left.shape[-2]), int(left.shape[-1])
         left_p, top = pad_to_multiple(left)
         right_p, _ = pad_to_multiple(right)
+        if target is not None:
+            if return_confidence or regression_radius is not None or not self._use_fast_training(False) \
+                    or self.aggregation.upsample.mode != "trilinear":
+                raise CFPNetError("CFPNet: a cross-entropy target is computed on the fast training path only "
+                                  "(training mode, fast_training, trilinear upsampling, no confidence or window)")
+            if tuple(target.shape) != (left.shape[0], h, w):
+                raise CFPNetError(f"CFPNet: target {tuple(target.shape)} does not match the images "
+                                  f"{(left.shape[0], h, w)}")
+            from cfpnet.model.fast_train import fast_train_disparity
+
+            tgt = F.pad(target.float(), (0, left_p.shape[-1] - w, top, 0), value=float("nan"))
+            disp, ce = fast_train_disparity(self, left_p, right_p, tgt, target_scale)
+            return disp[:, top: top + h, :w], ce[:, top: top + h, :w]
         if self._use_fast():
             from cfpnet.model.fast import fast_forward
 

@@ -1,6 +1,6 @@
 """The training configuration: a YAML file read into checked dataclasses.
 
-A config has six sections; every field has a default, so a file only states what differs::
+A config has seven sections; every field has a default, so a file only states what differs::
 
     seed: 1
     out_dir: runs/smoke                 # relative paths: relative to the current directory
@@ -22,6 +22,7 @@ A config has six sections; every field has a default, so a file only states what
     optimizer: {name: adamw, lr: 1.0e-3, betas: [0.9, 0.999], weight_decay: 1.0e-4, grad_clip: null}
     schedule: {name: cosine, warmup_steps: 20, min_lr: 1.0e-5}
     train: {max_steps: 200, accumulate: 1, amp: auto, checkpoint_every: 100, log_every: 10}
+    loss: {ce_weight: 0.0, ce_scale: 1.0}   # + ce_weight x cross-entropy of the disparity softmax
 
 Errors name the file, the field and what was expected (:class:`TrainConfigError`).
 """
@@ -188,6 +189,18 @@ class LoopConfig:
 
 
 @dataclass
+class LossConfig:
+    """The training loss: 2.5 x SmoothL1 of the soft-argmin disparity (:func:`cfpnet.loss.disparity_loss`)
+    plus ``ce_weight`` x the mean cross-entropy of the disparity softmax against a Laplacian of
+    ``ce_scale`` bins around the ground truth (a distribution loss that rewards one sharp mode at the
+    truth, what the windowed soft-argmin at inference reads; 0: off, the authors' loss). The
+    cross-entropy needs the fast training path (``train.fast``) and trilinear upsampling."""
+
+    ce_weight: float = 0.0
+    ce_scale: float = 1.0
+
+
+@dataclass
 class TrainConfig:
     """The whole training configuration (see the module docstring for the YAML form)."""
 
@@ -202,6 +215,7 @@ class TrainConfig:
     optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
     train: LoopConfig = field(default_factory=LoopConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
     source: str = "<dict>"  # where it was read from (not part of the YAML)
 
     def to_dict(self) -> dict[str, Any]:
@@ -340,6 +354,7 @@ _NESTED.update(
         "TrainConfig.optimizer": ("one", OptimizerConfig),
         "TrainConfig.schedule": ("one", ScheduleConfig),
         "TrainConfig.train": ("one", LoopConfig),
+        "TrainConfig.loss": ("one", LossConfig),
         "DataConfig.sources": ("list", SourceConfig),
         "ValidationConfig.synthetic": ("one", SyntheticValConfig),
         "ValidationConfig.datasets": ("list", SourceConfig, _dataset_entry),  # a plain path, or untyped
@@ -442,6 +457,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     _positive(t.plan_steps, s, "train.plan_steps")
     _positive(t.reserve_s, s, "train.reserve_s", allow_zero=True)
     _positive(t.checkpoint_every_s, s, "train.checkpoint_every_s")
+    _positive(cfg.loss.ce_weight, s, "loss.ce_weight", allow_zero=True)
+    _positive(cfg.loss.ce_scale, s, "loss.ce_scale")
+    if cfg.loss.ce_weight > 0 and not t.fast:
+        raise _fail(s, "loss.ce_weight", "the cross-entropy loss needs the fast training path (train.fast: true)")
     if sc.warmup_steps >= t.max_steps and sc.name != "onecycle":
         raise _fail(s, "schedule.warmup_steps", f"expected fewer than train.max_steps ({t.max_steps})")
     return cfg

@@ -507,10 +507,18 @@ class Trainer:
                 and m < t.accumulate - 1
                 and isinstance(self.model, torch.nn.parallel.DistributedDataParallel)
             )
+            lc = self.cfg.loss
             with self.model.no_sync() if sync else contextlib.nullcontext():  # type: ignore[operator]
                 with self._autocast():
-                    pred = self.model(left, right)
-                loss = self.loss_fn(pred.float(), torch.nan_to_num(gt, nan=0.0), mask) / t.accumulate
+                    if lc.ce_weight > 0:  # the distribution loss: cross-entropy against the masked truth
+                        target = torch.where(mask, gt, torch.full_like(gt, float("nan")))
+                        pred, ce = self.model(left, right, target=target, target_scale=lc.ce_scale)
+                    else:
+                        pred, ce = self.model(left, right), None
+                loss = self.loss_fn(pred.float(), torch.nan_to_num(gt, nan=0.0), mask)
+                if ce is not None:
+                    loss = loss + lc.ce_weight * ce.float().sum() / mask.sum().clamp(min=1)
+                loss = loss / t.accumulate
                 self.scaler.scale(loss).backward()
             total += float(loss.detach())
         if self.cfg.optimizer.grad_clip:
