@@ -5,6 +5,8 @@
 # same run without it (same seed, data stream and schedule); each with one thread, side by side:
 #   nohup .venv/bin/python -m cfpnet.train configs/train/ce_192.yaml > runs/ce192.log 2>&1 &
 #   nohup .venv/bin/python -m cfpnet.train configs/train/ce_192_off.yaml > runs/ce192_off.log 2>&1 &
+# Measured 2026-12-25 (training/ce192/README.md): no gain over its ablation, both worse than the shipped
+# weights on the scenes they did not train on; not shipped.
 seed: 5
 out_dir: runs/ce192
 init_weights: default
