@@ -24,11 +24,17 @@ common=(--data ../shared/data/middlebury2005_2006 ../shared/data/kitti2012 --rel
         --select-weighting gap)
 exA=(); for s in $MA; do exA+=("middlebury2005_2006/$s"); done
 exB=(); for s in $MB; do exB+=("middlebury2005_2006/$s"); done
+# the cache first, by one process (two filling it at once would compute every scene twice)
+$py -m stereopipe.fusion.train "${common[@]}" --cache runs/fusion_cache --steps 1 --threads 2 \
+    --out "$out/cache_only.safetensors" > "$out/cache.log" 2>&1
 $py -m stereopipe.fusion.train "${common[@]}" --cache runs/fusion_cache --exclude "${exA[@]}" \
     --out "$out/mainA.safetensors" > "$out/mainA.log" 2>&1 &
 $py -m stereopipe.fusion.train "${common[@]}" --cache runs/fusion_cache --exclude "${exB[@]}" \
     --out "$out/mainB.safetensors" > "$out/mainB.log" 2>&1 &
 wait
+# the scenes with the third candidate (cache files ending __c3), again by one process
+$py -m stereopipe.fusion.train "${common[@]}" --cache runs/fusion_cache --scale 2 --gate-of "$out/mainA.safetensors" \
+    --steps 1 --threads 2 --out "$out/cache_c3_only.safetensors" > "$out/cache_c3.log" 2>&1
 $py -m stereopipe.fusion.train "${common[@]}" --cache runs/fusion_cache --scale 2 --gate-of "$out/mainA.safetensors" \
     --exclude "${exA[@]}" --out "$out/gateA.safetensors" > "$out/gateA.log" 2>&1 &
 $py -m stereopipe.fusion.train "${common[@]}" --cache runs/fusion_cache --scale 2 --gate-of "$out/mainB.safetensors" \

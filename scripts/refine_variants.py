@@ -29,16 +29,23 @@ from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_ma
 from stereopipe.fusion.refine import weighted_median  # noqa: E402
 
 
-def passes(n: int, **kw: float | str) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+def passes(n: int, **kw: float | str) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
     """``n`` passes of the weighted median with the options ``kw``."""
-    def run(d: np.ndarray, image: np.ndarray) -> np.ndarray:
+    def run(d: np.ndarray, image: np.ndarray, confidence: np.ndarray) -> np.ndarray:
         for _ in range(n):
             d = weighted_median(d, image, **kw)
         return d
     return run
 
 
-VARIANTS: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
+def confident_voters(threshold: float, **kw: float | str) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """One pass in which only the pixels with the fusion's confidence >= ``threshold`` vote."""
+    def run(d: np.ndarray, image: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+        return weighted_median(d, image, voters=confidence >= threshold, **kw)
+    return run
+
+
+VARIANTS: dict[str, Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]] = {
     "none": passes(0),
     "radius 5, one pass (shipped)": passes(1),
     "radius 5, two passes": passes(2),
@@ -48,6 +55,8 @@ VARIANTS: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
     "radius 4, two passes": passes(2, radius=4),
     "radius 5, colour scale 40": passes(1, sigma=40.0),
     **{f"radius 5, weight {w}": passes(1, weight=w) for w in ("iv1", "iv2", "cos", "jac")},
+    **{f"radius 5, voters with confidence >= {t:g}": confident_voters(t) for t in (0.2, 0.35, 0.5, 0.7)},
+    "radius 7, voters with confidence >= 0.5": confident_voters(0.5, radius=7),
 }
 
 
@@ -75,11 +84,12 @@ def main(argv: list[str] | None = None) -> int:
             matchers[weights] = LearnedFusionMatcher(net, sgm, weights=weights, refine="none")
         sample = load()
         left, right = _as_rgb(sample["left"]), _as_rgb(sample["right"])
-        fused = matchers[weights].match(left, right, None, choose_max_disparity(sample)[0]).disparity
+        result = matchers[weights].match(left, right, None, choose_max_disparity(sample)[0])
+        fused, confidence = result.disparity, result.confidence
         gt = np.asarray(sample["disparity"], np.float32)
         valid = np.asarray(sample["valid"]).astype(bool) & np.isfinite(gt)
         for variant, run in VARIANTS.items():
-            out = run(fused, left)
+            out = run(fused, left, confidence)
             row = (100 * bad_pixel_rate(out, gt, 2.0, valid), 100 * bad_pixel_rate(out, gt, 1.0, valid))
             scores.setdefault(variant, {}).setdefault(family, []).append(row)
         print(f"{label} ({weights.name if weights else 'shipped'})", file=sys.stderr, flush=True)

@@ -65,6 +65,25 @@ def test_invalid_pixels_stay_invalid_and_do_not_vote():
     assert np.isnan(weighted_median(everything_invalid, image)).all()
 
 
+def test_only_the_voters_vote_and_a_pixel_without_voters_keeps_its_value():
+    image, truth = two_surfaces()
+    d = truth.copy()
+    d[10:20, 10:20] = 50.0  # a wrong patch too large for the plain median (10 x 10 in an 11 x 11 window)
+    level = (50.0 - 10.0) / 255.0
+    plain = weighted_median(d, image)
+    assert abs(float(plain[15, 15]) - 50.0) <= level  # its centre keeps the wrong value
+    voters = np.ones(d.shape, bool)
+    voters[10:20, 10:20] = False  # ... unless the patch does not vote (e.g. it is not confident)
+    out = weighted_median(d, image, voters=voters)
+    np.testing.assert_allclose(out[10:20, 10:20], 30.0, rtol=0, atol=level / 2 + 1e-5)
+    assert np.array_equal(np.isnan(out), np.isnan(d))
+    lonely = np.zeros(d.shape, bool)
+    lonely[50:, 70:] = True  # voters only in one corner: pixels with none in their window keep their value
+    out = weighted_median(d, image, voters=lonely)
+    np.testing.assert_array_equal(out[:30, :30], d[:30, :30])
+    np.testing.assert_array_equal(weighted_median(d, image, voters=np.zeros(d.shape, bool)), d)
+
+
 def test_guides_of_other_dtypes_and_shapes():
     image, truth = two_surfaces()
     grey16 = image[..., :1].astype(np.uint16)

@@ -9,6 +9,7 @@ the network, and a scene cached with other SGM parameters or network weights is 
 from __future__ import annotations
 
 import hashlib
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -207,9 +208,17 @@ def cached_scenes(
             sample = load()
             scene = scene_inputs(sample, net, sgm, candidates)
             extra = {} if scene.coarse is None else {"coarse": scene.coarse}
-            np.savez(path, features=scene.features.astype(np.float16), net=scene.net, sgm=scene.sgm,
-                     gt=scene.gt, name=scene.name, family=scene.family,
-                     feature_names=np.array(names), source=source, **extra)
+            # written whole under another name, then renamed: a process reading the cache beside this one
+            # (two members trained in parallel) sees the old file or the new one, never half of one
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            try:
+                with open(tmp, "wb") as f:
+                    np.savez(f, features=scene.features.astype(np.float16), net=scene.net, sgm=scene.sgm,
+                             gt=scene.gt, name=scene.name, family=scene.family,
+                             feature_names=np.array(names), source=source, **extra)
+                os.replace(tmp, path)
+            finally:
+                tmp.unlink(missing_ok=True)
             log(f"cached {label}" + (" (its cache was made by other matchers)" if stale else ""))
         z = np.load(path)
         if tuple(z["feature_names"].tolist()) != names:

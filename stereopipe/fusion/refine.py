@@ -69,7 +69,8 @@ def guide_image(image: np.ndarray) -> np.ndarray:
 
 
 def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_RADIUS,
-                    sigma: float = WMF_SIGMA, guide_step: int = GUIDE_STEP, weight: str = "exp") -> np.ndarray:
+                    sigma: float = WMF_SIGMA, guide_step: int = GUIDE_STEP, weight: str = "exp",
+                    voters: np.ndarray | None = None) -> np.ndarray:
     """H x W float32 disparity (px, NaN invalid) refined by the image-guided weighted median.
 
     Args:
@@ -80,6 +81,8 @@ def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_
         guide_step: the guide's colours are divided by this (1: all 256 levels per channel).
         weight: OpenCV's weight of a neighbour's colour difference: ``"exp"`` (the Gaussian above; the
             shipped one), ``"iv1"``, ``"iv2"``, ``"cos"``, ``"jac"`` or ``"off"`` (``cv2.ximgproc.WMF_*``).
+        voters: H x W bool, the pixels whose disparity votes (None: every valid one). Every valid pixel
+            still gets the median of the voters in its window, or keeps its value where none is there.
     """
     import cv2
 
@@ -99,11 +102,18 @@ def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_
     level = (hi - lo) / 255.0 if hi > lo else 1.0
     levels = np.zeros(d.shape, np.uint8)
     levels[valid] = np.clip(np.rint((d[valid] - lo) / level), 0, 255).astype(np.uint8)
-    mask = valid.astype(np.uint8)
+    vote = valid if voters is None else valid & np.asarray(voters, dtype=bool)
+    if voters is not None and not vote.any():
+        return d.copy()
+    mask = vote.astype(np.uint8)
     with _WMF_LOCK:
         cv2.setRNGSeed(WMF_SEED)
         out = cv2.ximgproc.weightedMedianFilter(guide, levels, int(radius), sigma=float(sigma) / step,
                                                 weightType=getattr(cv2.ximgproc, WMF_WEIGHTS[weight]), mask=mask)
     refined = (lo + level * out.astype(np.float64)).astype(np.float32)
+    if voters is not None:  # no voter in the window: the pixel keeps its own value
+        k = 2 * int(radius) + 1
+        alone = cv2.boxFilter(mask, cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT) < 0.5
+        refined[alone] = d[alone]
     refined[~valid] = np.nan
     return refined
