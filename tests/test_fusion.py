@@ -166,6 +166,30 @@ def test_the_cache_is_remade_when_the_matchers_change(tmp_path):
     assert not np.array_equal(first[0].sgm, redone[0].sgm)  # the band SGBM leaves unmatched differs
 
 
+def test_a_cache_write_that_fails_leaves_no_file_behind(tmp_path, monkeypatch):
+    """A scene file appears whole or not at all (written under another name, then renamed), so that a
+    second training process reading the same cache, or the next run after a crash, never loads half of one."""
+    import stereopipe.fusion.data as fdata
+    from stereopipe.fusion.matcher import default_candidate_matchers
+
+    ds = fdata.SyntheticScenes(1, seed=5, size=(48, 128), max_disparity=24.0)
+    net, sgm = default_candidate_matchers()
+    real_savez = np.savez
+
+    def savez_then_fail(f, **arrays):
+        real_savez(f, **arrays)
+        f.truncate(100)  # as if the disk filled up half-way
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(fdata.np, "savez", savez_then_fail)
+    with pytest.raises(OSError, match="No space"):
+        fdata.cached_scenes([ds], net, sgm, tmp_path, log=lambda _: None)
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(fdata.np, "savez", real_savez)
+    (scene,) = fdata.cached_scenes([ds], net, sgm, tmp_path, log=lambda _: None)
+    assert [p.suffix for p in tmp_path.iterdir()] == [".npz"] and scene.features.shape[0] > 0
+
+
 def test_families_weigh_equally_unless_told():
     scenes = [*_synthetic_scenes(3), *(FusionScene(s.features, s.net, s.sgm, s.gt, s.name, "real")
                                        for s in _synthetic_scenes(1))]
