@@ -56,7 +56,9 @@ VARIANTS: dict[str, Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]] 
     "radius 5, colour scale 40": passes(1, sigma=40.0),
     **{f"radius 5, weight {w}": passes(1, weight=w) for w in ("iv1", "iv2", "cos", "jac")},
     **{f"radius 5, voters with confidence >= {t:g}": confident_voters(t) for t in (0.2, 0.35, 0.5, 0.7)},
+    "radius 7, voters with confidence >= 0.35": confident_voters(0.35, radius=7),
     "radius 7, voters with confidence >= 0.5": confident_voters(0.5, radius=7),
+    "radius 9, voters with confidence >= 0.5": confident_voters(0.5, radius=9),
 }
 
 

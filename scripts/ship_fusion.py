@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cfpnet.data.detect import open_datasets  # noqa: E402
+from stereopipe.config import DEFAULT_FUSION_REFINE  # noqa: E402
 from stereopipe.evaluate import evaluate  # noqa: E402
 from stereopipe.fusion.matcher import LearnedFusionMatcher, default_candidate_matchers  # noqa: E402
 from stereopipe.fusion.refine import REFINE_METHODS  # noqa: E402
@@ -98,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--extra", nargs="*", default=[], help="more folders, scored but not recorded")
     p.add_argument("--table", default=None, help="write the markdown tables here")
     p.add_argument("--dry-run", action="store_true", help="score only; leave the weights file alone")
-    p.add_argument("--refine", choices=REFINE_METHODS, default="wmf",
-                   help="the refinement the record is measured with (stored with it) [wmf]")
+    p.add_argument("--refine", choices=REFINE_METHODS, default=DEFAULT_FUSION_REFINE,
+                   help=f"the refinement the record is measured with (stored with it) [{DEFAULT_FUSION_REFINE}]")
     args = p.parse_args(argv)
     net, sgm = default_candidate_matchers()
     matcher = LearnedFusionMatcher(net, sgm, args.weights, refine=args.refine)

@@ -38,7 +38,9 @@ SGM_MODES = ("sgbm", "hh", "sgbm_3way", "hh4")
 #: What SGM matches (``SGMParams.photometric``).
 SGM_PHOTOMETRIC = ("auto", "raw", "normalized")
 #: refinements of the fused disparity (stereopipe.fusion.refine.REFINE_METHODS and the CLI's choices are this)
-FUSION_REFINE = ("wmf", "none")
+FUSION_REFINE = ("wmf", "wmf-confident", "none")
+#: the refinement of the fused map that runs unless told otherwise (:mod:`stereopipe.fusion.refine`)
+DEFAULT_FUSION_REFINE = "wmf"
 #: how CFP-Net's disparity is finished (stereopipe.matchers.subpixel.SUBPIXEL_METHODS and the CLI's choices are this)
 CFPNET_SUBPIXEL = ("cost", "none")
 CFPNET_DTYPES = ("auto", "float32", "fp32", "float16", "fp16", "bfloat16", "bf16")
@@ -370,8 +372,9 @@ class DisparityConfig(_Config):
         fusion: for ``cfpnet``: the confidence-threshold rule that takes SGM where the network is
             unsure (None: on exactly when the weights' validation record shows that it helps).
         fusion_weights: the learned fusion model of ``method: fusion`` (None: the shipped one).
-        fusion_refine: the refinement of the fused map: ``"wmf"`` (an image-guided weighted median,
-            :mod:`stereopipe.fusion.refine`) or ``"none"``.
+        fusion_refine: the refinement of the fused map (:mod:`stereopipe.fusion.refine`): ``"wmf"``
+            (default: an image-guided weighted median), ``"wmf-confident"`` (the same, but only the pixels
+            the fusion is confident of vote) or ``"none"``.
         fallback: fall back to SGM when CFP-Net fails (None: yes for ``auto``, no for ``cfpnet``).
         sgm, cfpnet: the matchers' own options. In YAML, options of the matcher that ``method``
             names may also be given flat (``{method: sgm, mode: hh}``).
@@ -387,7 +390,7 @@ class DisparityConfig(_Config):
     dtype: str = "auto"
     fusion: bool | None = None
     fusion_weights: str | None = None
-    fusion_refine: str = "wmf"
+    fusion_refine: str = DEFAULT_FUSION_REFINE
     fallback: bool | None = None
     sgm: SGMParams = field(default_factory=SGMParams)
     cfpnet: CFPNetParams = field(default_factory=CFPNetParams)

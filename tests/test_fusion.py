@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from stereopipe.config import DisparityConfig, SGMParams
+from stereopipe.config import DEFAULT_FUSION_REFINE, DisparityConfig, SGMParams
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.data import FusionScene
 from stereopipe.fusion.features import FEATURE_NAMES, _signal, census, census_cost, fusion_features, grey, matching_cost
@@ -268,7 +268,7 @@ def test_fusion_method_runs_and_reports(tmp_path):
     assert f["gate"] == ("coarse_sgm_fraction" in f)  # the shipped file's gate takes SGM at half resolution
     assert set(result.info["timings"]) == {"sgm_s", "cfpnet_s", "features_s", "model_s", "refine_s",
                                            *(["coarse_sgm_s"] if f["gate"] else [])}
-    assert f["refine"] == "wmf"
+    assert f["refine"] == DEFAULT_FUSION_REFINE
     inner = result.disparity[10:-10, 40:-10]
     assert np.median(np.abs(inner - 7.0)) < 0.5
     assert not any("trained on SGM with other settings" in w for w in result.info["warnings"])

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stereopipe.config import DisparityConfig
+from stereopipe.config import DEFAULT_FUSION_REFINE, DisparityConfig
 from stereopipe.errors import ConfigError, MatcherError
-from stereopipe.fusion.refine import guide_image, weighted_median
+from stereopipe.fusion.refine import VOTER_CONFIDENCE, guide_image, refine_fused, weighted_median
 from stereopipe.fusion.weights import SHIPPED
 from stereopipe.matchers.select import select_matcher
 from tests.test_fusion import texture_pair
@@ -84,6 +84,24 @@ def test_only_the_voters_vote_and_a_pixel_without_voters_keeps_its_value():
     np.testing.assert_array_equal(weighted_median(d, image, voters=np.zeros(d.shape, bool)), d)
 
 
+def test_refine_fused_lets_only_confident_pixels_vote_in_wmf_confident():
+    image, truth = two_surfaces()
+    d = truth.copy()
+    d[10:20, 10:20] = 50.0  # wrong, and the model doubts it
+    conf = np.full(d.shape, 0.9, np.float32)
+    conf[10:20, 10:20] = VOTER_CONFIDENCE / 2
+    level = (50.0 - 10.0) / 255.0
+    confident = refine_fused(d, image, conf, "wmf-confident")
+    np.testing.assert_allclose(confident[10:20, 10:20], 30.0, rtol=0, atol=level / 2 + 1e-5)
+    np.testing.assert_array_equal(refine_fused(d, image, conf, "wmf"), weighted_median(d, image))
+    assert abs(float(refine_fused(d, image, conf, "wmf")[15, 15]) - 50.0) <= level  # all vote: it stays
+    np.testing.assert_array_equal(refine_fused(d, image, conf, "none"), d)
+    conf[:] = np.nan  # no confident pixel at all: nothing votes and the map stays as it is
+    np.testing.assert_array_equal(refine_fused(d, image, conf, "wmf-confident"), d)
+    with pytest.raises(ValueError, match="method"):
+        refine_fused(d, image, conf, "bilateral")
+
+
 def test_guides_of_other_dtypes_and_shapes():
     image, truth = two_surfaces()
     grey16 = image[..., :1].astype(np.uint16)
@@ -104,7 +122,7 @@ def test_the_fusion_matcher_refines_unless_told_not_to():
     plain, _ = select_matcher(DisparityConfig(method="fusion", fusion_refine="none"))
     a = refined.match(left, right, max_disparity=32)
     b = plain.match(left, right, max_disparity=32)
-    assert a.info["fusion"]["refine"] == "wmf" and b.info["fusion"]["refine"] == "none"
+    assert a.info["fusion"]["refine"] == DEFAULT_FUSION_REFINE and b.info["fusion"]["refine"] == "none"
     assert b.info["timings"]["refine_s"] < a.info["timings"]["refine_s"]
     np.testing.assert_array_equal(a.confidence, b.confidence)  # the confidence stays the model's
     np.testing.assert_array_equal(np.isnan(a.disparity), np.isnan(b.disparity))

@@ -10,7 +10,7 @@ import click
 from stereopipe.cli import console
 from stereopipe.cli.console import verbosity_options
 from stereopipe.cli.params import OutputFolder
-from stereopipe.config import CFPNET_SUBPIXEL, FUSION_REFINE
+from stereopipe.config import CFPNET_SUBPIXEL, DEFAULT_FUSION_REFINE, FUSION_REFINE
 
 
 @click.command("eval")
@@ -27,8 +27,9 @@ from stereopipe.config import CFPNET_SUBPIXEL, FUSION_REFINE
 @click.option("--weights", type=click.Path(path_type=Path), default=None, help="CFP-Net checkpoint.")
 @click.option("--fusion-weights", type=click.Path(path_type=Path), default=None,
               help="Fusion model of --method fusion [default: the shipped one].")
-@click.option("--fusion-refine", type=click.Choice(FUSION_REFINE), default="wmf", show_default=True,
-              help="Refinement of the fused disparity (wmf: image-guided weighted median; none).")
+@click.option("--fusion-refine", type=click.Choice(FUSION_REFINE), default=DEFAULT_FUSION_REFINE, show_default=True,
+              help="Refinement of the fused disparity (wmf: image-guided weighted median; wmf-confident: "
+                   "the same, only the confident pixels vote; none).")
 @click.option(
     "-o",
     "--out",

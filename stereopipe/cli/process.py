@@ -38,7 +38,8 @@ from stereopipe.errors import InputError
                    "[default: the shipped one].")
 @click.option("--fusion-refine", type=click.Choice(FUSION_REFINE), default=None,
               help="Refinement of the fused disparity [default: wmf: a weighted median guided by the left "
-                   "image (FUSION_CARD.md); none: the fusion model's output as is].")
+                   "image (FUSION_CARD.md); wmf-confident: the same, but only the pixels the fusion is "
+                   "confident of vote; none: the fusion model's output as is].")
 @click.option("--dtype", type=click.Choice(["auto", "float32", "bfloat16", "float16"]), default=None,
               help="Precision of the network [default: auto: bfloat16 on CPUs with native bf16 (measured as "
                    "accurate, benchmarks/README.md), else float32].")

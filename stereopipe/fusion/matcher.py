@@ -23,10 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from stereopipe.config import DEFAULT_FUSION_REFINE
 from stereopipe.errors import MatcherError
 from stereopipe.fusion.features import Candidates, fusion_features
 from stereopipe.fusion.model import FusedEnsemble
-from stereopipe.fusion.refine import REFINE_BEFORE_FIELD, REFINE_METHODS, weighted_median
+from stereopipe.fusion.refine import REFINE_BEFORE_FIELD, REFINE_METHODS, refine_fused
 from stereopipe.fusion.weights import SHIPPED, load_fusion_file
 from stereopipe.geometry import RectifiedGeometry
 from stereopipe.matchers.base import Matcher
@@ -179,13 +180,14 @@ class LearnedFusionMatcher:
         dtype: the model's precision: ``"float32"``, ``"bfloat16"`` or ``"auto"`` (bfloat16 on CPUs with
             native bf16 arithmetic, as the network's ``auto``; 3x faster, benchmarks/README.md).
         refine: ``"wmf"`` (default): the image-guided weighted median of :mod:`stereopipe.fusion.refine`
-            on the fused map (the confidence stays the model's); ``"none"``: the model's output as is.
+            on the fused map; ``"wmf-confident"``: the same, but only the pixels the model is confident of
+            vote; ``"none"``: the model's output as is. The confidence stays the model's.
     """
 
     name = "fusion"
 
     def __init__(self, net: Matcher, sgm: SGMMatcher, weights: str | Path | None = None,
-                 dtype: str = "auto", refine: str = "wmf") -> None:
+                 dtype: str = "auto", refine: str = DEFAULT_FUSION_REFINE) -> None:
         if refine not in REFINE_METHODS:
             raise MatcherError(f"fusion: refine must be one of {', '.join(REFINE_METHODS)}, got {refine!r}")
         self.refine = refine
@@ -276,8 +278,7 @@ class LearnedFusionMatcher:
             disp, conf, choice = (np.ascontiguousarray(x.T) for x in (disp, conf, choice))
             a, b = _transposed(a), _transposed(b)
         take = choice == 0
-        if self.refine == "wmf":
-            disp = weighted_median(disp, left)
+        disp = refine_fused(disp, left, conf, self.refine)
         t5 = time.perf_counter()
         net_reach = a.info.get("network_max_disparity", 0) * a.info.get("scale_factor", 1.0)
         warnings = [w for w in a.info.get("warnings", []) if "exceeds the network's range" not in w]

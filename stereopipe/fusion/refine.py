@@ -19,7 +19,8 @@ the calling thread). OpenCV's filter is not thread-safe (two calls at once corru
 the process, `tests/test_fusion_refine.py`), so calls from several threads take turns (:data:`_WMF_LOCK`).
 
 Chosen on the training families (radius 3/5/7/11, full and half resolution: radius 5 at full
-resolution was best on both); measured on the held-out scenes in FUSION_CARD.md.
+resolution was best on both); measured on the held-out scenes in FUSION_CARD.md. ``"wmf-confident"``
+(:func:`refine_fused`) lets only the pixels the fusion is confident of vote (``weighted_median(voters=)``).
 """
 
 from __future__ import annotations
@@ -45,6 +46,10 @@ GUIDE_STEP = 4
 WMF_SEED = 0
 #: what a fusion record that predates the refinement was measured with
 REFINE_BEFORE_FIELD = "none"
+#: ``"wmf-confident"`` (an option, not the default; FUSION_CARD.md, "Confident voters"): only the pixels
+#: with the fusion's confidence at least this vote, in a window of this radius (px)
+VOTER_CONFIDENCE = 0.5
+VOTER_RADIUS = 5
 #: one weighted-median call at a time in this process (OpenCV's filter shares state between calls)
 _WMF_LOCK = threading.Lock()
 
@@ -117,3 +122,19 @@ def weighted_median(disparity: np.ndarray, image: np.ndarray, radius: int = WMF_
         refined[alone] = d[alone]
     refined[~valid] = np.nan
     return refined
+
+
+def refine_fused(disparity: np.ndarray, image: np.ndarray, confidence: np.ndarray, method: str) -> np.ndarray:
+    """The fused H x W disparity (px, NaN invalid) after the refinement ``method`` (:data:`REFINE_METHODS`):
+    ``"wmf-confident"``, the weighted median in which only the pixels whose ``confidence`` (H x W, the
+    fusion's probability of being within 1 px) is at least :data:`VOTER_CONFIDENCE` vote, so that a wrong
+    region the model doubts takes the value of the confident pixels of its colour around it, where there
+    are any; ``"wmf"``, every valid pixel votes; ``"none"``, unchanged."""
+    if method not in REFINE_METHODS:
+        raise ValueError(f"refinement: method must be one of {', '.join(REFINE_METHODS)}, got {method!r}")
+    if method == "wmf-confident":
+        voters = np.nan_to_num(np.asarray(confidence, dtype=np.float32), nan=0.0) >= VOTER_CONFIDENCE
+        return weighted_median(disparity, image, radius=VOTER_RADIUS, voters=voters)
+    if method == "wmf":
+        return weighted_median(disparity, image)
+    return np.asarray(disparity, dtype=np.float32)
