@@ -51,15 +51,13 @@ def refine_against_cost(disparity: np.ndarray, left: np.ndarray, right: np.ndarr
                       for k in range(-radius - 1, radius + 2)])  # (2 radius + 3) x H x W
     inner = costs[1:-1]
     best = inner.argmin(axis=0)
-    c0, cm, cp = inner[0].copy(), costs[0].copy(), costs[2].copy()  # the best cost and its neighbours
-    second = np.full(d.shape, np.inf, dtype=np.float32)  # the second-best of the searched costs
-    for k in range(1, 2 * radius + 1):
-        here = best == k
-        c0[here], cm[here], cp[here] = inner[k][here], costs[k][here], costs[k + 2][here]
-    for k in range(2 * radius + 1):
-        np.minimum(second, np.where(best == k, np.inf, inner[k]), out=second)
+    # the best cost and its neighbours: inner[best] = costs[best + 1], between costs[best] and costs[best + 2]
+    cm, c0, cp = (np.take_along_axis(costs, best[None] + k, axis=0)[0] for k in range(3))
     curvature = cm - 2.0 * c0 + cp
     offset = np.clip(np.where(curvature > 1e-6, 0.5 * (cm - cp) / np.maximum(curvature, 1e-6), 0.0), -0.5, 0.5)
-    clear = (second - c0 >= min_gap) if radius > 0 else (curvature > min_gap)
+    if radius > 0:  # clear: the second-best of the searched costs is at least min_gap above the best
+        clear = np.partition(inner, 1, axis=0)[1] - c0 >= min_gap
+    else:
+        clear = curvature > min_gap
     out = np.where(valid & clear, d0 + (best - radius) + offset, d)
     return out.astype(np.float32)
